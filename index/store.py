@@ -1,0 +1,200 @@
+"""The on-disk CAD catalog: per category, every model's points, local features and global
+descriptor, with the descriptors in a FAISS index for retrieval.
+
+Layout of an index folder (several categories live side by side)::
+
+    manifest.json             {"format": 1, "categories": {"chair": {"dir": "chair.<token>", ...}}}
+    chair.<token>/meta.json   category, symmetry classes, extractor, one record per model
+    chair.<token>/points.npy  (sum N_i, 3) float32, model i at rows offsets[i]:offsets[i+1]
+    chair.<token>/local.npy   (sum N_i, C) float32, the local features of those rows
+    chair.<token>/global.faiss  IndexFlatL2 over the (n_models, D) global descriptors
+
+Writes are atomic: a category is written to a fresh folder, then manifest.json is replaced with
+os.replace, and only then is the old folder removed. A reader sees the old or the new category,
+never a mix, and a crash mid-write leaves the old index intact.
+"""
+
+import fcntl
+import json
+import os
+import secrets
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import faiss
+import numpy as np
+
+FORMAT = 1
+MANIFEST = "manifest.json"
+
+
+@dataclass(frozen=True)
+class CadModel:
+    """One CAD model as stored: xyz (N, 3) float32, local (N, C) float32, global_ (D,) float32."""
+
+    cad_id: str
+    category: str
+    source: str
+    xyz: np.ndarray
+    local: np.ndarray
+    global_: np.ndarray
+
+
+@dataclass(frozen=True)
+class CategoryData:
+    """Everything needed to write (or that was read for) one category."""
+
+    category: str
+    symmetry_classes: int
+    extractor: dict  # FeatureExtractor.describe() of the extractor that built it
+    models: tuple[CadModel, ...]
+
+
+class CategoryIndex:
+    """The models of one category and nearest-neighbour search over their global descriptors."""
+
+    def __init__(self, data: CategoryData, faiss_index=None):
+        if not data.models:
+            raise ValueError(f"category {data.category!r} has no models")
+        self.category = data.category
+        self.symmetry_classes = data.symmetry_classes
+        self.extractor = data.extractor
+        self._models = {m.cad_id: m for m in data.models}
+        self._ids = [m.cad_id for m in data.models]
+        if faiss_index is None:
+            faiss_index = faiss.IndexFlatL2(len(data.models[0].global_))
+            faiss_index.add(np.stack([m.global_ for m in data.models]).astype(np.float32))
+        self._faiss = faiss_index
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __contains__(self, cad_id: str) -> bool:
+        return cad_id in self._models
+
+    @property
+    def cad_ids(self) -> list[str]:
+        return list(self._ids)
+
+    def get(self, cad_id: str) -> CadModel:
+        return self._models[cad_id]
+
+    def search(self, descriptor: np.ndarray, k: int) -> list[tuple[str, float]]:
+        """The k models nearest to descriptor (D,), as (cad_id, L2 distance), nearest first."""
+        k = min(k, len(self._ids))
+        sq_dist, idx = self._faiss.search(descriptor.reshape(1, -1).astype(np.float32), k)
+        return [(self._ids[i], float(np.sqrt(max(d, 0.0)))) for d, i in zip(sq_dist[0], idx[0])]
+
+
+class CadIndex:
+    """All categories of one index folder, loaded in memory."""
+
+    def __init__(self, categories: dict[str, CategoryIndex]):
+        self.categories = categories
+
+    @classmethod
+    def load(cls, index_dir: Path | str) -> "CadIndex":
+        index_dir = Path(index_dir)
+        manifest = read_manifest(index_dir)
+        cats = {
+            name: _read_category(index_dir / entry["dir"])
+            for name, entry in sorted(manifest["categories"].items())
+        }
+        return cls(cats)
+
+
+def read_manifest(index_dir: Path) -> dict:
+    path = index_dir / MANIFEST
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{index_dir} is not a corsair index (no {MANIFEST}); build one with "
+            "`corsair index build` or `corsair index demo`"
+        )
+    manifest = json.loads(path.read_text())
+    if manifest.get("format") != FORMAT:
+        raise ValueError(f"{path}: index format {manifest.get('format')!r}, expected {FORMAT}")
+    return manifest
+
+
+def _read_category(folder: Path) -> CategoryIndex:
+    meta = json.loads((folder / "meta.json").read_text())
+    points = np.load(folder / "points.npy")
+    local = np.load(folder / "local.npy")
+    faiss_index = faiss.read_index(str(folder / "global.faiss"))
+    descriptors = faiss_index.reconstruct_n(0, faiss_index.ntotal)
+    offsets = np.cumsum([0] + [r["n_points"] for r in meta["models"]])
+    models = tuple(
+        CadModel(
+            r["cad_id"], meta["category"], r["source"],
+            points[offsets[i] : offsets[i + 1]], local[offsets[i] : offsets[i + 1]],
+            descriptors[i],
+        )
+        for i, r in enumerate(meta["models"])
+    )
+    data = CategoryData(meta["category"], meta["symmetry_classes"], meta["extractor"], models)
+    return CategoryIndex(data, faiss_index)
+
+
+@contextmanager
+def _locked(index_dir: Path) -> Iterator[None]:
+    """Serialise writers of one index folder (processes and threads)."""
+    with open(index_dir / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _write_category_folder(folder: Path, data: CategoryData) -> None:
+    folder.mkdir(parents=True)
+    records = [
+        {"cad_id": m.cad_id, "source": m.source, "n_points": len(m.xyz)} for m in data.models
+    ]
+    meta = {
+        "category": data.category,
+        "symmetry_classes": data.symmetry_classes,
+        "extractor": data.extractor,
+        "models": records,
+    }
+    np.save(folder / "points.npy", np.concatenate([m.xyz for m in data.models]).astype(np.float32))
+    np.save(folder / "local.npy", np.concatenate([m.local for m in data.models]).astype(np.float32))
+    faiss.write_index(CategoryIndex(data)._faiss, str(folder / "global.faiss"))
+    (folder / "meta.json").write_text(json.dumps(meta, indent=2))
+    for path in folder.iterdir():  # make the data durable before the manifest points at it
+        with open(path, "rb") as f:
+            os.fsync(f.fileno())
+
+
+def write_category(index_dir: Path | str, data: CategoryData) -> None:
+    """Add or replace one category of the index at index_dir (created if missing), atomically."""
+    if not data.models:
+        raise ValueError(f"category {data.category!r}: no models to write")
+    index_dir = Path(index_dir)
+    index_dir.mkdir(parents=True, exist_ok=True)
+    with _locked(index_dir):
+        manifest_path = index_dir / MANIFEST
+        manifest = read_manifest(index_dir) if manifest_path.exists() else {
+            "format": FORMAT, "categories": {}
+        }
+        folder_name = f"{data.category}.{secrets.token_hex(6)}"
+        _write_category_folder(index_dir / folder_name, data)
+        old = manifest["categories"].get(data.category, {}).get("dir")
+        manifest["categories"][data.category] = {
+            "dir": folder_name, "count": len(data.models), "extractor": data.extractor["name"],
+        }
+        _write_json_atomic(manifest_path, manifest)
+        if old:
+            shutil.rmtree(index_dir / old, ignore_errors=True)

@@ -1,0 +1,1 @@
+"""corsair model: training data (procedural shapes) and, with the `train` extra, training/export."""

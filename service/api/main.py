@@ -1,0 +1,33 @@
+"""The FastAPI application: app, error handlers, routers. Heavy resources load in the lifespan."""
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from service import __version__
+from service.api import errors
+from service.api.routes import health, register, retrieve
+from service.pipeline import Pipeline
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+def create_app(settings: Settings | None = None, pipeline: Pipeline | None = None) -> FastAPI:
+    """The app; it loads `settings.index_dir` at start-up unless a ready pipeline is given."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.pipeline = pipeline or Pipeline.from_settings(settings or Settings())
+        cats = {k: len(v) for k, v in app.state.pipeline.index.categories.items()}
+        log.info("corsair ready: %s", cats)
+        yield
+        app.state.pipeline = None
+
+    app = FastAPI(title="corsair", version=__version__, lifespan=lifespan)
+    errors.install(app)
+    for module in (health, retrieve, register):
+        app.include_router(module.router)
+    return app

@@ -1,0 +1,94 @@
+"""The `corsair` command. Heavy imports live inside the commands so that `--help` is instant.
+
+Examples:
+    corsair index demo --out .cache/demo-index
+    corsair index build --category chair --source ~/cad/chairs --out my-index
+    corsair serve --index my-index --host 127.0.0.1 --port 8000
+"""
+
+import logging
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(help="CAD retrieval and symmetry-aided registration (CORSAIR).", no_args_is_help=True)
+index_app = typer.Typer(help="Build and inspect CAD indexes.", no_args_is_help=True)
+app.add_typer(index_app, name="index")
+
+
+def _settings(**overrides):
+    from service.settings import Settings
+
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+@app.command()
+def serve(
+    index: Path = typer.Option(None, help="index folder (default: CORSAIR_INDEX_DIR or .cache/demo-index)"),
+    host: str = typer.Option("127.0.0.1"),
+    port: int = typer.Option(8000),
+    log_level: str = typer.Option("info"),
+) -> None:
+    """Serve POST /retrieve, POST /register and GET /health over HTTP."""
+    import uvicorn
+
+    from service.api.main import create_app
+
+    logging.basicConfig(level=log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    uvicorn.run(create_app(_settings(index_dir=index)), host=host, port=port, log_level=log_level)
+
+
+def _symmetry_classes(settings, category: str, override: int | None) -> int:
+    m = settings.matching
+    return override or m.symmetry_classes.get(category, m.default_symmetry_classes)
+
+
+@index_app.command("build")
+def index_build(
+    category: str = typer.Option(..., help="category name, e.g. chair"),
+    source: Path = typer.Option(..., help="folder of CAD files (.obj .off .stl .ply .pcd .npy .xyz .pts)"),
+    out: Path = typer.Option(..., help="index folder; other categories in it are kept"),
+    symmetry_classes: int = typer.Option(None, help="G of Algorithm 1 (default: per category)"),
+    mesh_points: int = typer.Option(20_000, help="points sampled on each mesh surface"),
+) -> None:
+    """Add or replace CATEGORY in the index OUT, one model per file in SOURCE (id = file stem)."""
+    from index.store import write_category
+    from service.catalog import build_from_folder
+    from service.factories import get_extractor
+
+    logging.basicConfig(level="INFO", format="%(levelname)s %(message)s")
+    settings = _settings()
+    g = _symmetry_classes(settings, category, symmetry_classes)
+    data = build_from_folder(source, category, get_extractor(settings), g, mesh_points)
+    write_category(out, data)
+    typer.echo(f"{out}: category {category!r} now holds {len(data.models)} models (G={g})")
+
+
+@index_app.command("demo")
+def index_demo(
+    out: Path = typer.Option(Path(".cache/demo-index"), help="index folder to write"),
+    per_category: int = typer.Option(150, help="generated models per category"),
+    seed: int = typer.Option(0),
+) -> None:
+    """Write the demo catalog: generated chairs and tables (model/shapes)."""
+    from index.store import write_category
+    from model.shapes import CATEGORIES
+    from service.catalog import build_generated
+    from service.factories import get_extractor
+
+    settings = _settings()
+    extractor = get_extractor(settings)
+    for category in CATEGORIES:
+        g = _symmetry_classes(settings, category, None)
+        write_category(out, build_generated(category, per_category, extractor, g, seed))
+    typer.echo(f"{out}: demo catalog of {per_category} models per category {CATEGORIES}")
+
+
+@index_app.command("info")
+def index_info(index: Path = typer.Argument(..., help="index folder")) -> None:
+    """Categories, model counts and the extractor of an index."""
+    from index.store import CadIndex
+
+    for name, cat in CadIndex.load(index).categories.items():
+        ex = cat.extractor
+        typer.echo(f"{name}: {len(cat)} models, G={cat.symmetry_classes}, {ex['name']} v{ex['version']}")

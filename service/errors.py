@@ -1,0 +1,49 @@
+"""Domain exceptions. The HTTP layer maps each to one status code in one place (service/api/errors.py)."""
+
+
+class CorsairError(Exception):
+    """Base class: every error the service reports to a caller on purpose."""
+
+    code = "corsair_error"
+
+
+class InvalidPointCloud(CorsairError):
+    """The points are not a usable (N, 3) finite cloud: wrong shape, NaN/inf, too few points."""
+
+    code = "invalid_point_cloud"
+
+
+class PointCloudReadError(InvalidPointCloud):
+    """A file could not be read as a point cloud or mesh."""
+
+    code = "unreadable_file"
+
+
+class TooManyPoints(CorsairError):
+    """The cloud is larger than the configured limit."""
+
+    code = "too_many_points"
+
+
+class UnknownCategory(CorsairError):
+    code = "unknown_category"
+
+
+class UnknownModel(CorsairError):
+    code = "unknown_model"
+
+
+class InvalidRequest(CorsairError):
+    """A request parameter is out of its allowed range (k, G, ...)."""
+
+    code = "invalid_request"
+
+
+class IndexMismatch(CorsairError):
+    """The index was built with a different feature extractor than the one the service runs."""
+
+    code = "index_mismatch"
+
+
+class NotReady(CorsairError):
+    code = "not_ready"

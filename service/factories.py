@@ -1,0 +1,40 @@
+"""Small factories that build the pipeline's stages from the one config tree.
+
+The stages take plain typed arguments and never see Settings; thresholds in voxel units are
+turned into input units here, once.
+"""
+
+from service.features.base import FeatureExtractor
+from service.registration.engine import EngineParams, RegistrationEngine
+from service.registration.ransac import RansacParams
+from service.settings import Settings
+
+
+def get_extractor(settings: Settings) -> FeatureExtractor:
+    f = settings.features
+    if f.backend == "classical-fpfh":
+        from service.features.classical import ClassicalExtractor
+
+        return ClassicalExtractor(f.voxel_size, f.normal_radius_voxels, f.feature_radius_voxels)
+    raise ValueError(f"unknown feature backend {f.backend!r}; available: classical-fpfh")
+
+
+def get_engine(settings: Settings) -> RegistrationEngine:
+    voxel, m, r = settings.features.voxel_size, settings.matching, settings.ransac
+    ransac = RansacParams(
+        distance=r.distance_voxels * voxel,
+        max_iterations=r.max_iterations,
+        confidence=r.confidence,
+        edge_similarity=r.edge_similarity,
+    )
+    return RegistrationEngine(
+        EngineParams(
+            k=m.k,
+            use_symmetry=m.use_symmetry,
+            symmetry_seeds=m.symmetry_seeds,
+            symmetry_neighbours=m.symmetry_neighbours,
+            ransac=ransac,
+            icp_iterations=settings.refine.icp_iterations,
+            icp_distance=settings.refine.icp_distance_voxels * voxel,
+        )
+    )

@@ -1,0 +1,37 @@
+"""The feature-extractor interface that every backend (classical FPFH now, learned ONNX later)
+implements, and the features it returns."""
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Features:
+    """Features of one point cloud, at the extractor's own resolution.
+
+    xyz (N, 3) float32: the (voxel-downsampled) points the features belong to, input units.
+    local (N, C) float32: one local feature per point, row i belongs to xyz[i].
+    global_ (D,) float32: one rotation-invariant shape descriptor for retrieval.
+    """
+
+    xyz: np.ndarray
+    local: np.ndarray
+    global_: np.ndarray
+
+
+class FeatureExtractor(Protocol):
+    """Point cloud in, features out. Implementations are thread-safe and hold no request state."""
+
+    name: str  # recorded in the index; the service refuses an index built by another extractor
+    version: str
+    voxel_size: float  # input units
+
+    def extract(self, xyz: np.ndarray) -> Features:
+        """Features of xyz (N, 3) float32, N >= a few dozen points."""
+        ...
+
+    def describe(self) -> dict:
+        """Identity and parameters, as stored in the index metadata."""
+        ...

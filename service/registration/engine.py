@@ -1,0 +1,130 @@
+"""The registration engine: symmetry-aided feature matching, RANSAC, and SCD selection.
+
+Feature-agnostic: it sees only points and their local features, so FPFH and the learned
+encoder plug into the same code.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from service.features.base import Features
+from service.registration.icp import icp_refine
+from service.registration.matching import nn_k_pairs
+from service.registration.ransac import RansacParams, ransac
+from service.registration.scd import ChamferScorer
+from service.registration.symmetry import part_mappings, segment
+
+
+@dataclass(frozen=True)
+class EngineParams:
+    k: int = 5  # nn_K: CAD neighbours per query point
+    use_symmetry: bool = True
+    symmetry_seeds: int = 32  # Algorithm 1's n
+    symmetry_neighbours: int = 16  # feature-space neighbours clustered per seed
+    ransac: RansacParams = field(default_factory=lambda: RansacParams(distance=0.045))
+    icp_iterations: int = 20  # 0 turns the ICP polish off
+    icp_distance: float = 0.06  # input units
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """The outcome of RANSAC on one set of putative correspondences."""
+
+    mapping: tuple[int, ...] | None  # query part i <-> CAD part mapping[i]; None = unconstrained
+    found: bool
+    rotation: np.ndarray
+    translation: np.ndarray
+    scd: float
+    n_correspondences: int
+    n_inliers: int
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """``query ≈ rotation @ cad + translation``; `found` is False when no set gave a pose."""
+
+    found: bool
+    reason: str
+    rotation: np.ndarray
+    translation: np.ndarray
+    scd: float  # mean query-to-posed-CAD nearest distance, input units (inf when not found)
+    scd_before_refine: float
+    used_symmetry: bool  # the winning correspondences were constrained to matching parts
+    symmetry_classes: int
+    n_correspondences: int
+    n_inliers: int
+    candidates: tuple[Candidate, ...]
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.n_inliers / max(self.n_correspondences, 1)
+
+
+class RegistrationEngine:
+    def __init__(self, params: EngineParams):
+        self.params = params
+
+    def correspondence_sets(self, query: Features, cad: Features, g: int, rng):
+        """nn_K pairs without constraints, plus one constrained set per candidate part mapping."""
+        k = self.params.k
+        sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [
+            (None, nn_k_pairs(query.local, cad.local, k))
+        ]
+        if not self.params.use_symmetry or g < 2:
+            return sets
+        p = self.params
+        seg_q = segment(query.xyz, query.local, g, p.symmetry_seeds, p.symmetry_neighbours, rng)
+        seg_c = segment(cad.xyz, cad.local, g, p.symmetry_seeds, p.symmetry_neighbours, rng)
+        q_parts = [np.flatnonzero(seg_q.labels == i) for i in range(g)]
+        c_parts = [np.flatnonzero(seg_c.labels == i) for i in range(g)]
+        for m in part_mappings(seg_q.centres, seg_c.centres):
+            pairs = [nn_k_pairs(query.local, cad.local, k, q_parts[i], c_parts[m[i]]) for i in range(g)]
+            sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
+        return sets
+
+    def _solve(self, query, cad, mapping, pairs, scorer, seed) -> Candidate:
+        rng = np.random.default_rng(seed)
+        if len(pairs) < 3:
+            return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
+        fit = ransac(cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]], self.params.ransac, rng)
+        scd = scorer.scd(query.xyz, fit.rotation, fit.translation) if fit.found else np.inf
+        return Candidate(
+            mapping, fit.found, fit.rotation, fit.translation, scd, len(pairs), fit.n_inliers
+        )
+
+    def register(self, query: Features, cad: Features, g: int, seed: int = 0) -> RegistrationResult:
+        """Pose of the CAD model in the query frame, picked by the lowest SCD d(X, R Y + p)."""
+        # Match local features, with and without the symmetry-aided part constraints.
+        sets = self.correspondence_sets(query, cad, g, np.random.default_rng([seed, 0]))
+        # RANSAC on every set; score each pose by the single-direction Chamfer distance.
+        scorer = ChamferScorer(cad.xyz)
+        candidates = tuple(
+            self._solve(query, cad, mapping, pairs, scorer, [seed, 1 + i])
+            for i, (mapping, pairs) in enumerate(sets)
+        )
+        found = [c for c in candidates if c.found]
+        if not found:
+            return _failed(candidates, g, "RANSAC found no consistent 3-point hypothesis")
+        best = min(found, key=lambda c: c.scd)
+        # Polish with ICP; keep it only when it lowers the SCD.
+        rot, trans, scd = best.rotation, best.translation, best.scd
+        if self.params.icp_iterations > 0:
+            r2, t2 = icp_refine(
+                query.xyz, cad.xyz, scorer, rot, trans, self.params.icp_distance,
+                self.params.icp_iterations,
+            )
+            scd2 = scorer.scd(query.xyz, r2, t2)
+            if scd2 < scd:
+                rot, trans, scd = r2, t2, scd2
+        return RegistrationResult(
+            True, "", rot, trans, scd, best.scd, best.mapping is not None, g,
+            best.n_correspondences, best.n_inliers, candidates,
+        )
+
+
+def _failed(candidates, g, reason) -> RegistrationResult:
+    nan = np.full(3, np.nan)
+    return RegistrationResult(
+        False, reason, np.full((3, 3), np.nan), nan, np.inf, np.inf, False, g, 0, 0, candidates
+    )

@@ -1,0 +1,33 @@
+"""Point-to-point ICP polish of a RANSAC pose, against the same KD-tree that scores SCD."""
+
+import numpy as np
+
+from service.registration.geometry import kabsch
+from service.registration.scd import ChamferScorer
+
+
+def icp_refine(
+    query_xyz: np.ndarray,
+    cad_xyz: np.ndarray,
+    scorer: ChamferScorer,
+    rot: np.ndarray,
+    trans: np.ndarray,
+    max_distance: float,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refine ``query ≈ R @ cad + p`` by trimmed point-to-point ICP.
+
+    Pairs farther apart than max_distance (input units) are left out, so the unseen or differing
+    parts of a similar-but-not-identical CAD model do not pull the pose.
+    """
+    for _ in range(iterations):
+        dist, nearest = scorer.nearest(query_xyz, rot, trans)
+        close = dist < max_distance
+        if close.sum() < 3:
+            break
+        new_rot, new_trans = kabsch(cad_xyz[nearest[close]], query_xyz[close])
+        converged = np.allclose(new_rot, rot, atol=1e-6) and np.allclose(new_trans, trans, atol=1e-7)
+        rot, trans = new_rot, new_trans
+        if converged:
+            break
+    return rot, trans

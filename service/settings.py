@@ -1,0 +1,59 @@
+"""One config tree: defaults run with no file; every value can be set from CORSAIR_* variables
+(nested with "__", e.g. CORSAIR_RANSAC__MAX_ITERATIONS=5000); invalid values fail at start-up."""
+
+from pathlib import Path
+
+from pydantic import BaseModel, Field, PositiveFloat, PositiveInt
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class FeatureSettings(BaseModel):
+    backend: str = "classical-fpfh"
+    voxel_size: PositiveFloat = 0.03  # input units; the paper's 0.03 for unit-scale objects
+    normal_radius_voxels: PositiveFloat = 2.0
+    feature_radius_voxels: PositiveFloat = 5.0
+
+
+class RetrievalSettings(BaseModel):
+    default_k: PositiveInt = 5
+    max_k: PositiveInt = 100
+
+
+class MatchingSettings(BaseModel):
+    k: PositiveInt = Field(5, le=64)  # the paper's nn_K
+    use_symmetry: bool = True
+    symmetry_seeds: PositiveInt = 32  # Algorithm 1's n
+    symmetry_neighbours: PositiveInt = 16
+    # G, the number of symmetric parts, per category (number of mirror planes times two).
+    symmetry_classes: dict[str, int] = {"chair": 2, "table": 4}
+    default_symmetry_classes: int = Field(2, ge=1, le=8)
+
+
+class RansacSettings(BaseModel):
+    distance_voxels: PositiveFloat = 1.5  # inlier threshold
+    max_iterations: PositiveInt = 20_000
+    confidence: float = Field(0.999, gt=0.0, lt=1.0)
+    edge_similarity: float = Field(0.9, gt=0.0, lt=1.0)
+    seed: int = 0  # default seed; a request may pass its own
+
+
+class RefineSettings(BaseModel):
+    icp_iterations: int = Field(20, ge=0)  # 0 = no ICP polish
+    icp_distance_voxels: PositiveFloat = 2.0
+
+
+class LimitSettings(BaseModel):
+    min_points: PositiveInt = 32
+    max_points: PositiveInt = 500_000
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CORSAIR_", env_nested_delimiter="__")
+
+    index_dir: Path = Path(".cache/demo-index")
+    features: FeatureSettings = FeatureSettings()
+    retrieval: RetrievalSettings = RetrievalSettings()
+    matching: MatchingSettings = MatchingSettings()
+    ransac: RansacSettings = RansacSettings()
+    refine: RefineSettings = RefineSettings()
+    limits: LimitSettings = LimitSettings()

@@ -191,10 +191,16 @@ def write_category(index_dir: Path | str, data: CategoryData) -> None:
         }
         folder_name = f"{data.category}.{secrets.token_hex(6)}"
         _write_category_folder(index_dir / folder_name, data)
-        old = manifest["categories"].get(data.category, {}).get("dir")
         manifest["categories"][data.category] = {
             "dir": folder_name, "count": len(data.models), "extractor": data.extractor["name"],
         }
         _write_json_atomic(manifest_path, manifest)
-        if old:
-            shutil.rmtree(index_dir / old, ignore_errors=True)
+        _remove_unreferenced(index_dir, manifest)
+
+
+def _remove_unreferenced(index_dir: Path, manifest: dict) -> None:
+    """Delete category folders the manifest no longer names (replaced, or left by a crash)."""
+    live = {entry["dir"] for entry in manifest["categories"].values()}
+    for path in index_dir.iterdir():
+        if path.is_dir() and "." in path.name and path.name not in live:
+            shutil.rmtree(path, ignore_errors=True)

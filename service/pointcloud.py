@@ -326,7 +326,7 @@ def _check_pcd(raw: bytes) -> None:
     if data == "ascii":
         _check_ascii_body(raw[body_start:], points, sum(counts))
     elif data == "binary" and len(sizes) == len(counts):
-        stride = sum(s * c for s, c in zip(sizes, counts))
+        stride = sum(s * c for s, c in zip(sizes, counts, strict=True))
         _check_binary_body(raw[body_start:], points * stride)
 
 
@@ -349,7 +349,7 @@ def _check_ascii_body(body: bytes, rows: int, last_min_tokens: int) -> None:
     text = body.rstrip()
     lines = text.count(b"\n") + 1 if text else 0
     if lines < rows:
-        raise ValueError(f"file is truncated: the header declares {rows} rows, the data has {lines}")
+        raise ValueError(f"file is truncated: the header declares {rows} rows, the data {lines}")
     last = text[text.rfind(b"\n") + 1 :].split()
     if lines == rows and len(last) < last_min_tokens:
         raise ValueError("file is truncated: the last line is incomplete")

@@ -20,13 +20,11 @@ _GENERATORS = {"chair": generate_chair, "table": generate_table}
 
 def generate(category: str, seed: int) -> Shape:
     """The shape of ``category`` ("chair" or "table") for integer ``seed``."""
-    try:
-        generator = _GENERATORS[category]
-    except KeyError:
+    if category not in CATEGORIES:
         raise ValueError(
             f"unknown shape category {category!r}; known categories: {', '.join(CATEGORIES)}"
-        ) from None
-    return generator(int(seed))
+        )
+    return _GENERATORS[category](int(seed))
 
 
 __all__ = [

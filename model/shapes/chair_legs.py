@@ -36,7 +36,9 @@ def four_leg(rng: np.random.Generator, seat: Seat) -> list[Mesh]:
     w = rng.uniform(0.025, 0.045)
     x, z = _corners(rng, seat, w)
     leg = _leg(rng, w)
-    parts = pair_x(leg((x, 0, z), (x, seat.bottom, z))) + pair_x(leg((x, 0, -z), (x, seat.bottom, -z)))
+    parts = pair_x(leg((x, 0, z), (x, seat.bottom, z))) + pair_x(
+        leg((x, 0, -z), (x, seat.bottom, -z))
+    )
     if rng.random() < 0.5:
         y, s = rng.uniform(0.1, 0.2), w * 0.6
         parts += pair_x(box((x, y, 0), (s, s, 2 * z)))

@@ -10,10 +10,28 @@ from .mesh import merge
 from .shape import X_MIRROR, Shape, Symmetry, make_shape
 
 CHAIR_STYLES = tuple(BASES)
-_STYLE_P = {"four_leg": 0.35, "splayed": 0.2, "pedestal_star": 0.15, "pedestal_disc": 0.1, "sled": 0.2}
+_STYLE_P = {
+    "four_leg": 0.35,
+    "splayed": 0.2,
+    "pedestal_star": 0.15,
+    "pedestal_disc": 0.1,
+    "sled": 0.2,
+}
 # Chance of a round seat per base style: tulip chairs and stools are usually round.
-_ROUND_P = {"four_leg": 0.15, "splayed": 0.35, "pedestal_star": 0.0, "pedestal_disc": 0.7, "sled": 0.0}
-_ARMS_P = {"four_leg": 0.3, "splayed": 0.15, "pedestal_star": 0.6, "pedestal_disc": 0.0, "sled": 0.3}
+_ROUND_P = {
+    "four_leg": 0.15,
+    "splayed": 0.35,
+    "pedestal_star": 0.0,
+    "pedestal_disc": 0.7,
+    "sled": 0.0,
+}
+_ARMS_P = {
+    "four_leg": 0.3,
+    "splayed": 0.15,
+    "pedestal_star": 0.6,
+    "pedestal_disc": 0.0,
+    "sled": 0.3,
+}
 _BACK_KINDS = ("panel", "slats", "ladder")
 
 # Every chair part is x-symmetric (or mirrored), and chairs have a front and a back.
@@ -22,7 +40,8 @@ CHAIR_SYMMETRY = Symmetry(mirror_normals=(X_MIRROR,), rotation_order=1)
 
 def generate_chair(seed: int) -> Shape:
     """A chair in canonical pose (y up, seat front toward +z, bbox diagonal 1), from ``seed``."""
-    rng = np.random.default_rng(seed)
+    # Keyed by category too, so chair k and table k do not draw the same random stream.
+    rng = np.random.default_rng([seed, 0])
     style = CHAIR_STYLES[rng.choice(len(CHAIR_STYLES), p=[_STYLE_P[s] for s in CHAIR_STYLES])]
     office = style == "pedestal_star"
     seat = sample_seat(rng, round_seat=rng.random() < _ROUND_P[style], cushion=office)

@@ -7,7 +7,9 @@ import numpy as np
 from .mesh import Mesh
 
 # The corners of the unit cube, bit 0 = x, bit 1 = y, bit 2 = z (0 = minus side).
-_CUBE_SIGNS = np.array([[(i & 1) * 2 - 1, (i >> 1 & 1) * 2 - 1, (i >> 2 & 1) * 2 - 1] for i in range(8)])
+_CUBE_SIGNS = np.array(
+    [[(i & 1) * 2 - 1, (i >> 1 & 1) * 2 - 1, (i >> 2 & 1) * 2 - 1] for i in range(8)]
+)
 _CUBE_FACES = np.array(
     [[0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5], [0, 1, 5], [0, 5, 4],
      [2, 6, 7], [2, 7, 3], [0, 2, 3], [0, 3, 1], [4, 5, 7], [4, 7, 6]]

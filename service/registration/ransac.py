@@ -21,7 +21,7 @@ class RansacParams:
     edge_similarity: float = 0.9  # each edge of a sampled triangle agrees to this ratio
     batch: int = 1_000
     prescore_size: int = 256  # correspondences used to rank hypotheses cheaply
-    rescore_per_batch: int = 32  # hypotheses per batch scored on all correspondences
+    rescore_per_batch: int = 8  # hypotheses per batch scored on all correspondences
     refine_rounds: int = 3
 
 
@@ -61,8 +61,8 @@ def _valid_samples(src_tri: np.ndarray, dst_tri: np.ndarray, idx: np.ndarray, p:
 
 def _count_inliers(src, dst, rot, trans, threshold_sq):
     """Inlier counts (H,) of H hypotheses rot (H, 3, 3), trans (H, 3) on src/dst (S, 3)."""
-    residual = np.einsum("hij,sj->hsi", rot, src) + trans[:, None, :] - dst[None]
-    return (np.einsum("hsi,hsi->hs", residual, residual) < threshold_sq).sum(axis=1)
+    residual = np.matmul(rot, src.T) + (trans[:, :, None] - dst.T[None])  # (H, 3, S)
+    return ((residual * residual).sum(axis=1) < threshold_sq).sum(axis=1)
 
 
 def _iterations_needed(inlier_ratio: float, confidence: float) -> float:

@@ -52,20 +52,36 @@ def segment(
     n_seeds: int,
     neighbours: int,
     rng: np.random.Generator,
+    min_separation: float = 0.5,
 ) -> Segmentation:
-    """Algorithm 1: split xyz (N, 3) with features feats (N, C) into g near-symmetric parts."""
+    """Algorithm 1: split xyz (N, 3) with features feats (N, C) into g near-symmetric parts.
+
+    One addition to the paper: a seed whose feature-space neighbours all lie on one copy of the
+    symmetric part gives G-means centres next to each other and an arbitrary (yet possibly even)
+    split, so splits whose closest two centres are nearer than min_separation times the cloud's
+    RMS radius are only used when no other split exists.
+    """
     if g < 2 or len(xyz) < g:
         raise ValueError(f"segmentation needs g >= 2 and at least g points; got g={g}, N={len(xyz)}")
     seeds = rng.choice(len(xyz), size=min(n_seeds, len(xyz)), replace=False)
     # nn_K(f_i, F^X) for every seed at once; the seed itself is its own first neighbour.
     neighbour_idx = knn(feats[seeds], feats, max(neighbours, g))
-    candidates = []
+    candidates, separated = [], []
+    spread = float(np.sqrt(((xyz - xyz.mean(0)) ** 2).sum(1).mean()))
     for row in neighbour_idx:
         centres = kmeans(xyz[row].astype(np.float64), g, rng)
         labels = assign(xyz, centres)
         std = float(np.std(np.bincount(labels, minlength=g)))
         candidates.append(Segmentation(labels, centres, std))
-    return min(candidates, key=lambda s: s.size_std)  # the first of equally even splits
+        if _min_distance(centres) >= min_separation * spread:
+            separated.append(candidates[-1])
+    # The first of equally even splits, among those whose centres sit on distinct copies.
+    return min(separated or candidates, key=lambda s: s.size_std)
+
+
+def _min_distance(centres: np.ndarray) -> float:
+    d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+    return float(d[np.triu_indices(len(centres), 1)].min())
 
 
 def cyclic_order(centres: np.ndarray) -> np.ndarray:

@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+
+from service.registration.geometry import kabsch, random_rotation, rotation_error_deg
+from service.registration.ransac import RansacParams, ransac
+
+
+def _pairs(rng, n, outlier_fraction, noise=0.002):
+    src = rng.uniform(-0.5, 0.5, size=(n, 3))
+    rot, trans = random_rotation(rng), rng.uniform(-1, 1, size=3)
+    dst = src @ rot.T + trans + rng.normal(0, noise, size=src.shape)
+    outliers = rng.random(n) < outlier_fraction
+    dst[outliers] = rng.uniform(-1.5, 1.5, size=(outliers.sum(), 3)) + trans
+    return src, dst, rot, trans, outliers
+
+
+def test_kabsch_recovers_an_exact_pose_in_batches():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(4, 10, 3))
+    rots = np.stack([random_rotation(rng) for _ in range(4)])
+    trans = rng.normal(size=(4, 3))
+    dst = np.einsum("bij,bnj->bni", rots, src) + trans[:, None]
+    got_r, got_t = kabsch(src, dst)
+    np.testing.assert_allclose(got_r, rots, atol=1e-9)
+    np.testing.assert_allclose(got_t, trans, atol=1e-9)
+    assert np.allclose(np.linalg.det(got_r), 1.0)
+
+
+@pytest.mark.parametrize("outlier_fraction", [0.0, 0.5, 0.8])
+def test_pose_recovered_despite_outlier_correspondences(outlier_fraction):
+    rng = np.random.default_rng(1)
+    src, dst, rot, trans, outliers = _pairs(rng, 2000, outlier_fraction)
+    fit = ransac(src, dst, RansacParams(distance=0.01), np.random.default_rng(7))
+    assert fit.found
+    assert rotation_error_deg(fit.rotation, rot) < 0.5
+    assert np.linalg.norm(fit.translation - trans) < 0.005
+    # The inlier set is the true one, up to outliers that land near their true spot by chance.
+    assert (fit.inliers & outliers).sum() <= 0.01 * len(src)
+    assert fit.inliers[~outliers].mean() > 0.95
+
+
+def test_same_seed_gives_bit_identical_pose():
+    rng = np.random.default_rng(2)
+    src, dst, *_ = _pairs(rng, 1500, 0.7)
+    params = RansacParams(distance=0.01)
+    a = ransac(src, dst, params, np.random.default_rng(3))
+    b = ransac(src, dst, params, np.random.default_rng(3))
+    assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
+    assert np.array_equal(a.inliers, b.inliers)
+
+
+def test_pure_noise_finds_no_consistent_pose():
+    rng = np.random.default_rng(4)
+    src, dst = rng.uniform(-1, 1, (500, 3)), rng.uniform(-1, 1, (500, 3))
+    fit = ransac(src, dst, RansacParams(distance=0.001, max_iterations=3000), rng)
+    assert fit.n_inliers < 10
+
+
+def test_early_stop_with_clean_correspondences():
+    rng = np.random.default_rng(5)
+    src, dst, *_ = _pairs(rng, 500, 0.0)
+    fit = ransac(src, dst, RansacParams(distance=0.01, max_iterations=100_000), rng)
+    assert fit.iterations <= 1_000  # one batch: an all-inlier sample is certain at once
+
+
+def test_too_few_correspondences_is_an_error():
+    with pytest.raises(ValueError, match=">= 3 paired points"):
+        ransac(np.zeros((2, 3)), np.zeros((2, 3)), RansacParams(distance=0.1), np.random.default_rng())

@@ -7,15 +7,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from index.store import CadIndex, CategoryIndex
-from service.errors import IndexMismatch, InvalidPointCloud, InvalidRequest, UnknownCategory, UnknownModel
+from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
 from service.factories import get_engine, get_extractor
 from service.features.base import FeatureExtractor, Features
 from service.pointcloud import as_points
 from service.registration.engine import RegistrationEngine, RegistrationResult
 from service.settings import Settings
-
-# Below this many occupied voxels, neither FPFH nor RANSAC has anything to work with.
-MIN_VOXELS = 16
 
 
 @dataclass(frozen=True)
@@ -87,13 +84,7 @@ class Pipeline:
         """Validated query points -> features at the extractor's resolution."""
         limits = self.settings.limits
         xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
-        feats = self.extractor.extract(xyz)
-        if len(feats.xyz) < MIN_VOXELS:
-            raise InvalidPointCloud(
-                f"points occupy only {len(feats.xyz)} voxels of size {self.extractor.voxel_size}; "
-                f"at least {MIN_VOXELS} are needed (is the cloud in the CAD models' units?)"
-            )
-        return feats
+        return self.extractor.extract(xyz)
 
     def _search(self, cat: CategoryIndex, feats: Features, k: int) -> tuple[Hit, ...]:
         max_k = self.settings.retrieval.max_k

@@ -56,7 +56,7 @@ def splayed(rng: np.random.Generator, seat: Seat) -> list[Mesh]:
     parts = []
     for sz in (1.0, -1.0):
         foot, top = (x + out, 0.0, sz * (z + out)), (x, seat.bottom, sz * z)
-        parts += pair_x(cylinder(foot, top, w / 2 * taper, w / 2, segments=16))
+        parts += pair_x(cylinder(foot, top, w / 2 * taper, w / 2, segments=16, level=True))
     return parts
 
 

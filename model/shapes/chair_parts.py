@@ -59,7 +59,7 @@ def _back_placement(seat: Seat, thickness: float) -> tuple[float, float]:
 
 def back(rng: np.random.Generator, seat: Seat, kind: str, tall: bool) -> list[Mesh]:
     """Back of ``kind`` "panel", "slats" (vertical) or "ladder" (horizontal rails), tilted back."""
-    height = rng.uniform(0.40, 0.62) if tall else rng.uniform(0.25, 0.42)
+    height = rng.uniform(0.48, 0.68) if tall else rng.uniform(0.32, 0.48)
     thickness = rng.uniform(0.02, 0.045)
     z, usable = _back_placement(seat, thickness)
     width = usable * rng.uniform(0.8, 1.0)

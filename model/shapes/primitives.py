@@ -62,18 +62,22 @@ def _frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(axis, u)
 
 
-def cylinder(p0, p1, r0: float, r1: float | None = None, segments: int = 24, phase=0.0) -> Mesh:
+def cylinder(
+    p0, p1, r0: float, r1: float | None = None, segments: int = 24, phase=0.0, level=False
+) -> Mesh:
     """Closed frustum from ``p0 (3,)`` (radius ``r0``) to ``p1 (3,)`` (radius ``r1``, default r0).
 
     ``segments`` sides with capped ends; ``segments=4, phase=pi/4`` gives a square (tapered) leg.
     Keep ``segments`` a multiple of 4 where the part must survive quarter turns and mirrors.
+    ``level=True`` keeps both end caps horizontal on a slanted axis (an oblique frustum), so a
+    splayed leg stands flat on the floor and meets the seat flush.
     """
     p0, p1 = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)
     r1 = r0 if r1 is None else r1
     length = np.linalg.norm(p1 - p0)
     if length <= 0.0 or r0 <= 0.0 or r1 <= 0.0:
         raise ValueError("cylinder needs distinct end points and positive radii")
-    u, v = _frame((p1 - p0) / length)
+    u, v = _frame(np.array([0.0, 1.0, 0.0]) if level else (p1 - p0) / length)
     theta = phase + 2.0 * np.pi * np.arange(segments) / segments
     ring = np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * v
     vertices = np.concatenate([p0 + r0 * ring, p1 + r1 * ring, [p0, p1]])

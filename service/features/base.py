@@ -6,6 +6,9 @@ from typing import Protocol
 
 import numpy as np
 
+# Below this many occupied voxels, neither local features nor RANSAC have anything to work with.
+MIN_VOXELS = 16
+
 
 @dataclass(frozen=True)
 class Features:

@@ -6,7 +6,8 @@ same FeatureExtractor interface. All radii are in voxel units, as in Open3D's ex
 
 import numpy as np
 
-from service.features.base import Features
+from service.errors import InvalidPointCloud
+from service.features.base import MIN_VOXELS, Features
 from service.pointcloud import voxel_downsample
 
 # Shape-distribution bins, in canonical units (objects with a bounding-box diagonal of about 1).
@@ -71,6 +72,11 @@ class ClassicalExtractor:
 
     def extract(self, xyz: np.ndarray) -> Features:
         points = voxel_downsample(xyz, self.voxel_size)
+        if len(points) < MIN_VOXELS:
+            raise InvalidPointCloud(
+                f"points occupy only {len(points)} voxels of size {self.voxel_size}; at least "
+                f"{MIN_VOXELS} are needed (is the cloud in the CAD models' units?)"
+            )
         local = _fpfh(points, self.voxel_size, self.normal_radius, self.feature_radius)
         return Features(points, local, shape_descriptor(points, local))
 

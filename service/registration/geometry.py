@@ -55,3 +55,11 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def rotation_error_up_to_symmetry(
+    rot_est: np.ndarray, rot_true: np.ndarray, symmetries: list[np.ndarray]
+) -> float:
+    """RRE against the nearest of the equally correct poses rot_true @ S, S mapping the CAD model
+    onto itself (identity included), in degrees."""
+    return min(rotation_error_deg(rot_est, rot_true @ s) for s in symmetries)

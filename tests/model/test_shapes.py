@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import itertools
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -16,12 +19,18 @@ from model.shapes import (
     sample_surface,
     write_obj,
 )
+from model.shapes.chair_legs import BASES as CHAIR_BASES
+from model.shapes.chair_parts import sample_seat
+from model.shapes.mesh import merge
 from model.shapes.primitives import box, cylinder, rot_y
+from model.shapes.table_bases import BASES as TABLE_BASES
+from model.shapes.tables import sample_top
 
 SEEDS = range(40)
 N_SYM = 20_000
 
 
+@functools.cache
 def _first_seed_of_each_style(category: str) -> list[int]:
     found: dict[str, int] = {}
     for seed in SEEDS:
@@ -52,7 +61,7 @@ def test_same_seed_same_shape_and_samples():
 def test_different_seeds_differ():
     for category in CATEGORIES:
         shapes = [generate(category, s) for s in range(10)]
-        for a, b in zip(shapes, shapes[1:]):
+        for a, b in itertools.pairwise(shapes):
             assert a.vertices.shape != b.vertices.shape or not np.allclose(a.vertices, b.vertices)
 
 
@@ -79,9 +88,24 @@ def test_canonical_pose_and_base_at_the_bottom(category):
         assert abs(np.linalg.norm(hi - lo) - 1.0) < 1e-6
         y = shape.sample(5000, seed=1)[:, 1]
         low = (np.quantile(y, 0.05) - lo[1]) / (hi[1] - lo[1])
-        # Legs/bases stand on the floor: the lowest 5% of the surface lies well below the seat
-        # (chairs, seat at >= 0.3 of the height) or the top (tables, top at >= 0.85).
-        assert low < (0.25 if category == "chair" else 0.8), (seed, shape.style, low)
+        # Legs/bases stand on the floor: the lowest 5% of the surface lies in the lower third
+        # (chairs; seat undersides sit at 0.3-0.5 of the height) or below the top (tables; the
+        # top's underside is above 0.85). `test_bases_stand_between_floor_and_seat` is exact.
+        assert low < (0.35 if category == "chair" else 0.8), (seed, shape.style, low)
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_bases_stand_between_floor_and_seat(category):
+    """Every base part lies between the floor (y = 0) and the seat's or top's underside."""
+    for style, build in (CHAIR_BASES if category == "chair" else TABLE_BASES).items():
+        for seed in range(5):
+            rng = np.random.default_rng(seed)
+            if category == "chair":
+                under = sample_seat(rng, round_seat=seed % 2 == 0, cushion=False)
+            else:
+                under = sample_top(rng, "round" if style.startswith("pedestal") else "rect")
+            y = merge(build(rng, under)).vertices[:, 1]
+            assert abs(y.min()) < 1e-9 and y.max() < under.bottom + 1e-9, (style, seed)
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
@@ -99,12 +123,24 @@ def test_recorded_symmetries_are_real(category):
             assert _chamfer(xyz @ r.T, xyz) < 0.01, (seed, shape.style)
 
 
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_symmetries_are_exact_on_the_mesh_vertices(category):
+    """Stronger than sampling: each symmetry maps every vertex onto a vertex."""
+    for seed in SEEDS:
+        shape = generate(category, seed)
+        v, tree = shape.vertices, cKDTree(shape.vertices)
+        images = [_reflect(v, n) for n in shape.symmetry.mirror_normals]
+        images += [v @ r.T for r in shape.rotations_about_up()[1:]]
+        for image in images:
+            assert tree.query(image)[0].max() < 1e-9, (seed, shape.style)
+
+
 def test_chairs_mirror_in_x_only_and_face_front():
     for seed in _first_seed_of_each_style("chair"):
         shape = generate_chair(seed)
         assert shape.symmetry.mirror_normals == ((1.0, 0.0, 0.0),)
         assert shape.symmetry.rotation_order == 1
-        xyz = shape.sample(N_SYM, seed=1).astype(np.float64)
+        xyz = shape.sample(5000, seed=1).astype(np.float64)
         # Control: front/back is not a symmetry, and the check above is able to tell.
         assert _chamfer(_reflect(xyz, (0.0, 0.0, 1.0)), xyz) > 0.02, seed
         # The back rises at -z: the upper quarter of the chair lies behind its middle.
@@ -146,6 +182,7 @@ def test_primitives_are_closed_and_outward():
     parts = [
         box((0.1, 0.2, 0.3), (0.5, 0.2, 0.1), rotation=rot_y(0.4)),
         cylinder((0, 0, 0), (0.2, 1.0, 0.1), 0.05, 0.03),
+        cylinder((0, 0, 0), (0.2, 1.0, 0.1), 0.05, 0.03, segments=16, level=True),
         cylinder((0, 0, 0), (0, 0.5, 0), 0.1, segments=4, phase=np.pi / 4),
         box((0, 0, 0), (1, 1, 1)).mirrored_x(),
     ]

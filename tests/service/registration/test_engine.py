@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from model.shapes import generate
+from service.features.base import Features
+from service.features.classical import ClassicalExtractor
+from service.registration.engine import EngineParams, RegistrationEngine
+from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
+from service.registration.ransac import RansacParams
+
+ENGINE = RegistrationEngine(EngineParams(ransac=RansacParams(distance=0.045)))
+
+
+def _pose(seed):
+    rng = np.random.default_rng(100 + seed)
+    return random_rotation(rng), rng.uniform(-0.5, 0.5, size=3)
+
+
+def test_exact_features_recover_a_random_pose_through_the_mirror_ambiguity():
+    cad_xyz = generate("chair", 0).sample(3000, seed=0)
+    # Exact up to the mirror: a point and its mirror image about x = 0 share one feature.
+    feats = np.c_[np.abs(cad_xyz[:, 0]), cad_xyz[:, 1:]].astype(np.float32)
+    keep = np.random.default_rng(1).choice(len(cad_xyz), 1500, replace=False)
+    rot, trans = _pose(0)
+    query = Features((cad_xyz[keep] @ rot.T + trans).astype(np.float32), feats[keep], feats[0])
+    cad = Features(cad_xyz, feats, feats[0])
+    result = ENGINE.register(query, cad, g=2, seed=0)
+    assert result.found and result.reason == ""
+    assert rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)]) < 0.5
+    assert np.linalg.norm(result.translation - trans) < 0.005
+    assert result.scd < 1e-3
+
+
+@pytest.mark.parametrize("category,g,seed", [("chair", 2, 1), ("chair", 2, 2), ("table", 4, 3)])
+def test_fpfh_recovers_a_random_pose_of_a_resampled_shape(category, g, seed):
+    shape = generate(category, seed)
+    extractor = ClassicalExtractor()
+    cad = extractor.extract(shape.sample(5000, seed=seed))
+    rot, trans = _pose(seed)
+    # Another sampling of the surface: no query point coincides with a CAD point.
+    query = extractor.extract(shape.sample(5000, seed=seed + 1000) @ rot.T + trans)
+    result = ENGINE.register(query, cad, g=g, seed=0)
+    assert result.found
+    err = rotation_error_up_to_symmetry(result.rotation, rot, shape.rotations_about_up())
+    assert err < 3.0
+    # The symmetry group is about the origin, so the translation is unambiguous.
+    assert np.linalg.norm(result.translation - trans) < 0.02
+    assert result.scd < 0.015  # about half a voxel: the surfaces coincide
+    assert result.scd <= result.scd_before_refine  # ICP is kept only when it helps
+
+
+def test_same_seed_same_pose_and_every_candidate_is_reported():
+    shape = generate("table", 5)
+    extractor = ClassicalExtractor()
+    cad = extractor.extract(shape.sample(4000, seed=0))
+    rot, trans = _pose(5)
+    query = extractor.extract(shape.sample(4000, seed=1) @ rot.T + trans)
+    a, b = (ENGINE.register(query, cad, g=4, seed=9) for _ in range(2))
+    assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
+    # One unconstrained set plus the 8 cyclic part mappings of G = 4.
+    assert len(a.candidates) == 9 and a.candidates[0].mapping is None
+    assert a.scd_before_refine == min(c.scd for c in a.candidates if c.found)
+
+
+def test_without_symmetry_only_the_unconstrained_set_is_tried():
+    engine = RegistrationEngine(EngineParams(use_symmetry=False))
+    shape = generate("chair", 3)
+    extractor = ClassicalExtractor()
+    cad = extractor.extract(shape.sample(3000, seed=0))
+    query = extractor.extract(shape.sample(3000, seed=1))
+    result = engine.register(query, cad, g=2, seed=0)
+    assert len(result.candidates) == 1 and not result.used_symmetry

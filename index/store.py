@@ -86,7 +86,8 @@ class CategoryIndex:
         """The k models nearest to descriptor (D,), as (cad_id, L2 distance), nearest first."""
         k = min(k, len(self._ids))
         sq_dist, idx = self._faiss.search(descriptor.reshape(1, -1).astype(np.float32), k)
-        return [(self._ids[i], float(np.sqrt(max(d, 0.0)))) for d, i in zip(sq_dist[0], idx[0])]
+        pairs = zip(sq_dist[0], idx[0], strict=True)
+        return [(self._ids[i], float(np.sqrt(max(d, 0.0)))) for d, i in pairs]
 
 
 class CadIndex:
@@ -128,8 +129,11 @@ def _read_category(folder: Path) -> CategoryIndex:
     offsets = np.cumsum([0] + [r["n_points"] for r in meta["models"]])
     models = tuple(
         CadModel(
-            r["cad_id"], meta["category"], r["source"],
-            points[offsets[i] : offsets[i + 1]], local[offsets[i] : offsets[i + 1]],
+            r["cad_id"],
+            meta["category"],
+            r["source"],
+            points[offsets[i] : offsets[i + 1]],
+            local[offsets[i] : offsets[i + 1]],
             descriptors[i],
         )
         for i, r in enumerate(meta["models"])
@@ -186,13 +190,17 @@ def write_category(index_dir: Path | str, data: CategoryData) -> None:
     index_dir.mkdir(parents=True, exist_ok=True)
     with _locked(index_dir):
         manifest_path = index_dir / MANIFEST
-        manifest = read_manifest(index_dir) if manifest_path.exists() else {
-            "format": FORMAT, "categories": {}
-        }
+        manifest = (
+            read_manifest(index_dir)
+            if manifest_path.exists()
+            else {"format": FORMAT, "categories": {}}
+        )
         folder_name = f"{data.category}.{secrets.token_hex(6)}"
         _write_category_folder(index_dir / folder_name, data)
         manifest["categories"][data.category] = {
-            "dir": folder_name, "count": len(data.models), "extractor": data.extractor["name"],
+            "dir": folder_name,
+            "count": len(data.models),
+            "extractor": data.extractor["name"],
         }
         _write_json_atomic(manifest_path, manifest)
         _remove_unreferenced(index_dir, manifest)

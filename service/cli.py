@@ -8,12 +8,18 @@ Examples:
 
 import logging
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-app = typer.Typer(help="CAD retrieval and symmetry-aided registration (CORSAIR).", no_args_is_help=True)
+app = typer.Typer(
+    help="CAD retrieval and symmetry-aided registration (CORSAIR).", no_args_is_help=True
+)
 index_app = typer.Typer(help="Build and inspect CAD indexes.", no_args_is_help=True)
 app.add_typer(index_app, name="index")
+
+IndexDir = Annotated[Path, typer.Option(help="index folder")]
+SOURCE_HELP = "folder of CAD files (.obj .off .stl .ply .pcd .npy .xyz .pts), one model each"
 
 
 def _settings(**overrides):
@@ -22,12 +28,19 @@ def _settings(**overrides):
     return Settings(**{k: v for k, v in overrides.items() if v is not None})
 
 
+def _symmetry_classes(settings, category: str, override: int | None) -> int:
+    m = settings.matching
+    return override or m.symmetry_classes.get(category, m.default_symmetry_classes)
+
+
 @app.command()
 def serve(
-    index: Path = typer.Option(None, help="index folder (default: CORSAIR_INDEX_DIR or .cache/demo-index)"),
-    host: str = typer.Option("127.0.0.1"),
-    port: int = typer.Option(8000),
-    log_level: str = typer.Option("info"),
+    index: Annotated[
+        Path | None, typer.Option(help="index folder (default: CORSAIR_INDEX_DIR or the demo)")
+    ] = None,
+    host: Annotated[str, typer.Option()] = "127.0.0.1",
+    port: Annotated[int, typer.Option()] = 8000,
+    log_level: Annotated[str, typer.Option()] = "info",
 ) -> None:
     """Serve POST /retrieve, POST /register and GET /health over HTTP."""
     import uvicorn
@@ -38,18 +51,15 @@ def serve(
     uvicorn.run(create_app(_settings(index_dir=index)), host=host, port=port, log_level=log_level)
 
 
-def _symmetry_classes(settings, category: str, override: int | None) -> int:
-    m = settings.matching
-    return override or m.symmetry_classes.get(category, m.default_symmetry_classes)
-
-
 @index_app.command("build")
 def index_build(
-    category: str = typer.Option(..., help="category name, e.g. chair"),
-    source: Path = typer.Option(..., help="folder of CAD files (.obj .off .stl .ply .pcd .npy .xyz .pts)"),
-    out: Path = typer.Option(..., help="index folder; other categories in it are kept"),
-    symmetry_classes: int = typer.Option(None, help="G of Algorithm 1 (default: per category)"),
-    mesh_points: int = typer.Option(20_000, help="points sampled on each mesh surface"),
+    category: Annotated[str, typer.Option(help="category name, e.g. chair")],
+    source: Annotated[Path, typer.Option(help=SOURCE_HELP)],
+    out: Annotated[Path, typer.Option(help="index folder; its other categories are kept")],
+    symmetry_classes: Annotated[
+        int | None, typer.Option(help="G of Algorithm 1 (default: per category)")
+    ] = None,
+    mesh_points: Annotated[int, typer.Option(help="points sampled on each mesh")] = 20_000,
 ) -> None:
     """Add or replace CATEGORY in the index OUT, one model per file in SOURCE (id = file stem)."""
     from index.store import write_category
@@ -66,9 +76,9 @@ def index_build(
 
 @index_app.command("demo")
 def index_demo(
-    out: Path = typer.Option(Path(".cache/demo-index"), help="index folder to write"),
-    per_category: int = typer.Option(150, help="generated models per category"),
-    seed: int = typer.Option(0),
+    out: IndexDir = Path(".cache/demo-index"),
+    per_category: Annotated[int, typer.Option(help="generated models per category")] = 150,
+    seed: Annotated[int, typer.Option(help="seed of the first generated shape")] = 0,
 ) -> None:
     """Write the demo catalog: generated chairs and tables (model/shapes)."""
     from index.store import write_category
@@ -81,14 +91,16 @@ def index_demo(
     for category in CATEGORIES:
         g = _symmetry_classes(settings, category, None)
         write_category(out, build_generated(category, per_category, extractor, g, seed))
-    typer.echo(f"{out}: demo catalog of {per_category} models per category {CATEGORIES}")
+    typer.echo(f"{out}: demo catalog, {per_category} models per category {CATEGORIES}")
 
 
 @index_app.command("info")
-def index_info(index: Path = typer.Argument(..., help="index folder")) -> None:
-    """Categories, model counts and the extractor of an index."""
+def index_info(index: Annotated[Path, typer.Argument(help="index folder")]) -> None:
+    """Categories, model counts and the feature extractor of an index."""
     from index.store import CadIndex
 
     for name, cat in CadIndex.load(index).categories.items():
         ex = cat.extractor
-        typer.echo(f"{name}: {len(cat)} models, G={cat.symmetry_classes}, {ex['name']} v{ex['version']}")
+        typer.echo(
+            f"{name}: {len(cat)} models, G={cat.symmetry_classes}, {ex['name']} v{ex['version']}"
+        )

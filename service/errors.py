@@ -1,4 +1,4 @@
-"""Domain exceptions. The HTTP layer maps each to one status code in one place (service/api/errors.py)."""
+"""Domain exceptions; service/api/errors.py maps each to an HTTP status code, in one place."""
 
 
 class CorsairError(Exception):

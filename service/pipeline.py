@@ -4,8 +4,6 @@ directly). Built once, shared by threads, holds no per-request state."""
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from index.store import CadIndex, CategoryIndex
 from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
 from service.factories import get_engine, get_extractor

@@ -63,7 +63,9 @@ class ClassicalExtractor:
     name = "classical-fpfh"
     version = "1"
 
-    def __init__(self, voxel_size: float = 0.03, normal_radius: float = 2.0, feature_radius: float = 5.0):
+    def __init__(
+        self, voxel_size: float = 0.03, normal_radius: float = 2.0, feature_radius: float = 5.0
+    ):
         if voxel_size <= 0 or normal_radius <= 0 or feature_radius <= 0:
             raise ValueError("voxel_size and the FPFH radii must be positive")
         self.voxel_size = voxel_size

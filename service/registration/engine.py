@@ -79,7 +79,9 @@ class RegistrationEngine:
         q_parts = [np.flatnonzero(seg_q.labels == i) for i in range(g)]
         c_parts = [np.flatnonzero(seg_c.labels == i) for i in range(g)]
         for m in part_mappings(seg_q.centres, seg_c.centres):
-            pairs = [nn_k_pairs(query.local, cad.local, k, q_parts[i], c_parts[m[i]]) for i in range(g)]
+            pairs = [
+                nn_k_pairs(query.local, cad.local, k, q_parts[i], c_parts[m[i]]) for i in range(g)
+            ]
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
 
@@ -111,15 +113,29 @@ class RegistrationEngine:
         rot, trans, scd = best.rotation, best.translation, best.scd
         if self.params.icp_iterations > 0:
             r2, t2 = icp_refine(
-                query.xyz, cad.xyz, scorer, rot, trans, self.params.icp_distance,
+                query.xyz,
+                cad.xyz,
+                scorer,
+                rot,
+                trans,
+                self.params.icp_distance,
                 self.params.icp_iterations,
             )
             scd2 = scorer.scd(query.xyz, r2, t2)
             if scd2 < scd:
                 rot, trans, scd = r2, t2, scd2
         return RegistrationResult(
-            True, "", rot, trans, scd, best.scd, best.mapping is not None, g,
-            best.n_correspondences, best.n_inliers, candidates,
+            True,
+            "",
+            rot,
+            trans,
+            scd,
+            best.scd,
+            best.mapping is not None,
+            g,
+            best.n_correspondences,
+            best.n_inliers,
+            candidates,
         )
 
 

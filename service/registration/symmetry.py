@@ -33,7 +33,9 @@ def kmeans(xyz: np.ndarray, g: int, rng: np.random.Generator, iterations: int = 
     c = np.array(centres, dtype=np.float64)
     for _ in range(iterations):
         labels = assign(xyz, c)
-        new = np.array([xyz[labels == j].mean(0) if (labels == j).any() else c[j] for j in range(g)])
+        new = np.array(
+            [xyz[labels == j].mean(0) if (labels == j).any() else c[j] for j in range(g)]
+        )
         if np.allclose(new, c):
             break
         c = new
@@ -62,7 +64,9 @@ def segment(
     RMS radius are only used when no other split exists.
     """
     if g < 2 or len(xyz) < g:
-        raise ValueError(f"segmentation needs g >= 2 and at least g points; got g={g}, N={len(xyz)}")
+        raise ValueError(
+            f"segmentation needs g >= 2 and at least g points; got g={g}, N={len(xyz)}"
+        )
     seeds = rng.choice(len(xyz), size=min(n_seeds, len(xyz)), replace=False)
     # nn_K(f_i, F^X) for every seed at once; the seed itself is its own first neighbour.
     neighbour_idx = knn(feats[seeds], feats, max(neighbours, g))

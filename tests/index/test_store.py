@@ -12,7 +12,9 @@ def _category(name, n, dim=8, seed=0):
     rng = np.random.default_rng(seed)
     models = tuple(
         CadModel(
-            f"{name}-{i}", name, f"src/{i}.npy",
+            f"{name}-{i}",
+            name,
+            f"src/{i}.npy",
             rng.normal(size=(20 + i, 3)).astype(np.float32),
             rng.normal(size=(20 + i, 4)).astype(np.float32),
             rng.normal(size=dim).astype(np.float32),

@@ -87,18 +87,48 @@ GOOD = _query("chair", 0, n=500)[0]
 
 BAD_INPUTS = [
     ({"category": "chair", "points": [[0.0, 1.0]] * 100}, 422, "invalid_point_cloud", "(N, 3)"),
-    ({"category": "chair", "points": [[0.0, 1.0, 2.0, 3.0]] * 100}, 422, "invalid_point_cloud", "(N, 3)"),
-    ({"category": "chair", "points": [[0.0, 1.0, 2.0]] * 50 + [[1.0, 2.0]]}, 422, "invalid_point_cloud", "rows have different lengths"),
+    (
+        {"category": "chair", "points": [[0.0, 1.0, 2.0, 3.0]] * 100},
+        422,
+        "invalid_point_cloud",
+        "(N, 3)",
+    ),
+    (
+        {"category": "chair", "points": [[0.0, 1.0, 2.0]] * 50 + [[1.0, 2.0]]},
+        422,
+        "invalid_point_cloud",
+        "rows have different lengths",
+    ),
     ({"category": "chair", "points": []}, 422, "invalid_point_cloud", "at least"),
-    ({"category": "chair", "points": GOOD[:3]}, 422, "invalid_point_cloud", "at least 32 are needed"),
-    ({"category": "chair", "points": [[1e30, 0.0, 0.0]] + GOOD[1:]}, 422, "invalid_point_cloud", "implausible"),
-    ({"category": "chair", "points": [[0.0, 0.0, 0.0]] * 100}, 422, "invalid_point_cloud", "voxels"),
+    (
+        {"category": "chair", "points": GOOD[:3]},
+        422,
+        "invalid_point_cloud",
+        "at least 32 are needed",
+    ),
+    (
+        {"category": "chair", "points": [[1e30, 0.0, 0.0]] + GOOD[1:]},
+        422,
+        "invalid_point_cloud",
+        "implausible",
+    ),
+    (
+        {"category": "chair", "points": [[0.0, 0.0, 0.0]] * 100},
+        422,
+        "invalid_point_cloud",
+        "voxels",
+    ),
     ({"category": "chair", "points": [["a", "b", "c"]] * 40}, 422, "invalid_request", "points"),
     ({"category": "chair", "points": "not a list"}, 422, "invalid_request", "points"),
     ({"category": "chair"}, 422, "invalid_request", "points: Field required"),
     ({"category": "sofa", "points": GOOD}, 404, "unknown_category", "known: chair, table"),
     ({"category": "chair", "points": GOOD, "k": 0}, 422, "invalid_request", "k"),
-    ({"category": "chair", "points": GOOD, "k": 1000}, 422, "invalid_request", "k must be between 1 and 100"),
+    (
+        {"category": "chair", "points": GOOD, "k": 1000},
+        422,
+        "invalid_request",
+        "k must be between 1 and 100",
+    ),
 ]
 
 

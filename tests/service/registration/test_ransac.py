@@ -65,4 +65,6 @@ def test_early_stop_with_clean_correspondences():
 
 def test_too_few_correspondences_is_an_error():
     with pytest.raises(ValueError, match=">= 3 paired points"):
-        ransac(np.zeros((2, 3)), np.zeros((2, 3)), RansacParams(distance=0.1), np.random.default_rng())
+        ransac(
+            np.zeros((2, 3)), np.zeros((2, 3)), RansacParams(distance=0.1), np.random.default_rng()
+        )

@@ -44,7 +44,9 @@ def test_mirror_symmetric_chair_splits_into_halves_at_its_plane(seed):
 def test_fpfh_features_find_the_mirror_plane_too(seed):
     canonical, posed, rot = _posed_chair(seed)
     feats = ClassicalExtractor().extract(posed)
-    seg = segment(feats.xyz, feats.local, 2, n_seeds=32, neighbours=16, rng=np.random.default_rng(0))
+    seg = segment(
+        feats.xyz, feats.local, 2, n_seeds=32, neighbours=16, rng=np.random.default_rng(0)
+    )
     _check_mirror_split(seg, feats.xyz @ rot, rot, max_angle_deg=15, min_agreement=0.93)
 
 

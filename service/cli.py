@@ -6,6 +6,7 @@ Examples:
     corsair serve --index my-index --host 127.0.0.1 --port 8000
 """
 
+import functools
 import logging
 from pathlib import Path
 from typing import Annotated
@@ -22,6 +23,22 @@ IndexDir = Annotated[Path, typer.Option(help="index folder")]
 SOURCE_HELP = "folder of CAD files (.obj .off .stl .ply .pcd .npy .xyz .pts), one model each"
 
 
+def _user_errors(command):
+    """Report the errors a user can fix (bad paths, unreadable input) as one line, exit code 1."""
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        from service.errors import CorsairError
+
+        try:
+            return command(*args, **kwargs)
+        except (CorsairError, FileNotFoundError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+
+    return run
+
+
 def _settings(**overrides):
     from service.settings import Settings
 
@@ -34,6 +51,7 @@ def _symmetry_classes(settings, category: str, override: int | None) -> int:
 
 
 @app.command()
+@_user_errors
 def serve(
     index: Annotated[
         Path | None, typer.Option(help="index folder (default: CORSAIR_INDEX_DIR or the demo)")
@@ -46,12 +64,18 @@ def serve(
     import uvicorn
 
     from service.api.main import create_app
+    from service.pipeline import Pipeline
 
     logging.basicConfig(level=log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
-    uvicorn.run(create_app(_settings(index_dir=index)), host=host, port=port, log_level=log_level)
+    settings = _settings(index_dir=index)
+    # Load before binding the port: a missing or mismatched index fails here, with its message.
+    pipeline = Pipeline.from_settings(settings)
+    app = create_app(settings, pipeline=pipeline)
+    uvicorn.run(app, host=host, port=port, log_level=log_level)
 
 
 @index_app.command("build")
+@_user_errors
 def index_build(
     category: Annotated[str, typer.Option(help="category name, e.g. chair")],
     source: Annotated[Path, typer.Option(help=SOURCE_HELP)],
@@ -75,6 +99,7 @@ def index_build(
 
 
 @index_app.command("demo")
+@_user_errors
 def index_demo(
     out: IndexDir = Path(".cache/demo-index"),
     per_category: Annotated[int, typer.Option(help="generated models per category")] = 150,
@@ -95,6 +120,7 @@ def index_demo(
 
 
 @index_app.command("info")
+@_user_errors
 def index_info(index: Annotated[Path, typer.Argument(help="index folder")]) -> None:
     """Categories, model counts and the feature extractor of an index."""
     from index.store import CadIndex

@@ -1,0 +1,53 @@
+"""The dependency direction of the house style, enforced: serving needs no torch, the index
+knows nothing of the service, and clients never import the server."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(folder: str) -> dict[str, set[str]]:
+    """Top-level-qualified module names imported by each .py file under folder."""
+    found = {}
+    for path in (ROOT / folder).rglob("*.py"):
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.add(node.module)
+        found[str(path.relative_to(ROOT))] = names
+    return found
+
+
+def test_index_depends_on_nothing_of_ours():
+    for path, names in _imports("index").items():
+        ours = {n for n in names if n.split(".")[0] in {"service", "model", "clients"}}
+        assert not ours, f"{path} imports {ours}"
+
+
+def test_service_uses_only_the_numpy_shape_generator_of_model():
+    for path, names in _imports("service").items():
+        bad = {n for n in names if n.split(".")[0] == "model" and not n.startswith("model.shapes")}
+        assert not bad, f"{path} imports {bad}: the service may use model's artifacts, not its code"
+        assert "torch" not in {n.split(".")[0] for n in names}, f"{path} imports torch"
+
+
+def test_model_shapes_is_numpy_only():
+    for path, names in _imports("model/shapes").items():
+        third_party = {n.split(".")[0] for n in names} - set(sys.stdlib_module_names)
+        assert third_party <= {"numpy", "model"}, f"{path} imports {third_party}"
+
+
+def test_serving_path_loads_without_torch():
+    # A None entry in sys.modules makes `import torch` fail, installed or not.
+    code = (
+        "import sys; sys.modules['torch'] = None;"
+        "import service.api.main, service.pipeline, service.cli, service.catalog, index.store;"
+        "print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "ok", out.stderr

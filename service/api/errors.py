@@ -22,7 +22,7 @@ STATUS = {
 
 
 def error_response(status: int, code: str, message: str) -> JSONResponse:
-    return JSONResponse({"error": {"code": code, "message": message}}, status_code=status)
+    return JSONResponse({"error": {"type": code, "message": message}}, status_code=status)
 
 
 def status_of(exc: errors.CorsairError) -> int:

@@ -58,8 +58,8 @@ class RegisterResponse(BaseModel):
 
 
 class ErrorDetail(BaseModel):
-    code: str
-    message: str
+    type: str = Field(description="machine-readable error kind, e.g. invalid_point_cloud")
+    message: str = Field(description="what is wrong, for a person")
 
 
 class ErrorBody(BaseModel):

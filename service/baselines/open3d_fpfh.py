@@ -15,7 +15,8 @@ def _preprocess(xyz: np.ndarray, voxel: float, normal_radius: float, feature_rad
     pcd = pcd.voxel_down_sample(voxel)
     search = o3d.geometry.KDTreeSearchParamHybrid
     pcd.estimate_normals(search(radius=normal_radius * voxel, max_nn=30))
-    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+    # Open3D 0.20's stubs call `indices` required; it defaults to every point at run time.
+    fpfh = o3d.pipelines.registration.compute_fpfh_feature(  # type: ignore[call-arg]
         pcd, search(radius=feature_radius * voxel, max_nn=100)
     )
     return pcd, fpfh

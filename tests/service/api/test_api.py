@@ -27,7 +27,7 @@ def _query(category, seed, n=4000):
 def _error(response, status, code, match):
     assert response.status_code == status, response.text
     body = response.json()
-    assert body["error"]["code"] == code
+    assert body["error"]["type"] == code
     assert match in body["error"]["message"], body["error"]["message"]
 
 
@@ -122,22 +122,22 @@ BAD_INPUTS = [
     ({"category": "chair", "points": "not a list"}, 422, "invalid_request", "points"),
     ({"category": "chair"}, 422, "invalid_request", "points: Field required"),
     ({"category": "sofa", "points": GOOD}, 404, "unknown_category", "known: chair, table"),
-    ({"category": "chair", "points": GOOD, "k": 0}, 422, "invalid_request", "k"),
-    (
-        {"category": "chair", "points": GOOD, "k": 1000},
-        422,
-        "invalid_request",
-        "k must be between 1 and 100",
-    ),
 ]
 
 
 @pytest.mark.parametrize("endpoint", ["/retrieve", "/register"])
 @pytest.mark.parametrize("body,status,code,match", BAD_INPUTS)
 def test_bad_input_is_a_4xx_that_says_what_is_wrong(client, endpoint, body, status, code, match):
-    if endpoint == "/register" and "k" in body:
-        pytest.skip("k is a /retrieve parameter")
     _error(client.post(endpoint, json=body), status, code, match)
+
+
+@pytest.mark.parametrize(
+    "k,match",
+    [(0, "k: Input should be greater than or equal to 1"), (1000, "k must be between 1 and 100")],
+)
+def test_k_out_of_range_is_422(client, k, match):
+    body = {"category": "chair", "points": GOOD, "k": k}
+    _error(client.post("/retrieve", json=body), 422, "invalid_request", match)
 
 
 @pytest.mark.parametrize("endpoint", ["/retrieve", "/register"])

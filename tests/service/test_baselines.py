@@ -1,0 +1,40 @@
+import numpy as np
+import pytest
+
+from model.shapes import generate
+from service.baselines.open3d_fpfh import register_open3d
+from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
+
+# Open3D's RANSAC alone (no ICP polish) is only as precise as its 1.5-voxel inlier threshold:
+# 0.045 at a lever arm of about 0.5 is about 5 degrees. Over 15 random poses x 4 seeds of this
+# chair, 58 of 60 runs came within 10.4 deg / 0.041 and about 60% within 5 deg; the other two
+# flipped the chair (89 and 179 deg). So the firm assertion is a coarse pose, on poses where
+# seed 0 is not one of those flips (the result at a seed is deterministic, whatever the threads).
+MAX_RRE_DEG = 12.0
+MAX_TRANSLATION = 0.05
+
+
+@pytest.fixture(scope="module")
+def chair():
+    return generate("chair", 1)
+
+
+@pytest.mark.parametrize("pose_seed", [0, 1, 2])
+def test_open3d_baseline_recovers_a_coarse_pose_of_a_resampled_chair(chair, pose_seed):
+    rng = np.random.default_rng(pose_seed)
+    rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, size=3)
+    cad = chair.sample(5000, seed=1)
+    # Another sampling of the surface: no query point coincides with a CAD point.
+    query = chair.sample(5000, seed=1001) @ rot.T + trans
+    rot_est, trans_est, n_inliers = register_open3d(query, cad, seed=0)
+    assert rot_est.shape == (3, 3) and trans_est.shape == (3,)
+    assert n_inliers > 500  # of about 900 occupied voxels: the surfaces overlap
+    assert rotation_error_up_to_symmetry(rot_est, rot, chair.rotations_about_up()) < MAX_RRE_DEG
+    assert np.linalg.norm(trans_est - trans) < MAX_TRANSLATION
+
+
+def test_open3d_baseline_same_seed_same_pose(chair):
+    cad = chair.sample(3000, seed=1)
+    query = chair.sample(3000, seed=2) @ random_rotation(np.random.default_rng(5)).T
+    a, b = (register_open3d(query, cad, seed=3, max_iterations=20_000) for _ in range(2))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]

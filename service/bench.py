@@ -292,7 +292,12 @@ def markdown(report: dict) -> str:
             f"| {names[key]} | {row['median_ms']} | {row['success_rate']:.0%} "
             f"| {row['median_rre_deg']} |"
         )
-    lines += ["", f"Time ratio corsair / Open3D: {report['ratio_ours_over_open3d']:.2f}"]
+    lines += [
+        "",
+        f"Time ratio corsair / Open3D: {report['ratio_ours_over_open3d']:.2f}. Both times include "
+        "the query's FPFH; Open3D's also the CAD model's (corsair reads it from the index), and "
+        "Open3D's pose is RANSAC only, corsair's is ICP-polished.",
+    ]
     return "\n".join(lines)
 
 
@@ -326,6 +331,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.pairs < 1 or args.repeats < 1:
         parser.error("--pairs and --repeats must be at least 1")
     logging.basicConfig(level="INFO", format="%(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one INFO line per request otherwise
     log.info("benchmarking %d pairs x %d repeats on %s ...", args.pairs, args.repeats, args.index)
     report = run(args.index, args.pairs, args.repeats, args.points)
     print(markdown(report))

@@ -4,7 +4,7 @@ Feature-agnostic: it sees only points and their local features, so FPFH and the 
 encoder plug into the same code.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,6 +23,8 @@ class EngineParams:
     symmetry_seeds: int = 32  # Algorithm 1's n
     symmetry_neighbours: int = 16  # feature-space neighbours clustered per seed
     ransac: RansacParams = field(default_factory=lambda: RansacParams(distance=0.045))
+    screen_iterations: int = 2_000  # RANSAC budget per set in the screening round
+    finalists: int = 3  # sets that go on to the full RANSAC budget
     icp_iterations: int = 20  # 0 turns the ICP polish off
     icp_distance: float = 0.06  # input units
 
@@ -85,15 +87,33 @@ class RegistrationEngine:
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
 
-    def _solve(self, query, cad, mapping, pairs, scorer, seed) -> Candidate:
+    def _solve(self, query, cad, mapping, pairs, scorer, seed, params: RansacParams) -> Candidate:
         rng = np.random.default_rng(seed)
         if len(pairs) < 3:
             return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
-        fit = ransac(cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]], self.params.ransac, rng)
+        fit = ransac(cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]], params, rng)
         scd = scorer.scd(query.xyz, fit.rotation, fit.translation) if fit.found else np.inf
         return Candidate(
             mapping, fit.found, fit.rotation, fit.translation, scd, len(pairs), fit.n_inliers
         )
+
+    def _solve_all(self, query, cad, sets, scorer, seed) -> tuple[Candidate, ...]:
+        """RANSAC on every set: a short screening run each, then the full budget for the sets
+        whose screening pose has the lowest SCD. A set keeps its RNG stream across both rounds,
+        so its full run repeats the screening samples and can only do better."""
+        p, full = self.params, self.params.ransac
+
+        def solve(i, params):
+            mapping, pairs = sets[i]
+            return self._solve(query, cad, mapping, pairs, scorer, [seed, 1 + i], params)
+
+        if len(sets) <= p.finalists or p.screen_iterations >= full.max_iterations:
+            return tuple(solve(i, full) for i in range(len(sets)))
+        quick = replace(full, max_iterations=p.screen_iterations)
+        results = [solve(i, quick) for i in range(len(sets))]
+        for i in sorted(range(len(sets)), key=lambda i: results[i].scd)[: p.finalists]:
+            results[i] = solve(i, full)
+        return tuple(results)
 
     def register(self, query: Features, cad: Features, g: int, seed: int = 0) -> RegistrationResult:
         """Pose of the CAD model in the query frame, picked by the lowest SCD d(X, R Y + p)."""
@@ -101,10 +121,7 @@ class RegistrationEngine:
         sets = self.correspondence_sets(query, cad, g, np.random.default_rng([seed, 0]))
         # RANSAC on every set; score each pose by the single-direction Chamfer distance.
         scorer = ChamferScorer(cad.xyz)
-        candidates = tuple(
-            self._solve(query, cad, mapping, pairs, scorer, [seed, 1 + i])
-            for i, (mapping, pairs) in enumerate(sets)
-        )
+        candidates = self._solve_all(query, cad, sets, scorer, seed)
         found = [c for c in candidates if c.found]
         if not found:
             return _failed(candidates, g, "RANSAC found no consistent 3-point hypothesis")

@@ -26,8 +26,8 @@ def icp_refine(
         if close.sum() < 3:
             break
         new_rot, new_trans = kabsch(cad_xyz[nearest[close]], query_xyz[close])
-        converged = np.allclose(new_rot, rot, atol=1e-6) and np.allclose(
-            new_trans, trans, atol=1e-7
+        converged = np.allclose(new_rot, rot, atol=1e-5) and np.allclose(
+            new_trans, trans, atol=1e-6
         )
         rot, trans = new_rot, new_trans
         if converged:

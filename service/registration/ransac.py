@@ -89,6 +89,8 @@ def ransac(src: np.ndarray, dst: np.ndarray, params: RansacParams, rng: np.rando
         raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
     src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
     m, thr_sq = len(src), params.distance**2
+    # Hypotheses are fitted in float64 but counted in float32: counting is the inner loop.
+    src32, dst32 = src.astype(np.float32), dst.astype(np.float32)
     subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
     best = (-1, np.eye(3), np.zeros(3))
     done, needed = 0, float(params.max_iterations)
@@ -100,9 +102,10 @@ def ransac(src: np.ndarray, dst: np.ndarray, params: RansacParams, rng: np.rando
         if not ok.any():
             continue
         rot, trans = kabsch(src[idx[ok]], dst[idx[ok]])
-        pre = _count_inliers(src[subset], dst[subset], rot, trans, thr_sq)
+        rot32, trans32 = rot.astype(np.float32), trans.astype(np.float32)
+        pre = _count_inliers(src32[subset], dst32[subset], rot32, trans32, thr_sq)
         top = np.argsort(-pre, kind="stable")[: params.rescore_per_batch]
-        full = _count_inliers(src, dst, rot[top], trans[top], thr_sq)
+        full = _count_inliers(src32, dst32, rot32[top], trans32[top], thr_sq)
         k = int(np.argmax(full))
         if full[k] > best[0]:
             best = (int(full[k]), rot[top[k]], trans[top[k]])

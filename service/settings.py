@@ -3,7 +3,7 @@
 
 from pathlib import Path
 
-from pydantic import BaseModel, Field, PositiveFloat, PositiveInt
+from pydantic import BaseModel, Field, PositiveFloat, PositiveInt, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -17,6 +17,9 @@ class FeatureSettings(BaseModel):
 class RetrievalSettings(BaseModel):
     default_k: PositiveInt = 5
     max_k: PositiveInt = 100
+    default_top_k: PositiveInt = 3  # /register tries this many retrieved models, keeps the best SCD
+    max_top_k: PositiveInt = 10
+    max_candidates: PositiveInt = 10_000  # length of a request's `candidates` pool
 
 
 class MatchingSettings(BaseModel):
@@ -45,6 +48,12 @@ class RefineSettings(BaseModel):
 class LimitSettings(BaseModel):
     min_points: PositiveInt = 32
     max_points: PositiveInt = 500_000
+    max_body_bytes: PositiveInt = 64 * 2**20  # larger request bodies get 413
+    max_concurrent: PositiveInt = 2  # CPU-heavy requests running at once (one per core)
+    max_queued: int = Field(4, ge=0)  # waiting for a slot; beyond this, 503 with Retry-After
+    retry_after_s: PositiveInt = 1
+    time_budget_ms: PositiveFloat = 5_000  # per /register request; RANSAC stops early past it
+    max_batch: PositiveInt = 16  # objects per POST /register/batch
 
 
 class Settings(BaseSettings):
@@ -57,3 +66,6 @@ class Settings(BaseSettings):
     ransac: RansacSettings = RansacSettings()
     refine: RefineSettings = RefineSettings()
     limits: LimitSettings = LimitSettings()
+    # CORSAIR_API_KEY: when set, writes (POST/DELETE /models) need the header X-API-Key.
+    api_key: SecretStr | None = None
+    protect_reads: bool = False  # CORSAIR_PROTECT_READS: require the key on reads too

@@ -67,6 +67,13 @@ class Pipeline:
         for cat in index.categories.values():
             check_compatible(cat, extractor)
 
+    def swap_index(self, index: CadIndex) -> None:
+        """Serve `index` from now on. Requests in flight keep the snapshot they started with:
+        they read `self.index` once, and an index is never modified in place."""
+        for cat in index.categories.values():
+            check_compatible(cat, self.extractor)
+        self.index = index
+
     @classmethod
     def from_settings(cls, settings: Settings) -> "Pipeline":
         index = CadIndex.load(settings.index_dir)

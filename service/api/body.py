@@ -1,0 +1,92 @@
+"""Request bodies that come as JSON or as a multipart file upload, parsed into one model.
+
+A multipart request carries the cloud as the file part `file` (.ply .pcd .npy .xyz .pts, or a
+mesh) and every other field as a form field; `points` must then be absent. Both forms end in the
+same pydantic model, so routes see one body type.
+"""
+
+import json
+from pathlib import PurePath
+from typing import TypeVar
+
+from fastapi import Request
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
+
+from service.api.points import encode_points
+from service.errors import InvalidRequest
+from service.pointcloud import read_point_cloud_bytes
+
+Body = TypeVar("Body", bound=BaseModel)
+FILE_FIELD = "file"
+
+
+def openapi_body(model: type[BaseModel]) -> dict:
+    """`openapi_extra` documenting both content types of a route that parses its own body."""
+    ref = {"$ref": f"#/components/schemas/{model.__name__}"}
+    upload = {
+        "type": "object",
+        "properties": {FILE_FIELD: {"type": "string", "format": "binary"}},
+        "required": [FILE_FIELD],
+        "description": f"the cloud as a file, other fields of {model.__name__} as form fields",
+    }
+    content = {"application/json": {"schema": ref}, "multipart/form-data": {"schema": upload}}
+    return {"requestBody": {"required": True, "content": content}}
+
+
+def _validate(model: type[Body], data: dict) -> Body:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors()) from None
+
+
+async def parse_body(request: Request, model: type[Body], max_points: int) -> Body:
+    """The request's body as `model`, from JSON or from a multipart upload."""
+    content_type = request.headers.get("content-type", "")
+    if content_type.startswith("multipart/form-data"):
+        return await _parse_multipart(request, model, max_points)
+    if content_type and not content_type.startswith("application/json"):
+        raise InvalidRequest(
+            f"unsupported content type {content_type!r}; send application/json or "
+            "multipart/form-data with the cloud in a 'file' part"
+        )
+    raw = await request.body()
+    try:
+        data = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InvalidRequest(f"body is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise InvalidRequest("body must be a JSON object")
+    return _validate(model, data)
+
+
+async def _parse_multipart(request: Request, model: type[Body], max_points: int) -> Body:
+    form = await request.form()
+    upload = form.get(FILE_FIELD)
+    if upload is None or isinstance(upload, str):
+        raise InvalidRequest(f"multipart body needs the cloud as a file part named {FILE_FIELD!r}")
+    if "points" in form:
+        raise InvalidRequest("send the cloud either as the 'file' part or as 'points', not both")
+    fields = {k: v for k, v in form.items() if k != FILE_FIELD and isinstance(v, str)}
+    suffix = PurePath(upload.filename or "").suffix
+    xyz = read_point_cloud_bytes(await upload.read(), suffix, max_points=max_points)
+    return _validate(model, {**_decode_form_fields(fields), "points": encode_points(xyz)})
+
+
+def _decode_form_fields(fields: dict[str, str]) -> dict:
+    """Form values are strings. JSON lists/objects and null are decoded; the rest stay strings
+    for pydantic to coerce ("5" -> 5 for an int field, while a cad_id "5" stays "5")."""
+    out: dict = {}
+    for key, value in fields.items():
+        text = value.strip()
+        if text == "null":
+            out[key] = None
+        elif text[:1] in "[{" and text:
+            try:
+                out[key] = json.loads(text)
+            except json.JSONDecodeError:
+                raise InvalidRequest(f"form field {key!r} is not valid JSON") from None
+        else:
+            out[key] = value
+    return out

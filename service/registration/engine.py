@@ -4,11 +4,14 @@ Feature-agnostic: it sees only points and their local features, so FPFH and the 
 encoder plug into the same code.
 """
 
+import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
 from service.features.base import Features
+from service.registration.geometry import kabsch, kabsch_about_axis
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams, ransac
@@ -43,6 +46,16 @@ class Candidate:
 
 
 @dataclass(frozen=True)
+class RegisterOptions:
+    """Per-call choices; everything else comes from EngineParams."""
+
+    seed: int = 0
+    refine: bool = True  # ICP polish (kept only when it lowers the SCD)
+    up: np.ndarray | None = None  # (3,) unit gravity-up in the query frame: yaw-only search
+    deadline: float | None = None  # time.perf_counter() value past which RANSAC stops
+
+
+@dataclass(frozen=True)
 class RegistrationResult:
     """``query ≈ rotation @ cad + translation``; `found` is False when no set gave a pose."""
 
@@ -57,6 +70,9 @@ class RegistrationResult:
     n_correspondences: int
     n_inliers: int
     candidates: tuple[Candidate, ...]
+    refined: bool = False  # the ICP polish was run and kept
+    timed_out: bool = False  # RANSAC stopped at the deadline in at least one set
+    timing_ms: dict[str, float] = field(default_factory=dict)  # match, ransac, refine
 
     @property
     def inlier_ratio(self) -> float:
@@ -87,77 +103,96 @@ class RegistrationEngine:
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
 
-    def _solve(self, query, cad, mapping, pairs, scorer, seed, params: RansacParams) -> Candidate:
+    def _solve(self, query, cad, mapping, pairs, scorer, seed, params, opts, fit):
         rng = np.random.default_rng(seed)
         if len(pairs) < 3:
-            return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
-        fit = ransac(cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]], params, rng)
-        scd = scorer.scd(query.xyz, fit.rotation, fit.translation) if fit.found else np.inf
-        return Candidate(
-            mapping, fit.found, fit.rotation, fit.translation, scd, len(pairs), fit.n_inliers
+            return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0), False
+        src, dst = cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
+        fit_result = ransac(src, dst, params, rng, fit=fit, deadline=opts.deadline)
+        r, t = fit_result.rotation, fit_result.translation
+        scd = scorer.scd(query.xyz, r, t) if fit_result.found else np.inf
+        n_inliers = fit_result.n_inliers
+        return (
+            Candidate(mapping, fit_result.found, r, t, scd, len(pairs), n_inliers),
+            fit_result.timed_out,
         )
 
-    def _solve_all(self, query, cad, sets, scorer, seed) -> tuple[Candidate, ...]:
+    def _solve_all(self, query, cad, sets, scorer, opts, fit):
         """RANSAC on every set: a short screening run each, then the full budget for the sets
         whose screening pose has the lowest SCD. A set keeps its RNG stream across both rounds,
         so its full run repeats the screening samples and can only do better."""
         p, full = self.params, self.params.ransac
+        timed_out = False
 
         def solve(i, params):
+            nonlocal timed_out
             mapping, pairs = sets[i]
-            return self._solve(query, cad, mapping, pairs, scorer, [seed, 1 + i], params)
+            seed = [opts.seed, 1 + i]
+            cand, late = self._solve(query, cad, mapping, pairs, scorer, seed, params, opts, fit)
+            timed_out |= late
+            return cand
 
         if len(sets) <= p.finalists or p.screen_iterations >= full.max_iterations:
-            return tuple(solve(i, full) for i in range(len(sets)))
+            return tuple(solve(i, full) for i in range(len(sets))), timed_out
         quick = replace(full, max_iterations=p.screen_iterations)
         results = [solve(i, quick) for i in range(len(sets))]
         for i in sorted(range(len(sets)), key=lambda i: results[i].scd)[: p.finalists]:
             results[i] = solve(i, full)
-        return tuple(results)
+        return tuple(results), timed_out
 
-    def register(self, query: Features, cad: Features, g: int, seed: int = 0) -> RegistrationResult:
-        """Pose of the CAD model in the query frame, picked by the lowest SCD d(X, R Y + p)."""
+    def register(
+        self, query: Features, cad: Features, g: int, seed: int = 0, **options
+    ) -> RegistrationResult:
+        """Pose of the CAD model in the query frame, picked by the lowest SCD d(X, R Y + p).
+
+        `options` are the fields of RegisterOptions other than seed (refine, up, deadline).
+        """
+        opts = RegisterOptions(seed=seed, **options)
+        fit = kabsch if opts.up is None else partial(kabsch_about_axis, up=opts.up)
+        clock = _Clock()
         # Match local features, with and without the symmetry-aided part constraints.
         sets = self.correspondence_sets(query, cad, g, np.random.default_rng([seed, 0]))
+        clock.lap("match")
         # RANSAC on every set; score each pose by the single-direction Chamfer distance.
         scorer = ChamferScorer(cad.xyz)
-        candidates = self._solve_all(query, cad, sets, scorer, seed)
+        candidates, timed_out = self._solve_all(query, cad, sets, scorer, opts, fit)
+        clock.lap("ransac")
         found = [c for c in candidates if c.found]
         if not found:
-            return _failed(candidates, g, "RANSAC found no consistent 3-point hypothesis")
+            reason = "RANSAC found no consistent 3-point hypothesis"
+            return _failed(candidates, g, reason, timed_out, clock.ms)
         best = min(found, key=lambda c: c.scd)
         # Polish with ICP; keep it only when it lowers the SCD.
-        rot, trans, scd = best.rotation, best.translation, best.scd
-        if self.params.icp_iterations > 0:
+        rot, trans, scd, refined = best.rotation, best.translation, best.scd, False
+        if opts.refine and self.params.icp_iterations > 0:
             r2, t2 = icp_refine(
-                query.xyz,
-                cad.xyz,
-                scorer,
-                rot,
-                trans,
-                self.params.icp_distance,
-                self.params.icp_iterations,
-            )
+                query.xyz, cad.xyz, scorer, rot, trans, self.params.icp_distance,
+                self.params.icp_iterations, fit,
+            )  # fmt: skip
             scd2 = scorer.scd(query.xyz, r2, t2)
             if scd2 < scd:
-                rot, trans, scd = r2, t2, scd2
+                rot, trans, scd, refined = r2, t2, scd2, True
+        clock.lap("refine")
         return RegistrationResult(
-            True,
-            "",
-            rot,
-            trans,
-            scd,
-            best.scd,
-            best.mapping is not None,
-            g,
-            best.n_correspondences,
-            best.n_inliers,
-            candidates,
-        )
+            True, "", rot, trans, scd, best.scd, best.mapping is not None, g,
+            best.n_correspondences, best.n_inliers, candidates, refined, timed_out, clock.ms,
+        )  # fmt: skip
 
 
-def _failed(candidates, g, reason) -> RegistrationResult:
+class _Clock:
+    def __init__(self):
+        self.ms: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.ms[name] = round(1000 * (now - self._last), 3)
+        self._last = now
+
+
+def _failed(candidates, g, reason, timed_out, timing_ms) -> RegistrationResult:
     nan = np.full(3, np.nan)
     return RegistrationResult(
-        False, reason, np.full((3, 3), np.nan), nan, np.inf, np.inf, False, g, 0, 0, candidates
-    )
+        False, reason, np.full((3, 3), np.nan), nan, np.inf, np.inf, False, g, 0, 0, candidates,
+        False, timed_out, timing_ms,
+    )  # fmt: skip

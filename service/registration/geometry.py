@@ -63,3 +63,50 @@ def rotation_error_up_to_symmetry(
     """RRE against the nearest of the equally correct poses rot_true @ S, S mapping the CAD model
     onto itself (identity included), in degrees."""
     return min(rotation_error_deg(rot_est, rot_true @ s) for s in symmetries)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations (..., 3, 3) by angle (...,) radians about one unit axis (3,) (Rodrigues)."""
+    k = _skew(axis)
+    a = np.asarray(angle)[..., None, None]
+    return np.eye(3) + np.sin(a) * k + (1.0 - np.cos(a)) * (k @ k)
+
+
+def rotation_between(u_from: np.ndarray, u_to: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector u_from onto unit vector u_to."""
+    axis = np.cross(u_from, u_to)
+    sin, cos = np.linalg.norm(axis), float(np.dot(u_from, u_to))
+    if sin < 1e-9:
+        if cos > 0:
+            return np.eye(3)
+        # Opposite vectors: half a turn about any axis perpendicular to them.
+        helper = np.eye(3)[np.argmin(np.abs(u_from))]
+        perp = np.cross(u_from, helper)
+        return rotation_about(perp / np.linalg.norm(perp), np.pi)
+    return rotation_about(axis / sin, np.arctan2(sin, cos))
+
+
+UP = np.array([0.0, 1.0, 0.0])  # the CAD models' up axis (category-canonical pose, y up)
+
+
+def kabsch_about_axis(src: np.ndarray, dst: np.ndarray, up: np.ndarray):
+    """Least-squares ``dst ≈ R @ src + p`` with R @ UP = up: a yaw about `up` only (4-DoF).
+
+    src, dst: (..., M, 3); up: (3,) unit vector in the dst frame. Returns R (..., 3, 3), p (..., 3).
+    """
+    tilt = rotation_between(UP, up)
+    s = src @ tilt.T
+    s_mean, d_mean = s.mean(axis=-2), dst.mean(axis=-2)
+    sc, dc = s - s_mean[..., None, :], dst - d_mean[..., None, :]
+    a = np.cross(up, np.eye(3)[np.argmin(np.abs(up))])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)  # (a, b, up) is right-handed, so +angle turns a towards b
+    sx, sy, dx, dy = sc @ a, sc @ b, dc @ a, dc @ b
+    angle = np.arctan2((sx * dy - sy * dx).sum(-1), (sx * dx + sy * dy).sum(-1))
+    rot = rotation_about(up, angle) @ tilt
+    trans = d_mean - np.einsum("...ij,...j->...i", rotation_about(up, angle), s_mean)
+    return rot, trans

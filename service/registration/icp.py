@@ -14,18 +14,20 @@ def icp_refine(
     trans: np.ndarray,
     max_distance: float,
     iterations: int,
+    fit=kabsch,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Refine ``query ≈ R @ cad + p`` by trimmed point-to-point ICP.
 
     Pairs farther apart than max_distance (input units) are left out, so the unseen or differing
-    parts of a similar-but-not-identical CAD model do not pull the pose.
+    parts of a similar-but-not-identical CAD model do not pull the pose. `fit` is the same
+    solver RANSAC used (e.g. yaw-only), so a constraint holds after the polish too.
     """
     for _ in range(iterations):
         dist, nearest = scorer.nearest(query_xyz, rot, trans)
         close = dist < max_distance
         if close.sum() < 3:
             break
-        new_rot, new_trans = kabsch(cad_xyz[nearest[close]], query_xyz[close])
+        new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])
         converged = np.allclose(new_rot, rot, atol=1e-5) and np.allclose(
             new_trans, trans, atol=1e-6
         )

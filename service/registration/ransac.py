@@ -6,6 +6,8 @@ numpy does the inner loops. Hypotheses are pruned with Open3D's edge-length chec
 fixed subset of correspondences, and only the most promising are scored on all of them.
 """
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +36,7 @@ class RansacResult:
     translation: np.ndarray  # (3,)
     inliers: np.ndarray  # (M,) bool
     iterations: int
+    timed_out: bool = False  # stopped at the deadline, before the confidence or iteration cap
 
     @property
     def n_inliers(self) -> int:
@@ -80,10 +83,22 @@ def _inlier_mask(src, dst, rot, trans, threshold_sq):
     return np.einsum("si,si->s", residual, residual) < threshold_sq
 
 
-def ransac(src: np.ndarray, dst: np.ndarray, params: RansacParams, rng: np.random.Generator):
+Fit = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def ransac(
+    src: np.ndarray,
+    dst: np.ndarray,
+    params: RansacParams,
+    rng: np.random.Generator,
+    fit: Fit = kabsch,
+    deadline: float | None = None,
+) -> RansacResult:
     """Robust rigid fit ``dst ≈ R @ src + p`` from putative correspondences src[i] <-> dst[i].
 
-    src, dst: (M, 3) float, M >= 3. Deterministic for a given rng state.
+    src, dst: (M, 3) float, M >= 3. `fit` solves batches of samples (kabsch, or a constrained
+    fit such as yaw-only). `deadline` (a time.perf_counter() value) stops sampling early.
+    Deterministic for a given rng state, unless the deadline cuts it short.
     """
     if len(src) != len(dst) or len(src) < 3:
         raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
@@ -93,15 +108,18 @@ def ransac(src: np.ndarray, dst: np.ndarray, params: RansacParams, rng: np.rando
     src32, dst32 = src.astype(np.float32), dst.astype(np.float32)
     subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
     best = (-1, np.eye(3), np.zeros(3))
-    done, needed = 0, float(params.max_iterations)
+    done, needed, timed_out = 0, float(params.max_iterations), False
     while done < min(needed, params.max_iterations):
+        if deadline is not None and done > 0 and time.perf_counter() > deadline:
+            timed_out = True
+            break
         n = min(params.batch, params.max_iterations - done)
         idx = rng.integers(0, m, size=(n, 3))
         done += n
         ok = _valid_samples(src[idx], dst[idx], idx, params)
         if not ok.any():
             continue
-        rot, trans = kabsch(src[idx[ok]], dst[idx[ok]])
+        rot, trans = fit(src[idx[ok]], dst[idx[ok]])
         rot32, trans32 = rot.astype(np.float32), trans.astype(np.float32)
         pre = _count_inliers(src32[subset], dst32[subset], rot32, trans32, thr_sq)
         top = np.argsort(-pre, kind="stable")[: params.rescore_per_batch]
@@ -111,17 +129,18 @@ def ransac(src: np.ndarray, dst: np.ndarray, params: RansacParams, rng: np.rando
             best = (int(full[k]), rot[top[k]], trans[top[k]])
             needed = _iterations_needed(best[0] / m, params.confidence)
     if best[0] < 3:
-        return RansacResult(False, np.eye(3), np.zeros(3), np.zeros(m, bool), done)
-    return _refine(src, dst, best[1], best[2], thr_sq, params.refine_rounds, done)
+        return RansacResult(False, np.eye(3), np.zeros(3), np.zeros(m, bool), done, timed_out)
+    rot, trans, inliers = _refine(src, dst, best[1], best[2], thr_sq, params.refine_rounds, fit)
+    return RansacResult(True, rot, trans, inliers, done, timed_out)
 
 
-def _refine(src, dst, rot, trans, thr_sq, rounds, iterations):
+def _refine(src, dst, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
     inliers = _inlier_mask(src, dst, rot, trans, thr_sq)
     for _ in range(rounds):
-        new_rot, new_trans = kabsch(src[inliers], dst[inliers])
+        new_rot, new_trans = fit(src[inliers], dst[inliers])
         new_inliers = _inlier_mask(src, dst, new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
             break
         rot, trans, inliers = new_rot, new_trans, new_inliers
-    return RansacResult(True, rot, trans, inliers, iterations)
+    return rot, trans, inliers

@@ -68,3 +68,35 @@ def test_too_few_correspondences_is_an_error():
         ransac(
             np.zeros((2, 3)), np.zeros((2, 3)), RansacParams(distance=0.1), np.random.default_rng()
         )
+
+
+def test_yaw_only_fit_recovers_a_rotation_about_the_given_up_axis():
+    from service.registration.geometry import (
+        UP,
+        kabsch_about_axis,
+        rotation_about,
+        rotation_between,
+    )
+
+    rng = np.random.default_rng(6)
+    up = rng.normal(size=3)
+    up /= np.linalg.norm(up)
+    rot = rotation_about(up, 1.1) @ rotation_between(UP, up)
+    src = rng.normal(size=(50, 3))
+    dst = src @ rot.T + [0.2, -0.1, 0.4]
+    got_r, got_t = kabsch_about_axis(src, dst, up)
+    np.testing.assert_allclose(got_r, rot, atol=1e-9)
+    np.testing.assert_allclose(got_t, [0.2, -0.1, 0.4], atol=1e-9)
+    np.testing.assert_allclose(got_r @ UP, up, atol=1e-12)
+    # Noisy points and an arbitrary rotation still give R @ UP == up exactly.
+    noisy_r, _ = kabsch_about_axis(src, dst + rng.normal(0, 0.05, dst.shape), up)
+    np.testing.assert_allclose(noisy_r @ UP, up, atol=1e-12)
+    assert rotation_error_deg(noisy_r, rot) < 3
+
+
+def test_rotation_between_opposite_vectors_is_a_half_turn():
+    from service.registration.geometry import UP, rotation_between
+
+    rot = rotation_between(UP, -UP)
+    np.testing.assert_allclose(rot @ UP, -UP, atol=1e-12)
+    assert np.isclose(np.linalg.det(rot), 1.0)

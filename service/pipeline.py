@@ -4,13 +4,17 @@ directly). Built once, shared by threads, holds no per-request state."""
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from index.store import CadIndex, CategoryIndex
 from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
 from service.factories import get_engine, get_extractor
 from service.features.base import FeatureExtractor, Features
 from service.pointcloud import as_points
+from service.quality import assess, extent_warning
 from service.registration.engine import RegistrationEngine, RegistrationResult
 from service.settings import Settings
+from service.timing import Stopwatch
 
 
 @dataclass(frozen=True)
@@ -23,33 +27,40 @@ class Hit:
 class Retrieval:
     category: str
     hits: tuple[Hit, ...]
+    warnings: tuple[str, ...] = ()
     timing_ms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
-class Registration:
-    """Pose of CAD model cad_id in the query frame: ``query ≈ R @ cad + p``."""
+class Attempt:
+    """One registered candidate model (the winner and the others of top_k)."""
 
-    category: str
     cad_id: str
     retrieval_distance: float | None  # None when the caller named the model
     result: RegistrationResult
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Pose of CAD model `best.cad_id` in the query frame: ``query ≈ R @ cad + p``."""
+
+    category: str
+    status: str  # "ok" | "low_confidence" | "failed"
+    reason: str
+    best: Attempt
+    others: tuple[Attempt, ...]  # the other top_k candidates, best SCD first
+    retrieval_margin: float | None  # second-best minus best retrieval distance
+    warnings: tuple[str, ...] = ()
     timing_ms: dict[str, float] = field(default_factory=dict)
 
 
-class _Timer:
-    def __init__(self):
-        self.ms: dict[str, float] = {}
-        self._start = self._last = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.ms[name] = round(1000 * (now - self._last), 3)
-        self._last = now
-
-    def done(self) -> dict[str, float]:
-        self.ms["total"] = round(1000 * (time.perf_counter() - self._start), 3)
-        return self.ms
+def unit_up(up) -> np.ndarray:
+    """The gravity-up direction as a unit (3,) vector; InvalidRequest when it is not one."""
+    vec = np.asarray(up, dtype=np.float64)
+    norm = float(np.linalg.norm(vec)) if vec.shape == (3,) and np.isfinite(vec).all() else 0.0
+    if norm < 1e-9:
+        raise InvalidRequest(f"up must be 3 finite numbers, not all zero; got {up!r}")
+    return vec / norm
 
 
 class Pipeline:
@@ -79,11 +90,12 @@ class Pipeline:
         index = CadIndex.load(settings.index_dir)
         return cls(index, get_extractor(settings), get_engine(settings), settings)
 
-    def category(self, name: str) -> CategoryIndex:
-        if name not in self.index.categories:
-            known = ", ".join(sorted(self.index.categories)) or "none"
+    def category(self, name: str, index: CadIndex | None = None) -> CategoryIndex:
+        categories = (index or self.index).categories
+        if name not in categories:
+            known = ", ".join(sorted(categories)) or "none"
             raise UnknownCategory(f"category {name!r} is not in the index; known: {known}")
-        return self.index.categories[name]
+        return categories[name]
 
     def encode(self, points) -> Features:
         """Validated query points -> features at the extractor's resolution."""
@@ -91,50 +103,115 @@ class Pipeline:
         xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
         return self.extractor.extract(xyz)
 
-    def _search(self, cat: CategoryIndex, feats: Features, k: int) -> tuple[Hit, ...]:
+    def search(
+        self, cat: CategoryIndex, feats: Features, k: int, candidates: list[str] | None = None
+    ) -> tuple[Hit, ...]:
+        """The k nearest models by global feature (Eq. 9), within `candidates` when given."""
         max_k = self.settings.retrieval.max_k
         if not 1 <= k <= max_k:
             raise InvalidRequest(f"k must be between 1 and {max_k}; got {k}")
-        return tuple(Hit(i, d) for i, d in cat.search(feats.global_, k))
+        if candidates is None:
+            return tuple(Hit(i, d) for i, d in cat.search(feats.global_, k))
+        pool = self._pool(cat, candidates)
+        descriptors = np.stack([cat.get(i).global_ for i in pool])
+        dist = np.linalg.norm(descriptors - feats.global_, axis=1)
+        order = np.argsort(dist, kind="stable")[:k]
+        return tuple(Hit(pool[i], float(dist[i])) for i in order)
 
-    def retrieve(self, points, category: str, k: int | None = None) -> Retrieval:
-        timer, cat = _Timer(), self.category(category)
+    def _pool(self, cat: CategoryIndex, candidates: list[str]) -> list[str]:
+        limit = self.settings.retrieval.max_candidates
+        if not 1 <= len(candidates) <= limit:
+            raise InvalidRequest(
+                f"candidates must list 1 to {limit} cad_ids; got {len(candidates)}"
+            )
+        missing = [i for i in candidates if i not in cat]
+        if missing:
+            shown = ", ".join(repr(i) for i in missing[:5])
+            raise UnknownModel(f"candidates not in category {cat.category!r}: {shown}")
+        return list(dict.fromkeys(candidates))  # unique, in the caller's order
+
+    def retrieve(
+        self, points, category: str, k: int | None = None, candidates: list[str] | None = None
+    ) -> Retrieval:
+        watch, cat = Stopwatch(), self.category(category)
         feats = self.encode(points)
-        timer.lap("encode")
-        hits = self._search(cat, feats, k or self.settings.retrieval.default_k)
-        timer.lap("retrieve")
-        return Retrieval(category, hits, timer.done())
+        watch.lap("encode")
+        hits = self.search(cat, feats, k or self.settings.retrieval.default_k, candidates)
+        watch.lap("retrieve")
+        warnings = tuple(w for w in [extent_warning(feats.xyz, cat)] if w)
+        return Retrieval(category, hits, warnings, watch.done())
 
     def register(
         self,
         points,
         category: str,
         cad_id: str | None = None,
+        *,
+        top_k: int | None = None,
+        candidates: list[str] | None = None,
         symmetry_classes: int | None = None,
         seed: int | None = None,
+        refine: bool | None = None,
+        up=None,
+        time_budget_ms: float | None = None,
     ) -> Registration:
-        timer, cat = _Timer(), self.category(category)
+        """Retrieve (unless cad_id is given) and register; the best of top_k by SCD wins."""
+        watch, index = Stopwatch(), self.index  # one index snapshot for the whole request
+        cat = self.category(category, index)
         if cad_id is not None and cad_id not in cat:
             raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}")
-        g = cat.symmetry_classes if symmetry_classes is None else symmetry_classes
-        if not 1 <= g <= 8:
-            raise InvalidRequest(f"symmetry_classes must be between 1 and 8; got {g}")
+        if symmetry_classes is not None and not 1 <= symmetry_classes <= 8:
+            raise InvalidRequest(
+                f"symmetry_classes must be between 1 and 8; got {symmetry_classes}"
+            )
+        options = self._options(seed, refine, up, time_budget_ms)
         # Encode the query: local features F^X and global feature g^X.
         query = self.encode(points)
-        timer.lap("encode")
-        # Retrieve the nearest CAD model in global-feature space, unless the caller named one.
-        distance = None
-        if cad_id is None:
-            top = self._search(cat, query, 1)[0]
-            cad_id, distance = top.cad_id, top.distance
-        timer.lap("retrieve")
-        # Symmetry-aided matching + RANSAC, the pose with the lowest SCD.
-        model = cat.get(cad_id)
-        cad = Features(model.xyz, model.local, model.global_)
-        seed = self.settings.ransac.seed if seed is None else seed
-        result = self.engine.register(query, cad, g, seed)
-        timer.lap("register")
-        return Registration(category, cad_id, distance, result, timer.done())
+        watch.lap("encode")
+        # Retrieve the top_k models in global-feature space, unless the caller named one.
+        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates)
+        watch.lap("retrieve")
+        # Register each: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
+        attempts = []
+        for cad, distance in hits:
+            model = cat.get(cad)
+            g = symmetry_classes or getattr(model, "symmetry_classes", None) or cat.symmetry_classes
+            features = Features(model.xyz, model.local, model.global_)
+            result = self.engine.register(query, features, g, **options)
+            watch.add(result.timing_ms)
+            attempts.append(Attempt(cad, distance, result))
+        attempts.sort(key=lambda a: a.result.scd)  # failures (scd = inf) last, stable
+        status, reason = assess(attempts[0].result, self.settings, self.extractor.voxel_size)
+        warnings = [extent_warning(query.xyz, cat)]
+        if any(a.result.timed_out for a in attempts):
+            warnings.append("the time budget ran out: RANSAC stopped early (results may vary)")
+        best, others = attempts[0], tuple(attempts[1:])
+        return Registration(
+            category, status, reason, best, others, margin, tuple(w for w in warnings if w),
+            watch.done(),
+        )  # fmt: skip
+
+    def _options(self, seed, refine, up, time_budget_ms) -> dict:
+        limit = self.settings.limits.time_budget_ms
+        budget = limit if time_budget_ms is None else min(time_budget_ms, limit)
+        return {
+            "seed": self.settings.ransac.seed if seed is None else seed,
+            "refine": True if refine is None else refine,
+            "up": None if up is None else unit_up(up),
+            "deadline": time.perf_counter() + budget / 1000.0,
+        }
+
+    def _shortlist(self, cat, query, cad_id, top_k, candidates):
+        """[(cad_id, retrieval distance or None)] to register, and the retrieval margin."""
+        if cad_id is not None:
+            return [(cad_id, None)], None
+        r = self.settings.retrieval
+        top_k = r.default_top_k if top_k is None else top_k
+        if not 1 <= top_k <= r.max_top_k:
+            raise InvalidRequest(f"top_k must be between 1 and {r.max_top_k}; got {top_k}")
+        hits = self.search(cat, query, max(top_k, 2), candidates)
+        margin = hits[1].distance - hits[0].distance if len(hits) > 1 else None
+        return [(h.cad_id, h.distance) for h in hits[:top_k]], margin
 
 
 def check_compatible(cat: CategoryIndex, extractor: FeatureExtractor) -> None:

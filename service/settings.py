@@ -12,6 +12,9 @@ class FeatureSettings(BaseModel):
     voxel_size: PositiveFloat = 0.03  # input units; the paper's 0.03 for unit-scale objects
     normal_radius_voxels: PositiveFloat = 2.0
     feature_radius_voxels: PositiveFloat = 5.0
+    # backend "learned": the .onnx written by `corsair export` (its manifest sits beside it).
+    model_path: Path | None = None
+    onnx_threads: PositiveInt = 2  # onnxruntime intra-op threads; the target has 2 cores
 
 
 class RetrievalSettings(BaseModel):
@@ -45,6 +48,12 @@ class RefineSettings(BaseModel):
     icp_distance_voxels: PositiveFloat = 2.0
 
 
+class QualitySettings(BaseModel):
+    # A pose whose SCD exceeds this many voxels is reported as low_confidence.
+    low_confidence_scd_voxels: PositiveFloat = 1.5
+    min_inliers: PositiveInt = 12
+
+
 class LimitSettings(BaseModel):
     min_points: PositiveInt = 32
     max_points: PositiveInt = 500_000
@@ -65,6 +74,7 @@ class Settings(BaseSettings):
     matching: MatchingSettings = MatchingSettings()
     ransac: RansacSettings = RansacSettings()
     refine: RefineSettings = RefineSettings()
+    quality: QualitySettings = QualitySettings()
     limits: LimitSettings = LimitSettings()
     # CORSAIR_API_KEY: when set, writes (POST/DELETE /models) need the header X-API-Key.
     api_key: SecretStr | None = None

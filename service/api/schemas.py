@@ -8,13 +8,21 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
-Points = list[list[float]]
+from service.api.points import POINTS_DESCRIPTION, Points
+
+EXAMPLE_POINTS = [[0.1, -0.3, 0.2], [0.12, -0.28, 0.2], [0.1, 0.35, -0.22]]
+CANDIDATES = Field(
+    None,
+    description="restrict retrieval to these cad_ids of the category (a per-scene pool)",
+    examples=[["demo-chair-0001", "demo-chair-0007"]],
+)
 
 
 class RetrieveRequest(BaseModel):
-    category: str = Field(examples=["chair"])
-    points: Points = Field(description="query cloud, N x 3, in the CAD models' units")
+    category: str = Field(description="CAD category to search", examples=["chair"])
+    points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])
     k: int | None = Field(None, ge=1, description="how many models to return (default 5)")
+    candidates: list[str] | None = CANDIDATES
 
 
 class RetrieveHit(BaseModel):
@@ -24,42 +32,90 @@ class RetrieveHit(BaseModel):
 
 class RetrieveResponse(BaseModel):
     category: str
-    results: list[RetrieveHit]
-    timing_ms: dict[str, float]
+    results: list[RetrieveHit] = Field(description="nearest first")
+    warnings: list[str] = Field(description="e.g. a query size implausible for the category")
+    timing_ms: dict[str, float] = Field(description="encode, retrieve, total (milliseconds)")
 
 
 class RegisterRequest(BaseModel):
-    category: str = Field(examples=["chair"])
-    points: Points = Field(description="query cloud, N x 3, in the CAD models' units")
-    cad_id: str | None = Field(None, description="register this model; default: retrieve top-1")
+    category: str = Field(description="CAD category to search", examples=["chair"])
+    points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])
+    cad_id: str | None = Field(None, description="register this model; default: retrieve")
+    top_k: int | None = Field(
+        None, ge=1, description="register the top_k retrieved models, keep the lowest SCD"
+    )
+    candidates: list[str] | None = CANDIDATES
     symmetry_classes: int | None = Field(
-        None, ge=1, le=8, description="G of Algorithm 1 (1 = no symmetry); default per category"
+        None, ge=1, le=8, description="G of Algorithm 1 (1 = no symmetry); default per model"
     )
     seed: int | None = Field(None, ge=0, description="RANSAC seed; same request + seed, same pose")
+    refine: bool = Field(True, description="ICP polish, kept only when it lowers the SCD")
+    up: list[float] | None = Field(
+        None,
+        min_length=3,
+        max_length=3,
+        description="gravity-up direction in the query frame: search the yaw about it only "
+        "(4-DoF), so the CAD model's +y ends up along `up` and cannot be upside down",
+        examples=[[0.0, 0.0, 1.0]],
+    )
+    time_budget_ms: float | None = Field(
+        None, gt=0, description="stop RANSAC early past this (capped by the server's limit)"
+    )
+
+
+class Alternative(BaseModel):
+    cad_id: str
+    retrieval_distance: float | None
+    status: Literal["ok", "failed"] = Field(description="whether RANSAC found a pose")
+    scd: float | None = Field(description="SCD of its best pose, query units")
 
 
 class RegisterResponse(BaseModel):
     category: str
-    cad_id: str
-    status: Literal["ok", "failed"]
-    reason: str = Field(description="why the registration failed; empty when ok")
-    R: list[list[float]] | None = Field(description="3 x 3 rotation; null when failed")
+    cad_id: str = Field(description="the registered CAD model (lowest SCD of the candidates)")
+    status: Literal["ok", "low_confidence", "failed"]
+    reason: str = Field(description="why the status is not ok; empty when ok")
+    R: list[list[float]] | None = Field(
+        description="3 x 3 rotation of the CAD model into the query frame "
+        "(query ≈ R @ cad + p); null when failed"
+    )
     p: list[float] | None = Field(description="translation, query units; null when failed")
     T: list[list[float]] | None = Field(description="4 x 4 [[R, p], [0, 1]]; null when failed")
-    scd: float | None = Field(description="mean query-to-posed-CAD nearest distance, query units")
-    scd_before_refine: float | None
-    used_symmetry: bool
-    symmetry_classes: int
+    scd: float | None = Field(
+        description="single-direction Chamfer distance: mean distance from each query point "
+        "to its nearest posed CAD point, query units"
+    )
+    scd_before_refine: float | None = Field(description="the SCD of the RANSAC pose")
+    refined: bool = Field(description="the ICP polish was run and lowered the SCD")
+    used_symmetry: bool = Field(description="the pose came from part-constrained matching")
+    symmetry_classes: int = Field(description="G used (number of symmetric parts)")
     retrieval_distance: float | None = Field(description="null when cad_id was given")
+    retrieval_margin: float | None = Field(
+        description="second-best minus best retrieval distance; null when cad_id was given"
+    )
     n_correspondences: int
     n_inliers: int
     inlier_ratio: float
+    alternatives: list[Alternative] = Field(description="the other top_k models, best SCD first")
+    warnings: list[str]
+    timing_ms: dict[str, float] = Field(
+        description="encode, retrieve, match, ransac, refine, total (milliseconds)"
+    )
+
+
+class RegisterBatchRequest(BaseModel):
+    objects: list[RegisterRequest] = Field(description="the objects of one frame", min_length=1)
+
+
+class RegisterBatchResponse(BaseModel):
+    results: list[RegisterResponse] = Field(description="in the order of `objects`")
     timing_ms: dict[str, float]
 
 
 class ErrorDetail(BaseModel):
     type: str = Field(description="machine-readable error kind, e.g. invalid_point_cloud")
     message: str = Field(description="what is wrong, for a person")
+    request_id: str = Field(description="this request's id, also in the X-Request-ID header")
 
 
 class ErrorBody(BaseModel):

@@ -4,7 +4,6 @@ Feature-agnostic: it sees only points and their local features, so FPFH and the 
 encoder plug into the same code.
 """
 
-import time
 from dataclasses import dataclass, field, replace
 from functools import partial
 
@@ -17,6 +16,7 @@ from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams, ransac
 from service.registration.scd import ChamferScorer
 from service.registration.symmetry import part_mappings, segment
+from service.timing import Stopwatch
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,7 @@ class RegistrationEngine:
         """
         opts = RegisterOptions(seed=seed, **options)
         fit = kabsch if opts.up is None else partial(kabsch_about_axis, up=opts.up)
-        clock = _Clock()
+        clock = Stopwatch()
         # Match local features, with and without the symmetry-aided part constraints.
         sets = self.correspondence_sets(query, cad, g, np.random.default_rng([seed, 0]))
         clock.lap("match")
@@ -177,17 +177,6 @@ class RegistrationEngine:
             True, "", rot, trans, scd, best.scd, best.mapping is not None, g,
             best.n_correspondences, best.n_inliers, candidates, refined, timed_out, clock.ms,
         )  # fmt: skip
-
-
-class _Clock:
-    def __init__(self):
-        self.ms: dict[str, float] = {}
-        self._last = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.ms[name] = round(1000 * (now - self._last), 3)
-        self._last = now
 
 
 def _failed(candidates, g, reason, timed_out, timing_ms) -> RegistrationResult:

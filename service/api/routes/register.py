@@ -1,10 +1,22 @@
 import math
+import time
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
+from starlette.concurrency import run_in_threadpool
 
+from service.api.body import openapi_body, parse_body
 from service.api.deps import PipelineDep
-from service.api.schemas import ErrorBody, RegisterRequest, RegisterResponse
-from service.pipeline import Registration
+from service.api.points import decode_points
+from service.api.schemas import (
+    Alternative,
+    ErrorBody,
+    RegisterBatchRequest,
+    RegisterBatchResponse,
+    RegisterRequest,
+    RegisterResponse,
+)
+from service.errors import CorsairError, InvalidRequest
+from service.pipeline import Pipeline, Registration
 from service.registration.geometry import to_matrix
 
 router = APIRouter(tags=["registration"])
@@ -16,32 +28,91 @@ def _finite(x: float) -> float | None:
 
 
 def to_response(out: Registration) -> RegisterResponse:
-    r = out.result
+    r = out.best.result
     pose = r.found  # a failed registration carries no pose at all, never an identity
+    others = [
+        Alternative(
+            cad_id=a.cad_id,
+            retrieval_distance=a.retrieval_distance,
+            status="ok" if a.result.found else "failed",
+            scd=_finite(a.result.scd),
+        )
+        for a in out.others
+    ]
     return RegisterResponse(
         category=out.category,
-        cad_id=out.cad_id,
-        status="ok" if r.found else "failed",
-        reason=r.reason,
+        cad_id=out.best.cad_id,
+        status=out.status,  # type: ignore[arg-type]
+        reason=out.reason,
         R=r.rotation.tolist() if pose else None,
         p=r.translation.tolist() if pose else None,
         T=to_matrix(r.rotation, r.translation).tolist() if pose else None,
         scd=_finite(r.scd),
         scd_before_refine=_finite(r.scd_before_refine),
+        refined=r.refined,
         used_symmetry=r.used_symmetry,
         symmetry_classes=r.symmetry_classes,
-        retrieval_distance=out.retrieval_distance,
+        retrieval_distance=out.best.retrieval_distance,
+        retrieval_margin=out.retrieval_margin,
         n_correspondences=r.n_correspondences,
         n_inliers=r.n_inliers,
         inlier_ratio=r.inlier_ratio,
+        alternatives=others,
+        warnings=list(out.warnings),
         timing_ms=out.timing_ms,
     )
 
 
-@router.post("/register", response_model=RegisterResponse, responses=ERRORS)
-def register(body: RegisterRequest, pipeline: PipelineDep) -> RegisterResponse:
-    """Retrieve (unless cad_id is given) and register: the CAD model's pose in the query frame."""
+def _run(pipeline: Pipeline, body: RegisterRequest) -> RegisterResponse:
+    points = decode_points(body.points, pipeline.settings.limits.max_points)
     out = pipeline.register(
-        body.points, body.category, body.cad_id, body.symmetry_classes, body.seed
+        points,
+        body.category,
+        body.cad_id,
+        top_k=body.top_k,
+        candidates=body.candidates,
+        symmetry_classes=body.symmetry_classes,
+        seed=body.seed,
+        refine=body.refine,
+        up=body.up,
+        time_budget_ms=body.time_budget_ms,
     )
     return to_response(out)
+
+
+@router.post(
+    "/register",
+    response_model=RegisterResponse,
+    responses=ERRORS,
+    openapi_extra=openapi_body(RegisterRequest),
+)
+async def register(request: Request, pipeline: PipelineDep) -> RegisterResponse:
+    """Retrieve (unless cad_id is given) and register: the CAD model's pose in the query frame.
+
+    Body: JSON (points as lists or base64) or multipart with the cloud as the `file` part.
+    A registration that finds no pose is still a 200, with status `failed` and a reason.
+    """
+    body = await parse_body(request, RegisterRequest, pipeline.settings.limits.max_points)
+    return await run_in_threadpool(_run, pipeline, body)
+
+
+def _run_batch(pipeline: Pipeline, body: RegisterBatchRequest) -> RegisterBatchResponse:
+    start, results = time.perf_counter(), []
+    for i, obj in enumerate(body.objects):
+        try:
+            results.append(_run(pipeline, obj))
+        except CorsairError as exc:
+            raise type(exc)(f"objects[{i}]: {exc}") from None
+    total = round(1000 * (time.perf_counter() - start), 3)
+    return RegisterBatchResponse(results=results, timing_ms={"total": total})
+
+
+@router.post("/register/batch", response_model=RegisterBatchResponse, responses=ERRORS)
+async def register_batch(body: RegisterBatchRequest, pipeline: PipelineDep):
+    """Register several objects of one frame; each object is a /register body.
+
+    One invalid object fails the whole batch with a 4xx that names it (objects[i])."""
+    limit = pipeline.settings.limits.max_batch
+    if len(body.objects) > limit:
+        raise InvalidRequest(f"a batch holds at most {limit} objects; got {len(body.objects)}")
+    return await run_in_threadpool(_run_batch, pipeline, body)

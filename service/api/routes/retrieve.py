@@ -1,15 +1,33 @@
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
+from starlette.concurrency import run_in_threadpool
 
+from service.api.body import openapi_body, parse_body
 from service.api.deps import PipelineDep
+from service.api.points import decode_points
 from service.api.schemas import ErrorBody, RetrieveHit, RetrieveRequest, RetrieveResponse
 
 router = APIRouter(tags=["retrieval"])
 ERRORS = {code: {"model": ErrorBody} for code in (404, 413, 422)}
 
 
-@router.post("/retrieve", response_model=RetrieveResponse, responses=ERRORS)
-def retrieve(body: RetrieveRequest, pipeline: PipelineDep) -> RetrieveResponse:
-    """The k CAD models of `category` most similar to the query, nearest first."""
-    out = pipeline.retrieve(body.points, body.category, body.k)
-    hits = [RetrieveHit(cad_id=h.cad_id, distance=h.distance) for h in out.hits]
-    return RetrieveResponse(category=out.category, results=hits, timing_ms=out.timing_ms)
+@router.post(
+    "/retrieve",
+    response_model=RetrieveResponse,
+    responses=ERRORS,
+    openapi_extra=openapi_body(RetrieveRequest),
+)
+async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
+    """The k CAD models of `category` most similar to the query, nearest first.
+
+    Body: JSON (points as lists or base64) or multipart with the cloud as the `file` part.
+    """
+    max_points = pipeline.settings.limits.max_points
+    body = await parse_body(request, RetrieveRequest, max_points)
+    points = decode_points(body.points, max_points)
+    out = await run_in_threadpool(pipeline.retrieve, points, body.category, body.k, body.candidates)
+    return RetrieveResponse(
+        category=out.category,
+        results=[RetrieveHit(cad_id=h.cad_id, distance=h.distance) for h in out.hits],
+        warnings=list(out.warnings),
+        timing_ms=out.timing_ms,
+    )

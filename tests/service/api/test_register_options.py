@@ -1,0 +1,207 @@
+"""The /register and /retrieve options of the service-API issue, through HTTP."""
+
+import io
+import json
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from model.shapes import generate
+from service.api.main import create_app
+from service.api.points import encode_points
+from service.registration.geometry import (
+    UP,
+    random_rotation,
+    rotation_about,
+    rotation_between,
+    rotation_error_up_to_symmetry,
+)
+
+STAGES = {"encode", "retrieve", "match", "ransac", "refine", "total"}
+
+
+@pytest.fixture(scope="module")
+def client(settings):
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+def _posed(category, seed, n=3000):
+    shape = generate(category, seed)
+    rng = np.random.default_rng(seed + 5)
+    rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, size=3)
+    return shape, shape.sample(n, seed=seed + 99) @ rot.T + trans, rot, trans
+
+
+def _register(client, **body):
+    r = client.post("/register", json=body)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_an_object_unlike_the_category_is_not_a_confident_pose(client):
+    rng = np.random.default_rng(0)
+    sphere = rng.normal(size=(3000, 3))
+    sphere = 0.35 * sphere / np.linalg.norm(sphere, axis=1, keepdims=True)
+    body = _register(client, category="chair", points=sphere.tolist())
+    assert body["status"] in ("low_confidence", "failed")
+    assert "SCD" in body["reason"] or "inliers" in body["reason"] or "RANSAC" in body["reason"]
+
+
+def test_a_good_registration_is_ok_with_every_quality_figure(client):
+    _, points, *_ = _posed("chair", 4)
+    body = _register(client, category="chair", points=points.tolist(), top_k=1)
+    assert body["status"] == "ok" and body["reason"] == ""
+    assert STAGES <= set(body["timing_ms"])
+    assert body["n_inliers"] > 12 and 0 < body["inlier_ratio"] <= 1
+    assert body["retrieval_margin"] is not None and body["retrieval_margin"] >= 0
+    assert np.array(body["T"]).shape == (4, 4) and body["T"][3] == [0, 0, 0, 1]
+
+
+def test_top_k_registers_several_models_and_keeps_the_lowest_scd(client):
+    _, points, *_ = _posed("chair", 6)
+    body = _register(client, category="chair", points=points.tolist(), top_k=3)
+    assert body["cad_id"] == "demo-chair-0006"
+    assert len(body["alternatives"]) == 2
+    assert all(a["scd"] >= body["scd_before_refine"] for a in body["alternatives"])
+
+
+def test_candidates_restrict_retrieval_to_a_pool(client):
+    _, points, *_ = _posed("chair", 6)
+    pool = ["demo-chair-0001", "demo-chair-0002"]
+    r = client.post(
+        "/retrieve", json={"category": "chair", "points": points.tolist(), "candidates": pool}
+    )
+    assert r.status_code == 200
+    assert {h["cad_id"] for h in r.json()["results"]} == set(pool)
+    body = _register(client, category="chair", points=points.tolist(), candidates=pool, top_k=2)
+    assert body["cad_id"] in pool and body["alternatives"][0]["cad_id"] in pool
+
+
+def test_unknown_candidates_are_404(client):
+    _, points, *_ = _posed("chair", 1)
+    body = {
+        "category": "chair",
+        "points": points.tolist(),
+        "candidates": ["demo-chair-0001", "nope"],
+    }
+    r = client.post("/register", json=body)
+    assert r.status_code == 404
+    assert r.json()["error"]["message"] == "candidates not in category 'chair': 'nope'"
+
+
+def test_refine_false_reports_the_ransac_pose(client):
+    _, points, *_ = _posed("table", 2)
+    body = _register(client, category="table", points=points.tolist(), refine=False, top_k=1)
+    assert body["refined"] is False and body["scd"] == body["scd_before_refine"]
+    refined = _register(client, category="table", points=points.tolist(), top_k=1)
+    assert refined["scd"] <= refined["scd_before_refine"]
+
+
+def test_up_axis_searches_yaw_only_and_keeps_the_model_upright(client):
+    shape = generate("chair", 5)
+    rng = np.random.default_rng(3)
+    up = np.array([0.2, -0.3, 0.93])
+    up /= np.linalg.norm(up)
+    rot = rotation_about(up, 2.0) @ rotation_between(UP, up)
+    trans = rng.uniform(-0.5, 0.5, size=3)
+    points = shape.sample(3000, seed=7) @ rot.T + trans
+    body = _register(client, category="chair", points=points.tolist(), up=up.tolist(), top_k=1)
+    est = np.array(body["R"])
+    np.testing.assert_allclose(est @ UP, up, atol=1e-9)
+    assert rotation_error_up_to_symmetry(est, rot, [np.eye(3)]) < 3.0
+    assert np.linalg.norm(np.array(body["p"]) - trans) < 0.02
+
+
+@pytest.mark.parametrize("up", [[0, 0, 0], [1, 2], [float("inf"), 0, 0]])
+def test_a_bad_up_axis_is_422(client, up):
+    _, points, *_ = _posed("chair", 1, n=500)
+    raw = json.dumps({"category": "chair", "points": points.tolist(), "up": up})  # allows inf
+    r = client.post("/register", content=raw, headers={"content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["error"]["type"] == "invalid_request"
+
+
+def test_base64_points_give_the_same_answer_as_lists(client):
+    _, points, *_ = _posed("chair", 3)
+    points = points.astype(np.float32)
+    a = _register(client, category="chair", points=points.tolist(), seed=1, top_k=1)
+    b = _register(client, category="chair", points=encode_points(points), seed=1, top_k=1)
+    assert a["R"] == b["R"] and a["p"] == b["p"] and a["cad_id"] == b["cad_id"]
+
+
+@pytest.mark.parametrize(
+    "encoded,match",
+    [
+        ({"dtype": "float32", "shape": [10, 3], "data": "!!!"}, "not valid base64"),
+        ({"dtype": "float32", "shape": [10, 3], "data": "AAAA"}, "holds 3 bytes"),
+        ({"dtype": "float32", "shape": [10, 2], "data": "AAAA"}, "shape must be [N, 3]"),
+    ],
+)
+def test_bad_base64_points_are_422(client, encoded, match):
+    r = client.post("/retrieve", json={"category": "chair", "points": encoded})
+    assert r.status_code == 422 and match in r.json()["error"]["message"]
+
+
+def test_a_file_upload_works_like_json(client, tmp_path):
+    _, points, *_ = _posed("chair", 3)
+    buf = io.BytesIO()
+    np.save(buf, points.astype(np.float32))
+    files = {"file": ("scan.npy", buf.getvalue(), "application/octet-stream")}
+    data = {"category": "chair", "seed": "1", "top_k": "1"}
+    r = client.post("/register", files=files, data=data)
+    assert r.status_code == 200, r.text
+    ref = _register(
+        client, category="chair", points=points.astype(np.float32).tolist(), seed=1, top_k=1
+    )
+    assert r.json()["R"] == ref["R"]
+    r = client.post("/retrieve", files=files, data={"category": "chair", "k": "2"})
+    assert r.status_code == 200 and len(r.json()["results"]) == 2
+
+
+def test_an_unreadable_upload_is_422(client):
+    files = {"file": ("scan.ply", b"ply\ngarbage", "application/octet-stream")}
+    r = client.post("/register", files=files, data={"category": "chair"})
+    assert r.status_code == 422 and r.json()["error"]["type"] == "unreadable_file"
+
+
+def test_a_wrong_content_type_is_422(client):
+    r = client.post("/register", content=b"x", headers={"content-type": "text/plain"})
+    assert r.status_code == 422 and "unsupported content type" in r.json()["error"]["message"]
+
+
+def test_batch_registers_every_object_in_order(client):
+    _, chair, *_ = _posed("chair", 2)
+    _, table, *_ = _posed("table", 3)
+    objects = [
+        {"category": "chair", "points": encode_points(chair), "top_k": 1},
+        {"category": "table", "points": encode_points(table), "top_k": 1},
+    ]
+    r = client.post("/register/batch", json={"objects": objects})
+    assert r.status_code == 200, r.text
+    results = r.json()["results"]
+    assert [x["cad_id"] for x in results] == ["demo-chair-0002", "demo-table-0003"]
+
+
+def test_one_bad_object_fails_the_batch_and_is_named(client):
+    _, chair, *_ = _posed("chair", 2, n=500)
+    objects = [
+        {"category": "chair", "points": chair.tolist()},
+        {"category": "chair", "points": [[0, 0]] * 40},
+    ]
+    r = client.post("/register/batch", json={"objects": objects})
+    assert r.status_code == 422 and r.json()["error"]["message"].startswith("objects[1]: ")
+
+
+def test_a_query_in_the_wrong_units_gets_a_warning(client):
+    shape = generate("chair", 1)
+    millimetres = shape.sample(3000, seed=2) * 1000.0
+    r = client.post("/retrieve", json={"category": "chair", "points": millimetres.tolist()})
+    assert r.status_code == 200
+    assert any("same units" in w for w in r.json()["warnings"])
+
+
+def test_a_tiny_time_budget_stops_early_and_says_so(client):
+    _, points, *_ = _posed("table", 4)
+    body = _register(client, category="table", points=points.tolist(), time_budget_ms=0.001)
+    assert any("time budget" in w for w in body["warnings"])

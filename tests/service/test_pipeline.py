@@ -1,0 +1,63 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from model.shapes import generate
+from service.errors import InvalidRequest
+from service.pipeline import Pipeline, unit_up
+
+SCRIPT = """
+import json, sys
+import numpy as np
+from model.shapes import generate
+from service.pipeline import Pipeline
+from service.registration.geometry import random_rotation
+from service.settings import Settings
+pipeline = Pipeline.from_settings(Settings(index_dir=sys.argv[1]))
+rot = random_rotation(np.random.default_rng(1))
+points = generate("table", 3).sample(3000, seed=5) @ rot.T
+out = pipeline.register(points, "table", seed=3)
+r = out.best.result
+print(json.dumps({"cad_id": out.best.cad_id, "R": r.rotation.tolist(), "p": r.translation.tolist(),
+                  "scd": r.scd, "inliers": r.n_inliers}))
+"""
+
+
+def _run_with_threads(index_dir, threads: int) -> dict:
+    env = {**os.environ}
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[var] = str(threads)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(index_dir)], env=env, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_same_request_and_seed_is_bit_identical_with_one_or_two_threads(small_index):
+    one, two = _run_with_threads(small_index, 1), _run_with_threads(small_index, 2)
+    assert one == two
+
+
+def test_a_named_model_skips_retrieval(settings):
+    pipeline = Pipeline.from_settings(settings)
+    points = generate("chair", 2).sample(2000, seed=9)
+    out = pipeline.register(points, "chair", "demo-chair-0005", top_k=3)
+    assert out.best.cad_id == "demo-chair-0005" and out.others == ()
+    assert out.best.retrieval_distance is None and out.retrieval_margin is None
+
+
+@pytest.mark.parametrize("top_k", [0, 11])
+def test_top_k_out_of_range(settings, top_k):
+    pipeline = Pipeline.from_settings(settings)
+    points = generate("chair", 2).sample(2000, seed=9)
+    with pytest.raises(InvalidRequest, match="top_k must be between 1 and 10"):
+        pipeline.register(points, "chair", top_k=top_k)
+
+
+def test_up_is_normalised():
+    np.testing.assert_allclose(unit_up([0, 0, 2]), [0, 0, 1])

@@ -237,7 +237,7 @@ def compare_in_process(pipeline: Pipeline, pairs: list[Pair], repeats: int) -> d
     Open3D (FPFH of both clouds + RANSAC), each told which CAD model to register."""
 
     def ours(pair: Pair) -> np.ndarray:
-        return pipeline.register(pair.query, pair.category, cad_id=pair.cad_id).result.rotation
+        return pipeline.register(pair.query, pair.category, cad_id=pair.cad_id).best.result.rotation
 
     def open3d(pair: Pair) -> np.ndarray:
         return register_open3d(pair.query, pair.cad, seed=0)[0]

@@ -55,4 +55,8 @@ def decode_points(points: Points, max_points: int | None = None) -> np.ndarray |
 def encode_points(xyz: np.ndarray, dtype: str = "float32") -> dict:
     """The base64 wire form of xyz (N, 3), as a JSON-ready dict."""
     arr = np.ascontiguousarray(xyz, dtype=_DTYPES[dtype])
-    return {"dtype": dtype, "shape": list(arr.shape), "data": base64.b64encode(arr).decode()}
+    return {
+        "dtype": dtype,
+        "shape": list(arr.shape),
+        "data": base64.b64encode(arr.tobytes()).decode(),
+    }

@@ -29,7 +29,7 @@ def _fpfh(xyz: np.ndarray, voxel: float, normal_radius: float, feature_radius: f
     outward = np.einsum("ij,ij->i", normals, xyz - xyz.mean(0)) < 0
     normals[outward] *= -1
     pcd.normals = o3d.utility.Vector3dVector(normals)
-    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+    fpfh = o3d.pipelines.registration.compute_fpfh_feature(  # type: ignore[call-arg]
         pcd, search(radius=feature_radius * voxel, max_nn=100)
     )
     return np.asarray(fpfh.data).T.astype(np.float32)

@@ -69,7 +69,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+def rotation_about(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
     """Rotations (..., 3, 3) by angle (...,) radians about one unit axis (3,) (Rodrigues)."""
     k = _skew(axis)
     a = np.asarray(angle)[..., None, None]

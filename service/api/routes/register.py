@@ -1,5 +1,6 @@
 import math
 import time
+from typing import Any
 
 from fastapi import APIRouter, Request
 from starlette.concurrency import run_in_threadpool
@@ -20,7 +21,7 @@ from service.pipeline import Pipeline, Registration
 from service.registration.geometry import to_matrix
 
 router = APIRouter(tags=["registration"])
-ERRORS = {code: {"model": ErrorBody} for code in (404, 413, 422)}
+ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorBody} for c in (404, 413, 422)}
 
 
 def _finite(x: float) -> float | None:

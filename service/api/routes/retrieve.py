@@ -1,3 +1,5 @@
+from typing import Any
+
 from fastapi import APIRouter, Request
 from starlette.concurrency import run_in_threadpool
 
@@ -7,7 +9,7 @@ from service.api.points import decode_points
 from service.api.schemas import ErrorBody, RetrieveHit, RetrieveRequest, RetrieveResponse
 
 router = APIRouter(tags=["retrieval"])
-ERRORS = {code: {"model": ErrorBody} for code in (404, 413, 422)}
+ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorBody} for c in (404, 413, 422)}
 
 
 @router.post(

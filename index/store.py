@@ -11,7 +11,9 @@ Layout of an index folder (several categories live side by side)::
 
 Writes are atomic: a category is written to a fresh folder, then manifest.json is replaced with
 os.replace, and only then is the old folder removed. A reader sees the old or the new category,
-never a mix, and a crash mid-write leaves the old index intact.
+never a mix, and a crash mid-write leaves the old index intact. `upsert_models` and
+`delete_model` read, change and rewrite one category under the writers' lock, so writers in
+several processes never lose each other's changes.
 """
 
 import fcntl
@@ -29,6 +31,8 @@ import numpy as np
 
 FORMAT = 1
 MANIFEST = "manifest.json"
+# What must agree for two sets of features to be comparable (FeatureExtractor.describe() keys).
+EXTRACTOR_IDENTITY = ("name", "version", "voxel_size")
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class CadModel:
     xyz: np.ndarray
     local: np.ndarray
     global_: np.ndarray
+    symmetry_classes: int | None = None  # this model's own G; None: its category's
 
 
 @dataclass(frozen=True)
@@ -101,10 +106,19 @@ class CadIndex:
         index_dir = Path(index_dir)
         manifest = read_manifest(index_dir)
         cats = {
-            name: _read_category(index_dir / entry["dir"])
+            name: CategoryIndex(*_read_folder(index_dir / entry["dir"]))
             for name, entry in sorted(manifest["categories"].items())
         }
         return cls(cats)
+
+
+def read_category(index_dir: Path | str, category: str) -> CategoryData:
+    """One category of the index at index_dir, as written; KeyError if it has none such."""
+    index_dir = Path(index_dir)
+    entry = read_manifest(index_dir)["categories"].get(category)
+    if entry is None:
+        raise KeyError(f"category {category!r} is not in the index at {index_dir}")
+    return _read_folder(index_dir / entry["dir"])[0]
 
 
 def read_manifest(index_dir: Path) -> dict:
@@ -120,7 +134,7 @@ def read_manifest(index_dir: Path) -> dict:
     return manifest
 
 
-def _read_category(folder: Path) -> CategoryIndex:
+def _read_folder(folder: Path) -> tuple[CategoryData, faiss.Index]:
     meta = json.loads((folder / "meta.json").read_text())
     points = np.load(folder / "points.npy")
     local = np.load(folder / "local.npy")
@@ -135,11 +149,12 @@ def _read_category(folder: Path) -> CategoryIndex:
             points[offsets[i] : offsets[i + 1]],
             local[offsets[i] : offsets[i + 1]],
             descriptors[i],
+            r.get("symmetry_classes"),  # absent from indexes written before per-model G
         )
         for i, r in enumerate(meta["models"])
     )
     data = CategoryData(meta["category"], meta["symmetry_classes"], meta["extractor"], models)
-    return CategoryIndex(data, faiss_index)
+    return data, faiss_index
 
 
 @contextmanager
@@ -165,7 +180,13 @@ def _write_json_atomic(path: Path, obj: dict) -> None:
 def _write_category_folder(folder: Path, data: CategoryData) -> None:
     folder.mkdir(parents=True)
     records = [
-        {"cad_id": m.cad_id, "source": m.source, "n_points": len(m.xyz)} for m in data.models
+        {
+            "cad_id": m.cad_id,
+            "source": m.source,
+            "n_points": len(m.xyz),
+            "symmetry_classes": m.symmetry_classes,
+        }
+        for m in data.models
     ]
     meta = {
         "category": data.category,
@@ -189,21 +210,108 @@ def write_category(index_dir: Path | str, data: CategoryData) -> None:
     index_dir = Path(index_dir)
     index_dir.mkdir(parents=True, exist_ok=True)
     with _locked(index_dir):
-        manifest_path = index_dir / MANIFEST
-        manifest = (
-            read_manifest(index_dir)
-            if manifest_path.exists()
-            else {"format": FORMAT, "categories": {}}
-        )
-        folder_name = f"{data.category}.{secrets.token_hex(6)}"
-        _write_category_folder(index_dir / folder_name, data)
-        manifest["categories"][data.category] = {
-            "dir": folder_name,
-            "count": len(data.models),
-            "extractor": data.extractor["name"],
-        }
-        _write_json_atomic(manifest_path, manifest)
-        _remove_unreferenced(index_dir, manifest)
+        _replace_category(index_dir, _manifest_or_new(index_dir), data)
+
+
+def upsert_models(
+    index_dir: Path | str,
+    category: str,
+    models: tuple[CadModel, ...],
+    *,
+    symmetry_classes: int,
+    extractor: dict,
+) -> tuple[CategoryData, tuple[str, ...]]:
+    """Add `models` to `category`, replacing those of the same cad_id, atomically.
+
+    A missing category (or index) is created with `symmetry_classes` and `extractor`; an existing
+    one keeps its own G and must have been built by the same extractor (EXTRACTOR_IDENTITY) with
+    the same feature sizes, else ValueError. Replaced models keep their place, new ones go last.
+    Returns the category as written and the cad_ids that were replaced.
+    """
+    if not models:
+        raise ValueError(f"category {category!r}: no models to add")
+    if len({m.cad_id for m in models}) != len(models):
+        raise ValueError("the models to add must have distinct cad_ids")
+    if any(m.category != category for m in models):
+        raise ValueError(f"every model to add to {category!r} must have category {category!r}")
+    index_dir = Path(index_dir)
+    index_dir.mkdir(parents=True, exist_ok=True)
+    with _locked(index_dir):
+        manifest = _manifest_or_new(index_dir)
+        entry = manifest["categories"].get(category)
+        if entry is None:
+            old = CategoryData(category, symmetry_classes, extractor, ())
+        else:
+            old = _read_folder(index_dir / entry["dir"])[0]
+            _check_same_features(old, models, extractor)
+        new = {m.cad_id: m for m in models}
+        replaced = tuple(m.cad_id for m in old.models if m.cad_id in new)
+        kept = [new.pop(m.cad_id, m) for m in old.models]
+        data = CategoryData(category, old.symmetry_classes, old.extractor, (*kept, *new.values()))
+        _replace_category(index_dir, manifest, data)
+    return data, replaced
+
+
+def delete_model(index_dir: Path | str, category: str, cad_id: str) -> CategoryData | None:
+    """Remove one model, atomically; KeyError if absent. Removing the last model of a category
+    removes the category: returns the category as written, or None when it is gone."""
+    index_dir = Path(index_dir)
+    with _locked(index_dir):
+        manifest = read_manifest(index_dir)
+        entry = manifest["categories"].get(category)
+        if entry is None:
+            raise KeyError(f"category {category!r} is not in the index at {index_dir}")
+        old = _read_folder(index_dir / entry["dir"])[0]
+        if cad_id not in {m.cad_id for m in old.models}:
+            raise KeyError(f"cad_id {cad_id!r} is not in category {category!r}")
+        models = tuple(m for m in old.models if m.cad_id != cad_id)
+        if not models:
+            del manifest["categories"][category]
+            _commit(index_dir, manifest)
+            return None
+        data = CategoryData(category, old.symmetry_classes, old.extractor, models)
+        _replace_category(index_dir, manifest, data)
+    return data
+
+
+def _check_same_features(old: CategoryData, models: tuple[CadModel, ...], extractor: dict) -> None:
+    """Refuse models whose features cannot be compared with those of the category."""
+    if any(old.extractor.get(k) != extractor.get(k) for k in EXTRACTOR_IDENTITY):
+        theirs = ", ".join(f"{k}={old.extractor.get(k)!r}" for k in EXTRACTOR_IDENTITY)
+        ours = ", ".join(f"{k}={extractor.get(k)!r}" for k in EXTRACTOR_IDENTITY)
+        raise ValueError(f"category {old.category!r} was built with {theirs}, not {ours}")
+    ref = old.models[0]
+    for m in models:
+        if m.local.shape[1:] != ref.local.shape[1:] or m.global_.shape != ref.global_.shape:
+            raise ValueError(
+                f"model {m.cad_id!r}: features of sizes {m.local.shape[1:]}, {m.global_.shape} "
+                f"do not match category {old.category!r} ({ref.local.shape[1:]}, "
+                f"{ref.global_.shape})"
+            )
+
+
+def _manifest_or_new(index_dir: Path) -> dict:
+    if (index_dir / MANIFEST).exists():
+        return read_manifest(index_dir)
+    return {"format": FORMAT, "categories": {}}
+
+
+def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> None:
+    """Write data to a fresh folder, then point the manifest at it (the caller holds the lock)."""
+    folder_name = f"{data.category}.{secrets.token_hex(6)}"
+    _write_category_folder(index_dir / folder_name, data)
+    manifest["categories"][data.category] = {
+        "dir": folder_name,
+        "count": len(data.models),
+        "extractor": data.extractor["name"],
+    }
+    _commit(index_dir, manifest)
+
+
+def _commit(index_dir: Path, manifest: dict) -> None:
+    """The one step that makes a write visible: replace manifest.json, then tidy up."""
+    _write_json_atomic(index_dir / MANIFEST, manifest)
+    _remove_unreferenced(index_dir, manifest)
 
 
 def _remove_unreferenced(index_dir: Path, manifest: dict) -> None:

@@ -4,6 +4,7 @@ Examples:
     corsair index demo --out .cache/demo-index
     corsair index build --category chair --source ~/cad/chairs --out my-index
     corsair serve --index my-index --host 127.0.0.1 --port 8000
+    corsair export --random-init --out model/artifacts/untrained.onnx
 """
 
 import functools
@@ -71,7 +72,43 @@ def serve(
     # Load before binding the port: a missing or mismatched index fails here, with its message.
     pipeline = Pipeline.from_settings(settings)
     app = create_app(settings, pipeline=pipeline)
-    uvicorn.run(app, host=host, port=port, log_level=log_level)
+    # corsair.access logs one line per request (with its id); uvicorn's own would repeat it.
+    uvicorn.run(app, host=host, port=port, log_level=log_level, access_log=False)
+
+
+@app.command()
+@_user_errors
+def export(
+    out: Annotated[Path, typer.Option(help="the .onnx to write; NAME.manifest.json goes beside")],
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="encoder checkpoint (model/encoder/checkpoint.py)")
+    ] = None,
+    random_init: Annotated[
+        bool, typer.Option(help="export an UNTRAINED random model, to exercise the serving path")
+    ] = False,
+    architecture: Annotated[str, typer.Option(help="with --random-init")] = "resunet",
+    voxel_size: Annotated[float, typer.Option(help="with --random-init, input units")] = 0.03,
+    seed: Annotated[int, typer.Option(help="with --random-init")] = 0,
+) -> None:
+    """Export the encoder to ONNX for the learned feature backend (needs the train extra).
+
+    Example: corsair export --checkpoint runs/best.pt --out model/artifacts/resunet.onnx
+    """
+    if (checkpoint is None) == (not random_init):
+        raise ValueError("give exactly one of --checkpoint CKPT and --random-init")
+    try:
+        from model.encoder import export as exporter
+    except ImportError as exc:
+        raise ValueError(
+            f"export needs torch and onnx: pip install -e '.[train]' ({exc})"
+        ) from None
+
+    if checkpoint is not None:
+        manifest = exporter.export_checkpoint(checkpoint, out)
+    else:
+        manifest = exporter.export_random_init(out, architecture, voxel_size, seed=seed)
+    arch, trained = manifest["architecture"], "trained" if manifest["trained"] else "UNTRAINED"
+    typer.echo(f"{out}: {arch['name']}, {arch['parameters']:,} parameters, {trained}")
 
 
 @index_app.command("build")
@@ -130,3 +167,17 @@ def index_info(index: Annotated[Path, typer.Argument(help="index folder")]) -> N
         typer.echo(
             f"{name}: {len(cat)} models, G={cat.symmetry_classes}, {ex['name']} v{ex['version']}"
         )
+
+
+@app.command()
+@_user_errors
+def config() -> None:
+    """Print the effective settings (defaults overridden by CORSAIR_* variables) as JSON, with
+    secrets such as the API key masked.
+
+    Example: CORSAIR_LIMITS__MAX_CONCURRENT=4 corsair config
+    """
+    import json
+
+    # SecretStr fields dump as "**********" in JSON mode.
+    typer.echo(json.dumps(_settings().model_dump(mode="json"), indent=2))

@@ -47,3 +47,22 @@ class IndexMismatch(CorsairError):
 
 class NotReady(CorsairError):
     code = "not_ready"
+
+
+class Unauthorized(CorsairError):
+    """The operation needs an API key and the request sent none."""
+
+    code = "unauthorized"
+
+
+class Forbidden(CorsairError):
+    """The request's API key is not the configured one."""
+
+    code = "forbidden"
+
+
+class Conflict(CorsairError):
+    """The request is ambiguous or clashes with the index's state (e.g. a cad_id in two
+    categories and no category given)."""
+
+    code = "conflict"

@@ -4,10 +4,12 @@ The stages take plain typed arguments and never see Settings; thresholds in voxe
 turned into input units here, once.
 """
 
+import math
+
 from service.features.base import FeatureExtractor
 from service.registration.engine import EngineParams, RegistrationEngine
 from service.registration.ransac import RansacParams
-from service.settings import Settings
+from service.settings import FeatureSettings, Settings
 
 
 def get_extractor(settings: Settings) -> FeatureExtractor:
@@ -16,7 +18,28 @@ def get_extractor(settings: Settings) -> FeatureExtractor:
         from service.features.classical import ClassicalExtractor
 
         return ClassicalExtractor(f.voxel_size, f.normal_radius_voxels, f.feature_radius_voxels)
-    raise ValueError(f"unknown feature backend {f.backend!r}; available: classical-fpfh")
+    if f.backend == "learned":
+        return _learned_extractor(f)
+    raise ValueError(f"unknown feature backend {f.backend!r}; available: classical-fpfh, learned")
+
+
+def _learned_extractor(f: FeatureSettings) -> FeatureExtractor:
+    from service.features.learned import LearnedExtractor
+
+    if f.model_path is None:
+        raise ValueError(
+            "feature backend 'learned' needs features.model_path (CORSAIR_FEATURES__MODEL_PATH): "
+            "an .onnx written by `corsair export`"
+        )
+    extractor = LearnedExtractor(f.model_path, intra_op_threads=f.onnx_threads)
+    # The model fixes the voxel size; the RANSAC and ICP thresholds are in voxels of the settings.
+    if not math.isclose(extractor.voxel_size, f.voxel_size):
+        raise ValueError(
+            f"{f.model_path} was trained at voxel size {extractor.voxel_size}, but "
+            f"features.voxel_size is {f.voxel_size}; set CORSAIR_FEATURES__VOXEL_SIZE="
+            f"{extractor.voxel_size}"
+        )
+    return extractor
 
 
 def get_engine(settings: Settings) -> RegistrationEngine:

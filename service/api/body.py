@@ -9,8 +9,9 @@ import json
 from pathlib import PurePath
 from typing import TypeVar
 
-from fastapi import Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
 from pydantic import BaseModel, ValidationError
 
 from service.api.points import encode_points
@@ -21,8 +22,15 @@ Body = TypeVar("Body", bound=BaseModel)
 FILE_FIELD = "file"
 
 
+# Models of the routes that parse their own body: FastAPI does not see them, so
+# install_openapi adds their schemas to the document's components.
+_BODY_MODELS: list[type[BaseModel]] = []
+
+
 def openapi_body(model: type[BaseModel]) -> dict:
     """`openapi_extra` documenting both content types of a route that parses its own body."""
+    if model not in _BODY_MODELS:
+        _BODY_MODELS.append(model)
     ref = {"$ref": f"#/components/schemas/{model.__name__}"}
     upload = {
         "type": "object",
@@ -32,6 +40,27 @@ def openapi_body(model: type[BaseModel]) -> dict:
     }
     content = {"application/json": {"schema": ref}, "multipart/form-data": {"schema": upload}}
     return {"requestBody": {"required": True, "content": content}}
+
+
+def install_openapi(app: FastAPI) -> None:
+    """Make app.openapi() include the schemas that openapi_body refers to."""
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title, version=app.version, routes=app.routes, summary=app.summary,
+                description=app.description,
+            )  # fmt: skip
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for model in _BODY_MODELS:
+                js = model.model_json_schema(ref_template="#/components/schemas/{model}")
+                for name, definition in js.pop("$defs", {}).items():
+                    components.setdefault(name, definition)
+                components.setdefault(model.__name__, js)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _validate(model: type[Body], data: dict) -> Body:

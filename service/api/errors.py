@@ -1,12 +1,15 @@
 """The one place where domain errors become HTTP status codes, all with the same error body."""
 
 import logging
+from collections.abc import Mapping
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
 
 from service import errors
+from service.api import context
 
 log = logging.getLogger(__name__)
 
@@ -18,11 +21,54 @@ STATUS = {
     errors.UnknownModel: 404,
     errors.NotReady: 503,
     errors.IndexMismatch: 500,
+    errors.Unauthorized: 401,
+    errors.Forbidden: 403,
+    errors.Conflict: 409,
 }
 
 
-def error_response(status: int, code: str, message: str) -> JSONResponse:
-    return JSONResponse({"error": {"type": code, "message": message}}, status_code=status)
+# Framework errors (unknown path, wrong method, ...) by status code; others are "http_error".
+HTTP_TYPES = {
+    400: "bad_request",
+    401: "unauthorized",
+    403: "forbidden",
+    404: "not_found",
+    405: "method_not_allowed",
+    413: "payload_too_large",
+    415: "unsupported_media_type",
+    503: "unavailable",
+}
+
+
+def error_response(
+    status: int,
+    code: str,
+    message: str,
+    *,
+    request_id: str | None = None,
+    headers: Mapping[str, str] | None = None,
+) -> JSONResponse:
+    """The one error body, `{"error": {"type", "message", "request_id"}}`; the request id
+    defaults to the current request's (service.api.context)."""
+    rid = context.request_id() if request_id is None else request_id
+    body = {"error": {"type": code, "message": message, "request_id": rid}}
+    return JSONResponse(body, status_code=status, headers={"X-Request-ID": rid, **(headers or {})})
+
+
+def _request_id(request: Request) -> str:
+    """Set by the request middleware; read from the request because the 500 handler runs
+    outside the middleware, after the context variable is gone."""
+    return getattr(request.state, "request_id", None) or context.request_id()
+
+
+def _http_message(request: Request, exc: HTTPException) -> str:
+    """Starlette's bare reason phrase ("Not Found") replaced by what was not found."""
+    if exc.status_code == 404 and exc.detail == "Not Found":
+        return f"no endpoint at {request.url.path}"
+    if exc.status_code == 405 and exc.detail == "Method Not Allowed":
+        allowed = (exc.headers or {}).get("Allow", "")
+        return f"{request.method} is not allowed on {request.url.path}; allowed: {allowed}"
+    return str(exc.detail)
 
 
 def status_of(exc: errors.CorsairError) -> int:
@@ -38,16 +84,23 @@ def _location(loc) -> str:
 
 def install(app: FastAPI) -> None:
     @app.exception_handler(errors.CorsairError)
-    async def corsair_error(_: Request, exc: errors.CorsairError) -> JSONResponse:
-        return error_response(status_of(exc), exc.code, str(exc))
+    async def corsair_error(request: Request, exc: errors.CorsairError) -> JSONResponse:
+        return error_response(status_of(exc), exc.code, str(exc), request_id=_request_id(request))
+
+    @app.exception_handler(HTTPException)
+    async def http_error(request: Request, exc: HTTPException) -> JSONResponse:
+        code = HTTP_TYPES.get(exc.status_code, "http_error")
+        message, rid = _http_message(request, exc), _request_id(request)
+        return error_response(exc.status_code, code, message, request_id=rid, headers=exc.headers)
 
     @app.exception_handler(RequestValidationError)
-    async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         first = exc.errors()[:3]
         message = "; ".join(f"{_location(e['loc'])}: {e['msg']}" for e in first)
-        return error_response(422, "invalid_request", message)
+        return error_response(422, "invalid_request", message, request_id=_request_id(request))
 
     @app.exception_handler(Exception)
-    async def unexpected(_: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error")
-        return error_response(500, "internal_error", f"{type(exc).__name__}: {exc}")
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:
+        rid = _request_id(request)
+        log.exception("unhandled error (request_id=%s)", rid)
+        return error_response(500, "internal_error", f"{type(exc).__name__}: {exc}", request_id=rid)

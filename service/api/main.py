@@ -7,8 +7,9 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from service import __version__
-from service.api import errors
-from service.api.routes import health, register, retrieve
+from service.api import errors, middleware
+from service.api.body import install_openapi
+from service.api.routes import health, models, ops, register, retrieve
 from service.pipeline import Pipeline
 from service.settings import Settings
 
@@ -28,6 +29,8 @@ def create_app(settings: Settings | None = None, pipeline: Pipeline | None = Non
 
     app = FastAPI(title="corsair", version=__version__, lifespan=lifespan)
     errors.install(app)
-    for module in (health, retrieve, register):
+    middleware.install(app, (settings or (pipeline.settings if pipeline else Settings())).limits)
+    for module in (health, retrieve, register, models, ops):
         app.include_router(module.router)
+    install_openapi(app)
     return app

@@ -3,7 +3,16 @@ import json
 import numpy as np
 import pytest
 
-from index.store import CadIndex, CadModel, CategoryData, read_manifest, write_category
+from index.store import (
+    CadIndex,
+    CadModel,
+    CategoryData,
+    delete_model,
+    read_category,
+    read_manifest,
+    upsert_models,
+    write_category,
+)
 
 EXTRACTOR = {"name": "test", "version": "1", "voxel_size": 0.03}
 
@@ -98,3 +107,85 @@ def test_the_next_write_cleans_up_after_a_crash(tmp_path, monkeypatch):
     write_category(tmp_path, _category("table", 2))
     dirs = sorted(p.name.split(".")[0] for p in tmp_path.iterdir() if p.is_dir())
     assert dirs == ["chair", "table"]
+
+
+# --- CAD library writes: upsert_models, delete_model, read_category, per-model G ---------------
+
+
+def _model(cad_id, category="chair", seed=0, dim=8, g=None):
+    rng = np.random.default_rng(seed)
+    xyz, local = rng.normal(size=(30, 3)), rng.normal(size=(30, 4))
+    glob = rng.normal(size=dim)
+    return CadModel(cad_id, category, "upload", xyz, local, glob, g)
+
+
+def _upsert(index_dir, *models, extractor=EXTRACTOR):
+    category = models[0].category
+    return upsert_models(index_dir, category, models, symmetry_classes=4, extractor=extractor)
+
+
+def test_upsert_creates_then_replaces_in_place_and_appends(tmp_path):
+    data, replaced = _upsert(tmp_path, _model("a"), _model("b"))
+    assert replaced == () and data.symmetry_classes == 4
+    new_a = _model("a", seed=7)
+    data, replaced = _upsert(tmp_path, _model("c"), new_a)
+    assert replaced == ("a",)
+    cat = CadIndex.load(tmp_path).categories["chair"]
+    assert cat.cad_ids == ["a", "b", "c"]  # a replaced where it was, c appended
+    np.testing.assert_array_equal(cat.get("a").global_, new_a.global_.astype(np.float32))
+    assert read_category(tmp_path, "chair").models[0].cad_id == "a"
+
+
+def test_upsert_keeps_the_category_g_and_refuses_other_features(tmp_path):
+    write_category(tmp_path, _category("chair", 2))
+    data, _ = _upsert(tmp_path, _model("x"))
+    assert data.symmetry_classes == 2  # the existing category's G, not the 4 passed for new ones
+    other = {**EXTRACTOR, "voxel_size": 0.05}
+    with pytest.raises(
+        ValueError, match="was built with name='test', version='1', voxel_size=0.03"
+    ):
+        _upsert(tmp_path, _model("y"), extractor=other)
+    with pytest.raises(ValueError, match="features of sizes"):
+        _upsert(tmp_path, _model("z", dim=9))
+    with pytest.raises(ValueError, match="must have category 'chair'"):
+        upsert_models(tmp_path, "chair", (_model("t", "table"),), symmetry_classes=2, extractor={})
+    assert len(CadIndex.load(tmp_path).categories["chair"]) == 3
+
+
+def test_per_model_symmetry_round_trips_and_old_indexes_load_as_none(tmp_path):
+    _upsert(tmp_path, _model("a", g=1), _model("b"))
+    cat = CadIndex.load(tmp_path).categories["chair"]
+    assert cat.get("a").symmetry_classes == 1 and cat.get("b").symmetry_classes is None
+    meta_path = tmp_path / read_manifest(tmp_path)["categories"]["chair"]["dir"] / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    for record in meta["models"]:
+        del record["symmetry_classes"]  # as written before per-model G existed
+    meta_path.write_text(json.dumps(meta))
+    assert CadIndex.load(tmp_path).categories["chair"].get("a").symmetry_classes is None
+
+
+def test_delete_model_and_then_the_last_one_removes_the_category(tmp_path):
+    write_category(tmp_path, _category("table", 2))
+    _upsert(tmp_path, _model("a"), _model("b"))
+    assert [m.cad_id for m in delete_model(tmp_path, "chair", "a").models] == ["b"]
+    folder = tmp_path / read_manifest(tmp_path)["categories"]["chair"]["dir"]
+    assert delete_model(tmp_path, "chair", "b") is None
+    assert sorted(CadIndex.load(tmp_path).categories) == ["table"]
+    assert not folder.exists()
+    with pytest.raises(KeyError, match="category 'chair' is not in the index"):
+        delete_model(tmp_path, "chair", "b")
+    with pytest.raises(KeyError, match="cad_id 'nope' is not in category 'table'"):
+        delete_model(tmp_path, "table", "nope")
+    with pytest.raises(KeyError, match="category 'chair' is not in the index"):
+        read_category(tmp_path, "chair")
+
+
+def test_a_crash_in_upsert_or_delete_leaves_the_previous_index(tmp_path, monkeypatch):
+    _upsert(tmp_path, _model("a"), _model("b"))
+    with monkeypatch.context() as m:
+        m.setattr("index.store._write_json_atomic", lambda *_: (_ for _ in ()).throw(OSError()))
+        with pytest.raises(OSError):
+            _upsert(tmp_path, _model("c"))
+        with pytest.raises(OSError):
+            delete_model(tmp_path, "chair", "a")
+    assert CadIndex.load(tmp_path).categories["chair"].cad_ids == ["a", "b"]

@@ -205,3 +205,25 @@ def test_a_tiny_time_budget_stops_early_and_says_so(client):
     _, points, *_ = _posed("table", 4)
     body = _register(client, category="table", points=points.tolist(), time_budget_ms=0.001)
     assert any("time budget" in w for w in body["warnings"])
+
+
+def test_the_openapi_document_resolves_every_reference(client):
+    doc = client.get("/openapi.json").json()
+    schemas = doc["components"]["schemas"]
+    refs = set()
+
+    def walk(node):
+        if isinstance(node, dict):
+            if "$ref" in node:
+                refs.add(node["$ref"].rsplit("/", 1)[-1])
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list):
+            for value in node:
+                walk(value)
+
+    walk(doc)
+    assert refs <= set(schemas), refs - set(schemas)
+    register = doc["paths"]["/register"]["post"]["requestBody"]["content"]
+    assert set(register) == {"application/json", "multipart/form-data"}
+    assert "query ≈ R @ cad + p" in schemas["RegisterResponse"]["properties"]["R"]["description"]

@@ -1,0 +1,94 @@
+"""Operations: readiness, versions, Prometheus metrics (liveness, GET /health, is in health.py)."""
+
+from importlib import metadata
+from typing import Any, Literal
+
+from fastapi import APIRouter, Request, Response
+from pydantic import BaseModel, Field
+
+from service import __version__
+from service.api.deps import PipelineDep
+from service.api.metrics import CONTENT_TYPE
+from service.api.schemas import ErrorBody
+
+router = APIRouter(tags=["operations"])
+NOT_READY: dict[int | str, dict[str, Any]] = {
+    503: {"model": ErrorBody, "description": "not_ready: the index is not loaded"}
+}
+
+# Library -> the distributions that provide it, first installed one reported. Read from the
+# package metadata, so nothing is imported for it (open3d alone takes seconds).
+LIBRARIES = {
+    "numpy": ("numpy",),
+    "faiss": ("faiss-cpu", "faiss-gpu", "faiss"),
+    "open3d": ("open3d-cpu", "open3d"),
+    "fastapi": ("fastapi",),
+    "onnxruntime": ("onnxruntime", "onnxruntime-gpu"),
+}
+
+
+class Ready(BaseModel):
+    status: Literal["ready"]
+    categories: dict[str, int] = Field(description="number of CAD models per category")
+
+
+class ExtractorVersion(BaseModel):
+    name: str = Field(examples=["classical-fpfh"])
+    version: str
+
+
+class IndexCategory(BaseModel):
+    models: int = Field(description="number of CAD models")
+    extractor: dict[str, Any] = Field(description="the extractor that computed its features")
+
+
+class Version(BaseModel):
+    service: str = Field(examples=[__version__])
+    extractor: ExtractorVersion = Field(description="the feature extractor the service runs")
+    index: dict[str, IndexCategory] = Field(description="per category")
+    libraries: dict[str, str] = Field(description="installed versions; absent when not installed")
+
+
+@router.get("/ready", response_model=Ready, responses=NOT_READY)
+def ready(pipeline: PipelineDep) -> Ready:
+    """200 once the index and the feature extractor are loaded (readiness), 503 before."""
+    cats = {name: len(cat) for name, cat in pipeline.index.categories.items()}
+    return Ready(status="ready", categories=cats)
+
+
+@router.get("/version", response_model=Version, responses=NOT_READY)
+def version(pipeline: PipelineDep) -> Version:
+    """Service, feature extractor, index and library versions."""
+    ex = pipeline.extractor
+    index = {
+        name: IndexCategory(models=len(cat), extractor=cat.extractor)
+        for name, cat in pipeline.index.categories.items()
+    }
+    return Version(
+        service=__version__,
+        extractor=ExtractorVersion(name=ex.name, version=ex.version),
+        index=index,
+        libraries=library_versions(),
+    )
+
+
+@router.get(
+    "/metrics",
+    response_class=Response,
+    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}},
+)
+async def metrics(request: Request) -> Response:
+    """Request counts and latencies by route, stage latencies, requests in flight, refusals."""
+    return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE)
+
+
+def library_versions() -> dict[str, str]:
+    found = {}
+    for library, distributions in LIBRARIES.items():
+        for dist in distributions:
+            try:
+                found[library] = metadata.version(dist)
+                break
+            except metadata.PackageNotFoundError:
+                continue
+    return found

@@ -1,0 +1,143 @@
+"""The CAD library as a service: list, read, add or replace, and delete models, without the web.
+
+A write encodes the model, persists its category atomically (index/store.py: a crash mid-write
+leaves the previous index loadable) and only then swaps the pipeline's in-memory index for a new
+one. A CategoryIndex is never changed in place, so requests in flight keep their snapshot. Writers
+in this process are serialised by a lock; index/store.py flocks against other processes.
+"""
+
+import re
+import threading
+from dataclasses import dataclass
+
+from index import store
+from index.store import CadIndex, CadModel, CategoryIndex
+from service.errors import Conflict, IndexMismatch, InvalidRequest, UnknownModel
+from service.pipeline import Pipeline
+from service.pointcloud import as_points
+
+# cad_ids and category names become file and folder names: no separators, no leading dot.
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+_NAME = re.compile(NAME_PATTERN)
+
+
+def check_name(kind: str, value: str) -> str:
+    """`value` if it is a safe cad_id or category name, else InvalidRequest saying why."""
+    if not _NAME.fullmatch(value):
+        shown = value if len(value) <= 40 else value[:40] + "..."
+        raise InvalidRequest(
+            f"{kind} {shown!r} is not allowed: use 1 to 128 letters, digits, '.', '_' or '-', "
+            "starting with a letter or digit"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class ModelWrite:
+    model: CadModel
+    created: bool  # False: a model with that cad_id was replaced
+    category_created: bool
+
+
+class CadLibrary:
+    """Reads and writes the CAD models of `pipeline`'s index folder, `settings.index_dir`."""
+
+    def __init__(self, pipeline: Pipeline):
+        self.pipeline = pipeline
+        self._lock = threading.Lock()
+
+    def models(self, category: str | None = None) -> list[CadModel]:
+        """Every model (of `category`, when given), ordered by category then cad_id."""
+        index = self.pipeline.index  # one snapshot for the whole answer
+        cats = [self.pipeline.category(category)] if category else index.categories.values()
+        return sorted((c.get(i) for c in cats for i in c.cad_ids), key=_order)
+
+    def get(self, cad_id: str, category: str | None = None) -> CadModel:
+        return self._find(self.pipeline.index, cad_id, category).get(cad_id)
+
+    def add(
+        self,
+        cad_id: str,
+        category: str,
+        points,
+        symmetry_classes: int | None = None,
+        source: str = "http-upload",
+    ) -> ModelWrite:
+        """Encode `points` (array-like N x 3, the CAD model's own frame and units) and store it
+        as `cad_id` of `category`, replacing a model of that id; a new category is created with
+        G = `symmetry_classes` if given, else the configured G of that category name."""
+        check_name("cad_id", cad_id)
+        check_name("category", category)
+        if symmetry_classes is not None and not 1 <= symmetry_classes <= 8:
+            raise InvalidRequest(
+                f"symmetry_classes must be between 1 and 8; got {symmetry_classes}"
+            )
+        model = self._encode(cad_id, category, points, symmetry_classes, source)
+        matching = self.pipeline.settings.matching
+        g = matching.symmetry_classes.get(category, matching.default_symmetry_classes)
+        with self._lock:
+            try:
+                data, replaced = store.upsert_models(
+                    self.pipeline.settings.index_dir,
+                    category,
+                    (model,),
+                    symmetry_classes=g if symmetry_classes is None else symmetry_classes,
+                    extractor=self.pipeline.extractor.describe(),
+                )
+            except ValueError as exc:  # the category on disk holds other features
+                raise IndexMismatch(str(exc)) from None
+            category_created = category not in self.pipeline.index.categories
+            self._swap(category, CategoryIndex(data))
+        return ModelWrite(model, not replaced, category_created)
+
+    def _encode(
+        self, cad_id: str, category: str, points, symmetry_classes: int | None, source: str
+    ) -> CadModel:
+        """Validated points -> the model as stored: downsampled xyz and its features."""
+        limits = self.pipeline.settings.limits
+        xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
+        f = self.pipeline.extractor.extract(xyz)
+        return CadModel(cad_id, category, source, f.xyz, f.local, f.global_, symmetry_classes)
+
+    def delete(self, cad_id: str, category: str | None = None) -> str:
+        """Remove a model; returns its category, which is gone if that was its last model."""
+        check_name("cad_id", cad_id)
+        if category is not None:
+            check_name("category", category)
+        with self._lock:
+            category = self._find(self.pipeline.index, cad_id, category).category
+            try:
+                data = store.delete_model(self.pipeline.settings.index_dir, category, cad_id)
+            except KeyError:  # another process removed it first
+                raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}") from None
+            self._swap(category, None if data is None else CategoryIndex(data))
+        return category
+
+    def _find(self, index: CadIndex, cad_id: str, category: str | None) -> CategoryIndex:
+        """The category holding cad_id: the one named, or the only one that has it."""
+        if category is not None:
+            cat = self.pipeline.category(category)
+            if cad_id not in cat:
+                raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}")
+            return cat
+        holders = [c for _, c in sorted(index.categories.items()) if cad_id in c]
+        if not holders:
+            raise UnknownModel(f"cad_id {cad_id!r} is not in the index")
+        if len(holders) > 1:
+            names = ", ".join(c.category for c in holders)
+            raise Conflict(
+                f"cad_id {cad_id!r} is in several categories ({names}); "
+                "pass ?category= to choose one"
+            )
+        return holders[0]
+
+    def _swap(self, category: str, cat: CategoryIndex | None) -> None:
+        """Serve a new CadIndex with `category` replaced (or removed, when cat is None)."""
+        cats = {k: v for k, v in self.pipeline.index.categories.items() if k != category}
+        if cat is not None:
+            cats[category] = cat
+        self.pipeline.swap_index(CadIndex(dict(sorted(cats.items()))))
+
+
+def _order(m: CadModel) -> tuple[str, str]:
+    return m.category, m.cad_id

@@ -56,6 +56,9 @@ class CategoryData:
     symmetry_classes: int
     extractor: dict  # FeatureExtractor.describe() of the extractor that built it
     models: tuple[CadModel, ...]
+    # Caller units per canonical unit: models are stored as (caller xyz) / scale, at the object
+    # size the features were designed for; the service scales queries and poses the same way.
+    scale: float = 1.0
 
 
 class CategoryIndex:
@@ -67,6 +70,7 @@ class CategoryIndex:
         self.category = data.category
         self.symmetry_classes = data.symmetry_classes
         self.extractor = data.extractor
+        self.scale = data.scale
         self._models = {m.cad_id: m for m in data.models}
         self._ids = [m.cad_id for m in data.models]
         if faiss_index is None:
@@ -153,7 +157,10 @@ def _read_folder(folder: Path) -> tuple[CategoryData, faiss.Index]:
         )
         for i, r in enumerate(meta["models"])
     )
-    data = CategoryData(meta["category"], meta["symmetry_classes"], meta["extractor"], models)
+    data = CategoryData(
+        meta["category"], meta["symmetry_classes"], meta["extractor"], models,
+        meta.get("scale", 1.0),
+    )  # fmt: skip
     return data, faiss_index
 
 
@@ -191,6 +198,7 @@ def _write_category_folder(folder: Path, data: CategoryData) -> None:
     meta = {
         "category": data.category,
         "symmetry_classes": data.symmetry_classes,
+        "scale": data.scale,
         "extractor": data.extractor,
         "models": records,
     }
@@ -220,12 +228,13 @@ def upsert_models(
     *,
     symmetry_classes: int,
     extractor: dict,
+    scale: float = 1.0,
 ) -> tuple[CategoryData, tuple[str, ...]]:
     """Add `models` to `category`, replacing those of the same cad_id, atomically.
 
-    A missing category (or index) is created with `symmetry_classes` and `extractor`; an existing
-    one keeps its own G and must have been built by the same extractor (EXTRACTOR_IDENTITY) with
-    the same feature sizes, else ValueError. Replaced models keep their place, new ones go last.
+    A missing category (or index) is created with `symmetry_classes`, `extractor` and `scale`; an
+    existing one keeps its own G and must have been built by the same extractor
+    (EXTRACTOR_IDENTITY) with the same feature sizes, at the same scale, else ValueError. Replaced models keep their place, new ones go last.
     Returns the category as written and the cad_ids that were replaced.
     """
     if not models:
@@ -240,14 +249,20 @@ def upsert_models(
         manifest = _manifest_or_new(index_dir)
         entry = manifest["categories"].get(category)
         if entry is None:
-            old = CategoryData(category, symmetry_classes, extractor, ())
+            old = CategoryData(category, symmetry_classes, extractor, (), scale)
         else:
             old = _read_folder(index_dir / entry["dir"])[0]
             _check_same_features(old, models, extractor)
+            if not np.isclose(old.scale, scale, rtol=1e-9):
+                raise ValueError(
+                    f"category {category!r} is stored at scale {old.scale:g}; the models to add "
+                    f"were encoded at {scale:g}"
+                )
         new = {m.cad_id: m for m in models}
         replaced = tuple(m.cad_id for m in old.models if m.cad_id in new)
         kept = [new.pop(m.cad_id, m) for m in old.models]
-        data = CategoryData(category, old.symmetry_classes, old.extractor, (*kept, *new.values()))
+        models_out = (*kept, *new.values())
+        data = CategoryData(category, old.symmetry_classes, old.extractor, models_out, old.scale)
         _replace_category(index_dir, manifest, data)
     return data, replaced
 
@@ -269,7 +284,7 @@ def delete_model(index_dir: Path | str, category: str, cad_id: str) -> CategoryD
             del manifest["categories"][category]
             _commit(index_dir, manifest)
             return None
-        data = CategoryData(category, old.symmetry_classes, old.extractor, models)
+        data = CategoryData(category, old.symmetry_classes, old.extractor, models, old.scale)
         _replace_category(index_dir, manifest, data)
     return data
 

@@ -1,7 +1,6 @@
 """Building a category of the CAD index: from a folder of files, or from generated shapes."""
 
 import logging
-from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +8,7 @@ from tqdm import tqdm
 
 from index.store import CadModel, CategoryData
 from service.errors import InvalidPointCloud
-from service.features.base import FeatureExtractor
+from service.features.base import FeatureExtractor, category_scale
 from service.pointcloud import SUPPORTED_SUFFIXES, read_point_cloud
 
 log = logging.getLogger(__name__)
@@ -28,12 +27,19 @@ def model_files(source_dir: Path) -> list[Path]:
     return files
 
 
-def _encode(
-    category: str, items: Iterable[tuple[str, str, np.ndarray]], extractor: FeatureExtractor
-) -> Iterator[CadModel]:
+def _encode_all(
+    category: str,
+    items: list[tuple[str, str, np.ndarray]],
+    extractor: FeatureExtractor,
+    symmetry_classes: int,
+) -> CategoryData:
+    """Features of every (cad_id, source, xyz) at the category's canonical scale."""
+    scale = category_scale([xyz for _, _, xyz in items])
+    models = []
     for cad_id, source, xyz in items:
-        f = extractor.extract(xyz)
-        yield CadModel(cad_id, category, source, f.xyz, f.local, f.global_)
+        f = extractor.extract(xyz / scale)
+        models.append(CadModel(cad_id, category, source, f.xyz, f.local, f.global_))
+    return CategoryData(category, symmetry_classes, extractor.describe(), tuple(models), scale)
 
 
 def build_from_folder(
@@ -46,18 +52,15 @@ def build_from_folder(
 ) -> CategoryData:
     """Read and encode every readable model file; unreadable ones are skipped with a warning."""
     files = model_files(source_dir)
-
-    def readable() -> Iterator[tuple[str, str, np.ndarray]]:
-        for path in tqdm(files, desc=f"indexing {category}", disable=not progress):
-            try:
-                yield path.stem, str(path), read_point_cloud(path, mesh_points=mesh_points)
-            except InvalidPointCloud as exc:
-                log.warning("skipping %s: %s", path, exc)
-
-    models = tuple(_encode(category, readable(), extractor))
-    if not models:
+    items = []
+    for path in tqdm(files, desc=f"reading {category}", disable=not progress):
+        try:
+            items.append((path.stem, str(path), read_point_cloud(path, mesh_points=mesh_points)))
+        except InvalidPointCloud as exc:
+            log.warning("skipping %s: %s", path, exc)
+    if not items:
         raise ValueError(f"no readable model files in {source_dir} (suffixes {SUPPORTED_SUFFIXES})")
-    return CategoryData(category, symmetry_classes, extractor.describe(), models)
+    return _encode_all(category, items, extractor, symmetry_classes)
 
 
 def build_generated(
@@ -72,11 +75,9 @@ def build_generated(
     """A demo catalog of `count` procedural shapes (model/shapes), ids demo-<category>-0000..."""
     from model.shapes import generate
 
-    def shapes() -> Iterator[tuple[str, str, np.ndarray]]:
-        for i in tqdm(range(count), desc=f"generating {category}", disable=not progress):
-            shape = generate(category, seed + i)
-            source = f"generated:{category}:seed={seed + i}:{shape.style}"
-            yield f"demo-{category}-{i:04d}", source, shape.sample(n_points, seed=seed + i)
-
-    models = tuple(_encode(category, shapes(), extractor))
-    return CategoryData(category, symmetry_classes, extractor.describe(), models)
+    items = []
+    for i in tqdm(range(count), desc=f"generating {category}", disable=not progress):
+        shape = generate(category, seed + i)
+        source = f"generated:{category}:seed={seed + i}:{shape.style}"
+        items.append((f"demo-{category}-{i:04d}", source, shape.sample(n_points, seed=seed + i)))
+    return _encode_all(category, items, extractor, symmetry_classes)

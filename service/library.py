@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from index import store
 from index.store import CadIndex, CadModel, CategoryIndex
 from service.errors import Conflict, IndexMismatch, InvalidRequest, UnknownModel
+from service.features.base import category_scale
 from service.pipeline import Pipeline
 from service.pointcloud import as_points
 
@@ -72,10 +73,15 @@ class CadLibrary:
             raise InvalidRequest(
                 f"symmetry_classes must be between 1 and 8; got {symmetry_classes}"
             )
-        model = self._encode(cad_id, category, points, symmetry_classes, source)
+        limits = self.pipeline.settings.limits
+        xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
         matching = self.pipeline.settings.matching
         g = matching.symmetry_classes.get(category, matching.default_symmetry_classes)
         with self._lock:
+            # An existing category keeps its scale; a new one takes this model's.
+            current = self.pipeline.index.categories.get(category)
+            scale = current.scale if current is not None else category_scale([xyz])
+            model = self._encode(cad_id, category, xyz / scale, symmetry_classes, source)
             try:
                 data, replaced = store.upsert_models(
                     self.pipeline.settings.index_dir,
@@ -83,6 +89,7 @@ class CadLibrary:
                     (model,),
                     symmetry_classes=g if symmetry_classes is None else symmetry_classes,
                     extractor=self.pipeline.extractor.describe(),
+                    scale=scale,
                 )
             except ValueError as exc:  # the category on disk holds other features
                 raise IndexMismatch(str(exc)) from None
@@ -91,11 +98,9 @@ class CadLibrary:
         return ModelWrite(model, not replaced, category_created)
 
     def _encode(
-        self, cad_id: str, category: str, points, symmetry_classes: int | None, source: str
+        self, cad_id: str, category: str, xyz, symmetry_classes: int | None, source: str
     ) -> CadModel:
-        """Validated points -> the model as stored: downsampled xyz and its features."""
-        limits = self.pipeline.settings.limits
-        xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
+        """Canonical-scale points -> the model as stored: downsampled xyz and its features."""
         f = self.pipeline.extractor.extract(xyz)
         return CadModel(cad_id, category, source, f.xyz, f.local, f.global_, symmetry_classes)
 

@@ -2,7 +2,7 @@
 directly). Built once, shared by threads, holds no per-request state."""
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -97,11 +97,12 @@ class Pipeline:
             raise UnknownCategory(f"category {name!r} is not in the index; known: {known}")
         return categories[name]
 
-    def encode(self, points) -> Features:
-        """Validated query points -> features at the extractor's resolution."""
+    def encode(self, points, scale: float = 1.0) -> Features:
+        """Validated query points -> features at the extractor's resolution, computed on the
+        points divided by the category's scale (its canonical units)."""
         limits = self.settings.limits
         xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
-        return self.extractor.extract(xyz)
+        return self.extractor.extract(xyz / np.float32(scale))
 
     def search(
         self, cat: CategoryIndex, feats: Features, k: int, candidates: list[str] | None = None
@@ -134,7 +135,7 @@ class Pipeline:
         self, points, category: str, k: int | None = None, candidates: list[str] | None = None
     ) -> Retrieval:
         watch, cat = Stopwatch(), self.category(category)
-        feats = self.encode(points)
+        feats = self.encode(points, cat.scale)
         watch.lap("encode")
         hits = self.search(cat, feats, k or self.settings.retrieval.default_k, candidates)
         watch.lap("retrieve")
@@ -166,7 +167,7 @@ class Pipeline:
             )
         options = self._options(seed, refine, up, time_budget_ms)
         # Encode the query: local features F^X and global feature g^X.
-        query = self.encode(points)
+        query = self.encode(points, cat.scale)
         watch.lap("encode")
         # Retrieve the top_k models in global-feature space, unless the caller named one.
         hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates)
@@ -181,7 +182,9 @@ class Pipeline:
             watch.add(result.timing_ms)
             attempts.append(Attempt(cad, distance, result))
         attempts.sort(key=lambda a: a.result.scd)  # failures (scd = inf) last, stable
+        # Judged in canonical units (thresholds are in voxels), reported in the caller's.
         status, reason = assess(attempts[0].result, self.settings, self.extractor.voxel_size)
+        attempts = [replace(a, result=to_caller_units(a.result, cat.scale)) for a in attempts]
         warnings = [extent_warning(query.xyz, cat)]
         if any(a.result.timed_out for a in attempts):
             warnings.append("the time budget ran out: RANSAC stopped early (results may vary)")
@@ -212,6 +215,17 @@ class Pipeline:
         hits = self.search(cat, query, max(top_k, 2), candidates)
         margin = hits[1].distance - hits[0].distance if len(hits) > 1 else None
         return [(h.cad_id, h.distance) for h in hits[:top_k]], margin
+
+
+def to_caller_units(result: RegistrationResult, scale: float) -> RegistrationResult:
+    """A canonical-unit result with its lengths (p, SCDs) in the caller's units; R is unitless.
+    The per-set candidates stay canonical: they are diagnostics."""
+    return replace(
+        result,
+        translation=result.translation * scale,
+        scd=result.scd * scale,
+        scd_before_refine=result.scd_before_refine * scale,
+    )
 
 
 def check_compatible(cat: CategoryIndex, extractor: FeatureExtractor) -> None:

@@ -38,3 +38,22 @@ class FeatureExtractor(Protocol):
     def describe(self) -> dict:
         """Identity and parameters, as stored in the index metadata."""
         ...
+
+
+# The object size every extractor is built for: ShapeNet's normalisation, a bounding-box diagonal
+# of 1 (the paper's voxel of 0.03 is relative to it). Catalogs in other units are scaled to it.
+CANONICAL_DIAGONAL = 1.0
+
+
+def bbox_diagonal(xyz: np.ndarray) -> float:
+    """Length of the axis-aligned bounding-box diagonal of xyz (N, 3), in xyz's units."""
+    return float(np.linalg.norm(xyz.max(axis=0) - xyz.min(axis=0)))
+
+
+def category_scale(clouds: list[np.ndarray]) -> float:
+    """Caller units per canonical unit for a catalog: its median model diagonal over the
+    canonical one. One factor for the whole category keeps the models' relative sizes."""
+    scale = float(np.median([bbox_diagonal(c) for c in clouds])) / CANONICAL_DIAGONAL
+    if not scale > 0:
+        raise ValueError("the CAD models have no extent (every point at one spot)")
+    return scale

@@ -6,7 +6,9 @@ from fastapi import APIRouter, Request
 from starlette.concurrency import run_in_threadpool
 
 from service.api.body import openapi_body, parse_body
+from service.api.context import annotate
 from service.api.deps import PipelineDep
+from service.api.metrics import observe_stages
 from service.api.points import decode_points
 from service.api.schemas import (
     Alternative,
@@ -64,7 +66,7 @@ def to_response(out: Registration) -> RegisterResponse:
     )
 
 
-def _run(pipeline: Pipeline, body: RegisterRequest) -> RegisterResponse:
+def _run(pipeline: Pipeline, body: RegisterRequest, route: str = "/register") -> RegisterResponse:
     points = decode_points(body.points, pipeline.settings.limits.max_points)
     out = pipeline.register(
         points,
@@ -78,6 +80,8 @@ def _run(pipeline: Pipeline, body: RegisterRequest) -> RegisterResponse:
         up=body.up,
         time_budget_ms=body.time_budget_ms,
     )
+    annotate(points=len(points), timing_ms=out.timing_ms, outcome=out.status)
+    observe_stages(route, out.timing_ms)
     return to_response(out)
 
 
@@ -101,7 +105,7 @@ def _run_batch(pipeline: Pipeline, body: RegisterBatchRequest) -> RegisterBatchR
     start, results = time.perf_counter(), []
     for i, obj in enumerate(body.objects):
         try:
-            results.append(_run(pipeline, obj))
+            results.append(_run(pipeline, obj, "/register/batch"))
         except CorsairError as exc:
             raise type(exc)(f"objects[{i}]: {exc}") from None
     total = round(1000 * (time.perf_counter() - start), 3)

@@ -4,7 +4,9 @@ from fastapi import APIRouter, Request
 from starlette.concurrency import run_in_threadpool
 
 from service.api.body import openapi_body, parse_body
+from service.api.context import annotate
 from service.api.deps import PipelineDep
+from service.api.metrics import observe_stages
 from service.api.points import decode_points
 from service.api.schemas import ErrorBody, RetrieveHit, RetrieveRequest, RetrieveResponse
 
@@ -27,6 +29,8 @@ async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
     body = await parse_body(request, RetrieveRequest, max_points)
     points = decode_points(body.points, max_points)
     out = await run_in_threadpool(pipeline.retrieve, points, body.category, body.k, body.candidates)
+    annotate(points=len(points), timing_ms=out.timing_ms, outcome="ok")
+    observe_stages("/retrieve", out.timing_ms)
     return RetrieveResponse(
         category=out.category,
         results=[RetrieveHit(cad_id=h.cad_id, distance=h.distance) for h in out.hits],

@@ -227,3 +227,10 @@ def test_the_openapi_document_resolves_every_reference(client):
     register = doc["paths"]["/register"]["post"]["requestBody"]["content"]
     assert set(register) == {"application/json", "multipart/form-data"}
     assert "query ≈ R @ cad + p" in schemas["RegisterResponse"]["properties"]["R"]["description"]
+
+
+def test_register_reports_its_stages_to_metrics(client):
+    _, points, *_ = _posed("chair", 1, n=1500)
+    _register(client, category="chair", points=points.tolist(), top_k=1)
+    metrics = client.get("/metrics").text
+    assert 'route="/register",stage="ransac"' in metrics

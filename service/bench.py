@@ -37,6 +37,7 @@ REQUEST_TIMEOUT_S = 120.0
 QUERY_SEED = 10_000  # the query is sample seed 10_000 + i, the catalog's CAD model is seed i
 CAD_POINTS = 5_000  # points per model in the demo catalog (service.catalog.build_generated)
 SUCCESS_DEG = 5.0
+STAGES = ("encode", "retrieve", "match", "ransac", "refine")  # server timing_ms keys
 
 
 @dataclass(frozen=True)
@@ -155,7 +156,8 @@ def _bodies(pair: Pair) -> dict[str, tuple[str, bytes]]:
     base = {"category": pair.category, "points": pair.query.tolist()}
     return {
         "POST /retrieve (k=5)": ("/retrieve", json.dumps({**base, "k": 5}).encode()),
-        "POST /register": ("/register", json.dumps(base).encode()),
+        "POST /register (top_k=1)": ("/register", json.dumps({**base, "top_k": 1}).encode()),
+        "POST /register (default top_k=3)": ("/register", json.dumps(base).encode()),
         "POST /register (cad_id)": (
             "/register",
             json.dumps({**base, "cad_id": pair.cad_id}).encode(),
@@ -194,7 +196,7 @@ def time_http(url: str, pairs: list[Pair], repeats: int) -> tuple[dict, dict]:
 
 def _latency(wall_ms: list[float], timings: list[dict]) -> dict:
     """Median and p90 of the wall times, and the median of each server-side timing_ms stage."""
-    stages = ("encode", "retrieve", "register")
+    stages = STAGES
     return {
         "median_ms": percentile_ms(wall_ms, 50),
         "p90_ms": percentile_ms(wall_ms, 90),
@@ -268,14 +270,15 @@ def markdown(report: dict) -> str:
         f"{c['pairs']} query pairs (chairs and tables), {c['points']} points each, "
         f"{c['repeats']} repeats; {m['cpu_count']} cores, {m['processor']}, Python {m['python']}",
         "",
-        "| HTTP, sequential | median ms | p90 ms | server encode | server retrieve "
-        "| server register |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| HTTP, sequential | median ms | p90 ms | "
+        + " | ".join(f"server {k}" for k in STAGES)
+        + " |",
+        "|---|---:|---:|" + "---:|" * len(STAGES),
     ]
     for name, row in report["http"].items():
         s = row["server_median_ms"]
         cells = [row["median_ms"], row["p90_ms"]]
-        cells += [s.get(k, "-") for k in ("encode", "retrieve", "register")]
+        cells += [s.get(k, "-") for k in STAGES]
         lines.append(f"| {name} | " + " | ".join(str(x) for x in cells) + " |")
     hits, n = report["retrieval"], c["pairs"]
     lines += [

@@ -57,6 +57,8 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             symmetry_seeds=m.symmetry_seeds,
             symmetry_neighbours=m.symmetry_neighbours,
             ransac=ransac,
+            screen_iterations=r.screen_iterations,
+            finalists=r.finalists,
             icp_iterations=settings.refine.icp_iterations,
             icp_distance=settings.refine.icp_distance_voxels * voxel,
         )

@@ -172,15 +172,19 @@ class Pipeline:
         # Retrieve the top_k models in global-feature space, unless the caller named one.
         hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates)
         watch.lap("retrieve")
-        # Register each: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
-        attempts = []
-        for cad, distance in hits:
-            model = cat.get(cad)
-            g = symmetry_classes or getattr(model, "symmetry_classes", None) or cat.symmetry_classes
-            features = Features(model.xyz, model.local, model.global_)
-            result = self.engine.register(query, features, g, **options)
-            watch.add(result.timing_ms)
-            attempts.append(Attempt(cad, distance, result))
+        # Register them: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
+        models = [cat.get(cad) for cad, _ in hits]
+        cads = [
+            (Features(m.xyz, m.local, m.global_),
+             symmetry_classes or m.symmetry_classes or cat.symmetry_classes)
+            for m in models
+        ]  # fmt: skip
+        results, timing_ms = self.engine.register_many(query, cads, **options)
+        watch.add(timing_ms)
+        attempts = [
+            Attempt(cad, distance, result)
+            for (cad, distance), result in zip(hits, results, strict=True)
+        ]
         attempts.sort(key=lambda a: a.result.scd)  # failures (scd = inf) last, stable
         # Judged in canonical units (thresholds are in voxels), reported in the caller's.
         status, reason = assess(attempts[0].result, self.settings, self.extractor.voxel_size)

@@ -37,7 +37,9 @@ class MatchingSettings(BaseModel):
 
 class RansacSettings(BaseModel):
     distance_voxels: PositiveFloat = 1.5  # inlier threshold
-    max_iterations: PositiveInt = 20_000
+    max_iterations: PositiveInt = 20_000  # per correspondence set that reaches the final round
+    screen_iterations: PositiveInt = 2_000  # every set's budget in the screening round
+    finalists: PositiveInt = 3  # sets (over all top_k models) that get the full budget
     confidence: float = Field(0.999, gt=0.0, lt=1.0)
     edge_similarity: float = Field(0.9, gt=0.0, lt=1.0)
     seed: int = 0  # default seed; a request may pass its own

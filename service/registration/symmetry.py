@@ -22,29 +22,45 @@ class Segmentation:
     size_std: float  # std of the part sizes (the evenness the algorithm minimises)
 
 
-def kmeans(xyz: np.ndarray, g: int, rng: np.random.Generator, iterations: int = 20):
-    """Plain Lloyd k-means with k-means++ seeding; returns centres (g, 3). Deterministic per rng."""
-    centres = [xyz[rng.integers(len(xyz))]]
-    for _ in range(1, g):
-        d2 = np.min(((xyz[:, None] - np.array(centres)[None]) ** 2).sum(-1), axis=1)
-        total = d2.sum()
-        pick = rng.choice(len(xyz), p=d2 / total) if total > 0 else rng.integers(len(xyz))
-        centres.append(xyz[pick])
-    c = np.array(centres, dtype=np.float64)
+def kmeans(points: np.ndarray, g: int, rng: np.random.Generator, iterations: int = 10):
+    """Lloyd's k-means with k-means++ seeding on S point sets at once.
+
+    points (S, K, 3) -> centres (S, g, 3). Every set is clustered independently; a fixed number
+    of iterations (K is a handful of neighbours, so they converge in a few) keeps it batched.
+    Deterministic per rng.
+    """
+    s, k, _ = points.shape
+    rows = np.arange(s)
+    centres = np.empty((s, g, 3))
+    centres[:, 0] = points[rows, rng.integers(0, k, size=s)]
+    for j in range(1, g):
+        d2 = _sq_dist(points, centres[:, :j]).min(axis=2)  # (S, K)
+        cdf = np.cumsum(d2, axis=1)
+        total = cdf[:, -1:]
+        # Inverse-CDF draw proportional to d2; sets with all points equal pick uniformly.
+        u = rng.random((s, 1)) * np.where(total > 0, total, 1.0)
+        pick = np.where(total[:, 0] > 0, (cdf < u).sum(axis=1), rng.integers(0, k, size=s))
+        centres[:, j] = points[rows, np.minimum(pick, k - 1)]
     for _ in range(iterations):
-        labels = assign(xyz, c)
-        new = np.array(
-            [xyz[labels == j].mean(0) if (labels == j).any() else c[j] for j in range(g)]
-        )
-        if np.allclose(new, c):
-            break
-        c = new
-    return c
+        onehot = np.eye(g)[_sq_dist(points, centres).argmin(axis=2)]  # (S, K, g)
+        counts = onehot.sum(axis=1)[..., None]  # (S, g, 1)
+        sums = np.einsum("skg,skd->sgd", onehot, points)
+        centres = np.where(counts > 0, sums / np.maximum(counts, 1), centres)  # empty: stay
+    return centres
+
+
+def _sq_dist(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Squared distances (S, N, G) between points (S, N, 3) and centres (S, G, 3)."""
+    return ((points[:, :, None, :] - centres[:, None, :, :]) ** 2).sum(-1)
 
 
 def assign(xyz: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """Index of the nearest centre for every point (the decision boundaries of G-means)."""
-    return np.argmin(((xyz[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+    """Index of the nearest centre for every point (the decision boundaries of G-means):
+    xyz (N, 3) and centres (G, 3) -> (N,); centres (S, G, 3) -> (S, N), one row per set."""
+    batched = centres.ndim == 3
+    c = centres if batched else centres[None]
+    labels = _sq_dist(np.broadcast_to(xyz, (len(c), *xyz.shape)), c).argmin(axis=2)
+    return labels if batched else labels[0]
 
 
 def segment(
@@ -70,22 +86,19 @@ def segment(
     seeds = rng.choice(len(xyz), size=min(n_seeds, len(xyz)), replace=False)
     # nn_K(f_i, F^X) for every seed at once; the seed itself is its own first neighbour.
     neighbour_idx = knn(feats[seeds], feats, max(neighbours, g))
-    candidates, separated = [], []
+    # G-means on each seed's neighbours, and the whole cloud split by each set of centres.
+    centres = kmeans(xyz[neighbour_idx].astype(np.float64), g, rng)  # (S, g, 3)
+    labels = assign(xyz.astype(np.float64), centres)  # (S, N)
+    sizes = (labels[:, :, None] == np.arange(g)).sum(axis=1)  # (S, g)
+    stds = sizes.std(axis=1)
     spread = float(np.sqrt(((xyz - xyz.mean(0)) ** 2).sum(1).mean()))
-    for row in neighbour_idx:
-        centres = kmeans(xyz[row].astype(np.float64), g, rng)
-        labels = assign(xyz, centres)
-        std = float(np.std(np.bincount(labels, minlength=g)))
-        candidates.append(Segmentation(labels, centres, std))
-        if _min_distance(centres) >= min_separation * spread:
-            separated.append(candidates[-1])
+    pair_dist = np.linalg.norm(centres[:, :, None] - centres[:, None], axis=-1)
+    closest = np.where(np.eye(g, dtype=bool), np.inf, pair_dist).min(axis=(1, 2))
+    separated = closest >= min_separation * spread
     # The first of equally even splits, among those whose centres sit on distinct copies.
-    return min(separated or candidates, key=lambda s: s.size_std)
-
-
-def _min_distance(centres: np.ndarray) -> float:
-    d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
-    return float(d[np.triu_indices(len(centres), 1)].min())
+    pool = np.flatnonzero(separated) if separated.any() else np.arange(len(seeds))
+    best = pool[np.argmin(stds[pool])]
+    return Segmentation(labels[best], centres[best], float(stds[best]))
 
 
 def cyclic_order(centres: np.ndarray) -> np.ndarray:

@@ -71,6 +71,9 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CORSAIR_", env_nested_delimiter="__")
 
     index_dir: Path = Path(".cache/demo-index")
+    # Poll the index folder's manifest this often and reload on change (0 = never): replicas
+    # sharing one folder see each other's writes. Seconds.
+    reload_interval_s: float = Field(2.0, ge=0.0)
     features: FeatureSettings = FeatureSettings()
     retrieval: RetrievalSettings = RetrievalSettings()
     matching: MatchingSettings = MatchingSettings()

@@ -1,5 +1,6 @@
 """The FastAPI application: app, error handlers, routers. Heavy resources load in the lifespan."""
 
+import asyncio
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -11,6 +12,7 @@ from service.api import errors, middleware
 from service.api.body import install_openapi
 from service.api.routes import health, models, ops, register, retrieve
 from service.pipeline import Pipeline
+from service.reload import IndexWatcher
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -24,7 +26,14 @@ def create_app(settings: Settings | None = None, pipeline: Pipeline | None = Non
         app.state.pipeline = pipeline or Pipeline.from_settings(settings or Settings())
         cats = {k: len(v) for k, v in app.state.pipeline.index.categories.items()}
         log.info("corsair ready: %s", cats)
+        config = app.state.pipeline.settings
+        watcher = None
+        if config.reload_interval_s > 0:
+            watcher = IndexWatcher(app.state.pipeline, config.index_dir, config.reload_interval_s)
+            task = asyncio.create_task(watcher.run())
         yield
+        if watcher is not None:
+            task.cancel()
         app.state.pipeline = None
 
     app = FastAPI(title="corsair", version=__version__, lifespan=lifespan)

@@ -57,10 +57,26 @@ def install_openapi(app: FastAPI) -> None:
                 for name, definition in js.pop("$defs", {}).items():
                     components.setdefault(name, definition)
                 components.setdefault(model.__name__, js)
+            _document_error_body(schema)
             app.openapi_schema = schema
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _document_error_body(schema: dict) -> None:
+    """Our handler answers validation errors with the one error body, not FastAPI's default:
+    say so in every 422 of the document."""
+    default = "#/components/schemas/HTTPValidationError"
+    for operation in (op for path in schema.get("paths", {}).values() for op in path.values()):
+        for response in operation.get("responses", {}).values():
+            media = response.get("content", {}).get("application/json", {})
+            if media.get("schema", {}).get("$ref") == default:
+                media["schema"] = {"$ref": "#/components/schemas/ErrorBody"}
+    components = schema.get("components", {}).get("schemas", {})
+    if "ErrorBody" in components:
+        components.pop("HTTPValidationError", None)
+        components.pop("ValidationError", None)
 
 
 def _validate(model: type[Body], data: dict) -> Body:

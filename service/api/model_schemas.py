@@ -39,17 +39,17 @@ class ModelUpload(BaseModel):
 
 
 class ModelInfo(BaseModel):
-    cad_id: str
-    category: str
-    source: str
+    cad_id: str = Field(description="the model's id, unique within its category")
+    category: str = Field(description="its category")
+    source: str = Field(description="where it came from: a file path, http-upload, generated:...")
     n_points: int = Field(description="points stored, after voxel downsampling")
     symmetry_classes: int | None = Field(description="the model's own G; null: its category's")
 
 
 class ModelList(BaseModel):
     total: int = Field(description="models matching the filter, over all pages")
-    offset: int
-    limit: int
+    offset: int = Field(description="models skipped before this page")
+    limit: int = Field(description="page size asked for")
     models: list[ModelInfo] = Field(description="ordered by category, then cad_id")
 
 

@@ -26,12 +26,12 @@ class RetrieveRequest(BaseModel):
 
 
 class RetrieveHit(BaseModel):
-    cad_id: str
+    cad_id: str = Field(description="id of the CAD model in the index")
     distance: float = Field(description="L2 distance between global shape descriptors")
 
 
 class RetrieveResponse(BaseModel):
-    category: str
+    category: str = Field(description="the category searched")
     results: list[RetrieveHit] = Field(description="nearest first")
     warnings: list[str] = Field(description="e.g. a query size implausible for the category")
     timing_ms: dict[str, float] = Field(description="encode, retrieve, total (milliseconds)")
@@ -64,16 +64,19 @@ class RegisterRequest(BaseModel):
 
 
 class Alternative(BaseModel):
-    cad_id: str
-    retrieval_distance: float | None
+    cad_id: str = Field(description="another of the top_k retrieved models")
+    retrieval_distance: float | None = Field(description="its global-descriptor distance")
     status: Literal["ok", "failed"] = Field(description="whether RANSAC found a pose")
     scd: float | None = Field(description="SCD of its best pose, query units")
 
 
 class RegisterResponse(BaseModel):
-    category: str
+    category: str = Field(description="the category searched")
     cad_id: str = Field(description="the registered CAD model (lowest SCD of the candidates)")
-    status: Literal["ok", "low_confidence", "failed"]
+    status: Literal["ok", "low_confidence", "failed"] = Field(
+        description="ok; low_confidence: a pose whose SCD or inlier count says it may be wrong; "
+        "failed: no pose (R, p, T are null)"
+    )
     reason: str = Field(description="why the status is not ok; empty when ok")
     R: list[list[float]] | None = Field(
         description="3 x 3 rotation of the CAD model into the query frame "
@@ -93,11 +96,13 @@ class RegisterResponse(BaseModel):
     retrieval_margin: float | None = Field(
         description="second-best minus best retrieval distance; null when cad_id was given"
     )
-    n_correspondences: int
-    n_inliers: int
-    inlier_ratio: float
+    n_correspondences: int = Field(description="putative nn_K pairs of the winning set")
+    n_inliers: int = Field(description="pairs within the RANSAC threshold of the pose")
+    inlier_ratio: float = Field(description="n_inliers / n_correspondences")
     alternatives: list[Alternative] = Field(description="the other top_k models, best SCD first")
-    warnings: list[str]
+    warnings: list[str] = Field(
+        description="e.g. a query size implausible for the category, a time budget run out"
+    )
     timing_ms: dict[str, float] = Field(
         description="encode, retrieve, match, ransac, refine, total (milliseconds)"
     )
@@ -109,7 +114,7 @@ class RegisterBatchRequest(BaseModel):
 
 class RegisterBatchResponse(BaseModel):
     results: list[RegisterResponse] = Field(description="in the order of `objects`")
-    timing_ms: dict[str, float]
+    timing_ms: dict[str, float] = Field(description="total (milliseconds)")
 
 
 class ErrorDetail(BaseModel):
@@ -123,7 +128,7 @@ class ErrorBody(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"]
-    version: str
-    extractor: str
+    status: Literal["ok"] = Field(description="ok: the index and the extractor are loaded")
+    version: str = Field(description="corsair service version")
+    extractor: str = Field(description="the feature extractor serving, e.g. classical-fpfh")
     categories: dict[str, int] = Field(description="number of CAD models per category")

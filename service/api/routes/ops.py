@@ -28,13 +28,13 @@ LIBRARIES = {
 
 
 class Ready(BaseModel):
-    status: Literal["ready"]
+    status: Literal["ready"] = Field(description="the index and the extractor are loaded")
     categories: dict[str, int] = Field(description="number of CAD models per category")
 
 
 class ExtractorVersion(BaseModel):
-    name: str = Field(examples=["classical-fpfh"])
-    version: str
+    name: str = Field(description="extractor name", examples=["classical-fpfh"])
+    version: str = Field(description="extractor version (an index must match it)")
 
 
 class IndexCategory(BaseModel):
@@ -43,7 +43,7 @@ class IndexCategory(BaseModel):
 
 
 class Version(BaseModel):
-    service: str = Field(examples=[__version__])
+    service: str = Field(description="corsair service version", examples=[__version__])
     extractor: ExtractorVersion = Field(description="the feature extractor the service runs")
     index: dict[str, IndexCategory] = Field(description="per category")
     libraries: dict[str, str] = Field(description="installed versions; absent when not installed")

@@ -234,3 +234,14 @@ def test_register_reports_its_stages_to_metrics(client):
     _register(client, category="chair", points=points.tolist(), top_k=1)
     metrics = client.get("/metrics").text
     assert 'route="/register",stage="ransac"' in metrics
+
+
+def test_every_documented_field_has_a_description(client):
+    schemas = client.get("/openapi.json").json()["components"]["schemas"]
+    undocumented = {
+        name: [k for k, v in s.get("properties", {}).items() if "description" not in v
+               and "$ref" not in v and not any("$ref" in x for x in v.get("anyOf", []))]
+        for name, s in schemas.items()
+    }  # fmt: skip
+    assert {k: v for k, v in undocumented.items() if v} == {}
+    assert "HTTPValidationError" not in schemas  # 422s use the one error body

@@ -1,0 +1,44 @@
+"""The retry policy: which failures are worth another try, and how long to wait before it.
+
+Every endpoint is safe to retry. /retrieve and /register compute without side effects, and the
+two writes are idempotent by cad_id: POST /models puts that model (a repeat replaces it with the
+same points) and DELETE removes it (a repeat whose first try landed answers 404 unknown_model).
+"""
+
+from __future__ import annotations
+
+import random
+
+DEFAULT_MAX_RETRIES = 2  # retries after the first try: 3 tries in all
+INITIAL_RETRY_DELAY = 0.5  # seconds before the first retry; doubled before each next one
+MAX_RETRY_DELAY = 8.0  # seconds, the cap of the doubling
+MAX_RETRY_AFTER = 60.0  # seconds; a longer Retry-After is ignored in favour of the backoff
+JITTER = 0.25  # each backoff delay is scaled by a random factor in [1 - JITTER, 1]
+
+# 408 request timeout, 409 conflict (per the common SDK policy), 429 too many requests; and 5xx.
+RETRY_STATUSES = frozenset({408, 409, 429})
+
+
+def should_retry(status_code: int) -> bool:
+    return status_code in RETRY_STATUSES or status_code >= 500
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """Seconds from a Retry-After header, when it is a number in (0, MAX_RETRY_AFTER]."""
+    try:
+        seconds = float(value) if value is not None else None
+    except ValueError:
+        return None  # an HTTP date, or garbage: the service only sends seconds
+    if seconds is None or not 0 < seconds <= MAX_RETRY_AFTER:
+        return None
+    return seconds
+
+
+def retry_delay(retry: int, retry_after: str | None = None) -> float:
+    """Seconds to wait before retry number `retry` (0 for the first): the server's Retry-After
+    when it gives a usable one, else exponential backoff with jitter."""
+    seconds = parse_retry_after(retry_after)
+    if seconds is not None:
+        return seconds
+    backoff = min(INITIAL_RETRY_DELAY * 2**retry, MAX_RETRY_DELAY)
+    return backoff * (1 - JITTER * random.random())

@@ -8,16 +8,17 @@ SYSTEM_LIBS := libusb-1.0-0 libgl1 libegl1 libgomp1
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: setup run test lint bench demo-index clean
+.PHONY: setup run test lint bench eval demo-index clean
 
 setup: $(STAMP)
 
 # Open3D needs a few system libraries; install them when we are root and they are missing.
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml clients/python/pyproject.toml
 	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && ! dpkg -s $(SYSTEM_LIBS) >/dev/null 2>&1; then apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(SYSTEM_LIBS); fi
 	test -x $(BIN)/python || python3 -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e clients/python
 	touch $@
 
 # The embedded default catalog: generated chairs and tables, built once and cached.
@@ -37,6 +38,10 @@ lint: $(STAMP)
 
 bench: $(DEMO_INDEX)/manifest.json
 	$(BIN)/python -m service.bench --index $(DEMO_INDEX)
+
+# Tables I-III of the paper on held-out shapes (ShapeNet when ../shared has it): .cache/eval/report.md
+eval: $(STAMP)
+	$(BIN)/corsair eval --out .cache/eval
 
 clean:
 	rm -rf $(VENV) .cache

@@ -181,3 +181,229 @@ def config() -> None:
 
     # SecretStr fields dump as "**********" in JSON mode.
     typer.echo(json.dumps(_settings().model_dump(mode="json"), indent=2))
+
+
+# Client commands: talk to a running server through the Python SDK (clients/python).
+models_app = typer.Typer(
+    help="List, add and delete the CAD models of a server.", no_args_is_help=True
+)
+app.add_typer(models_app, name="models")
+
+Url = Annotated[str, typer.Option(envvar="CORSAIR_BASE_URL", help="the server")]
+ApiKeyOption = Annotated[
+    str | None, typer.Option(envvar="CORSAIR_API_KEY", help="X-API-Key, for writes")
+]
+AsJson = Annotated[bool, typer.Option("--json", help="print the answer as JSON")]
+CloudFile = Annotated[Path, typer.Argument(help="point cloud or mesh (.npy .ply .pcd .xyz .obj)")]
+DEFAULT_URL = "http://127.0.0.1:8000"
+
+
+def _client_errors(command):
+    """As _user_errors, for the SDK's errors too (an error answer, no server)."""
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        try:
+            from corsair_client import CorsairError as ClientError
+        except ImportError:
+            raise ValueError(
+                "client commands need the SDK: pip install -e clients/python"
+            ) from None
+        try:
+            return command(*args, **kwargs)
+        except ClientError as exc:
+            raise ValueError(str(exc)) from None
+
+    return _user_errors(run)
+
+
+def _connect(url: str, api_key: str | None):
+    from corsair_client import CorsairClient
+
+    return CorsairClient(base_url=url, api_key=api_key or None)
+
+
+def _table(headers: list[str], rows: list[list]) -> None:
+    cells = [headers] + [[str(c) for c in row] for row in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
+    for row in cells:
+        typer.echo("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+
+
+def _warn(warnings: list[str]) -> None:
+    for w in warnings:
+        typer.echo(f"warning: {w}", err=True)
+
+
+@app.command()
+@_client_errors
+def retrieve(
+    file: CloudFile,
+    category: Annotated[str, typer.Option(help="CAD category, e.g. chair")],
+    k: Annotated[int | None, typer.Option(help="how many models (server default 5)")] = None,
+    url: Url = DEFAULT_URL,
+    api_key: ApiKeyOption = None,
+    as_json: AsJson = False,
+) -> None:
+    """The CAD models of a server most similar to the cloud in FILE, nearest first.
+
+    Example: corsair retrieve scan.ply --category chair --url http://robot-server:8000
+    """
+    with _connect(url, api_key) as client:
+        out = client.retrieve(file, category, k=k)
+    if as_json:
+        typer.echo(out.model_dump_json(indent=2))
+        return
+    rows = [[i, h.cad_id, f"{h.distance:.4f}"] for i, h in enumerate(out.results, 1)]
+    _table(["rank", "cad_id", "distance"], rows)
+    _warn(out.warnings)
+
+
+def _parse_up(up: str | None) -> list[float] | None:
+    if up is None:
+        return None
+    values = [float(v) for v in up.split(",")]
+    if len(values) != 3:
+        raise ValueError(f"--up takes x,y,z; got {up!r}")
+    return values
+
+
+@app.command()
+@_client_errors
+def register(
+    file: CloudFile,
+    category: Annotated[str, typer.Option(help="CAD category, e.g. chair")],
+    cad_id: Annotated[
+        str | None, typer.Option(help="register this model (default: retrieve)")
+    ] = None,
+    top_k: Annotated[int | None, typer.Option(help="register the top_k retrieved models")] = None,
+    seed: Annotated[int | None, typer.Option(help="RANSAC seed, for a repeatable pose")] = None,
+    up: Annotated[str | None, typer.Option(help="gravity-up in the query frame: x,y,z")] = None,
+    url: Url = DEFAULT_URL,
+    api_key: ApiKeyOption = None,
+    as_json: AsJson = False,
+) -> None:
+    """Retrieve and register the cloud in FILE on a server: the CAD model's pose in the
+    query frame, query ≈ R @ cad_point + p.
+
+    Example: corsair register scan.ply --category chair --up 0,0,1 --seed 0
+    """
+    import numpy as np
+
+    with _connect(url, api_key) as client:
+        out = client.register(
+            file, category, cad_id=cad_id, top_k=top_k, seed=seed, up=_parse_up(up)
+        )
+    if as_json:
+        typer.echo(out.model_dump_json(indent=2))
+        return
+
+    def fmt(a) -> str:
+        return np.array2string(a, precision=4, suppress_small=True).replace("\n", "\n" + " " * 9)
+
+    rows = [
+        ["cad_id", out.cad_id],
+        ["status", out.status.value + (f" ({out.reason})" if out.reason else "")],
+        ["scd", "-" if out.scd is None else f"{out.scd:.5f}"],
+        ["inliers", f"{out.n_inliers} of {out.n_correspondences}"],
+    ]
+    if out.R is not None and out.p is not None:
+        rows += [["R", fmt(out.R)], ["p", fmt(out.p)]]
+    for name, value in rows:
+        typer.echo(f"{name:<8} {value}")
+    _warn(out.warnings)
+
+
+@models_app.command("list")
+@_client_errors
+def models_list(
+    category: Annotated[str | None, typer.Option(help="only this category")] = None,
+    offset: Annotated[int, typer.Option()] = 0,
+    limit: Annotated[int, typer.Option(help="at most 1000")] = 100,
+    url: Url = DEFAULT_URL,
+    api_key: ApiKeyOption = None,
+    as_json: AsJson = False,
+) -> None:
+    """One page of a server's CAD library, ordered by category, then cad_id."""
+    with _connect(url, api_key) as client:
+        page = client.list_models(category, offset=offset, limit=limit)
+    if as_json:
+        typer.echo(page.model_dump_json(indent=2))
+        return
+    rows = [
+        [m.category, m.cad_id, m.n_points, m.symmetry_classes or "-", m.source] for m in page.models
+    ]
+    _table(["category", "cad_id", "points", "G", "source"], rows)
+    typer.echo(f"{len(page.models)} of {page.total} models (offset {page.offset})")
+
+
+@models_app.command("add")
+@_client_errors
+def models_add(
+    file: CloudFile,
+    cad_id: Annotated[str, typer.Option(help="the model's id within its category")],
+    category: Annotated[str, typer.Option(help="created if new")],
+    symmetry_classes: Annotated[int | None, typer.Option(help="the model's own G")] = None,
+    url: Url = DEFAULT_URL,
+    api_key: ApiKeyOption = None,
+    as_json: AsJson = False,
+) -> None:
+    """Upload FILE (mesh or point cloud) as CAD model CAD_ID; replaces a model of that id.
+
+    Example: corsair models add my-chair.obj --cad-id my-chair --category chair
+    """
+    with _connect(url, api_key) as client:
+        out = client.add_model(file, cad_id, category, symmetry_classes=symmetry_classes)
+    if as_json:
+        typer.echo(out.model_dump_json(indent=2))
+        return
+    new = " (new category)" if out.category_created else ""
+    typer.echo(f"{out.result} {out.category}/{out.cad_id}: {out.n_points} points{new}")
+
+
+@models_app.command("delete")
+@_client_errors
+def models_delete(
+    cad_id: Annotated[str, typer.Argument(help="the model to remove")],
+    category: Annotated[str | None, typer.Option(help="needed when the id is in several")] = None,
+    url: Url = DEFAULT_URL,
+    api_key: ApiKeyOption = None,
+) -> None:
+    """Remove a CAD model from a server (the last of a category takes the category along)."""
+    with _connect(url, api_key) as client:
+        client.delete_model(cad_id, category=category)
+    typer.echo(f"deleted {cad_id}")
+
+
+@app.command("eval")
+@_user_errors
+def evaluate(
+    data: Annotated[
+        str | None,
+        typer.Option(
+            help="folder of category folders of shapes (.npy ...); 'generated' for model/shapes "
+            "(default: ../shared/data/shapenet_pc15k when present, else generated)"
+        ),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="report folder")] = Path(".cache/eval"),
+    queries: Annotated[int, typer.Option(help="held-out queries per category")] = 20,
+    database: Annotated[int, typer.Option(help="database models per category")] = 50,
+    seed: Annotated[int, typer.Option()] = 0,
+    methods: Annotated[
+        str, typer.Option(help="comma-separated: open3d, nosym, sym, sym-icp")
+    ] = "open3d,nosym,sym,sym-icp",
+    cache: Annotated[bool, typer.Option(help="reuse OUT/index when it matches")] = False,
+) -> None:
+    """Reproduce the paper's Tables I-III and Fig. 5 on held-out shapes: report.md, results.json
+    and PNGs in OUT (docs/evaluation.md defines every number).
+
+    Example: corsair eval --data ../shared/data/shapenet_pc15k --queries 20 --out .cache/eval
+    """
+    from service.eval import run
+    from service.eval.data import default_data
+
+    logging.basicConfig(level="INFO", format="%(levelname)s %(message)s")
+    folder = default_data() if data is None else None if data == "generated" else Path(data)
+    keys = tuple(m.strip() for m in methods.split(",") if m.strip())
+    run(folder, out, queries=queries, database=database, seed=seed, methods=keys, cache=cache)
+    typer.echo(f"{out / 'report.md'}: data {folder or 'generated'}, methods {', '.join(keys)}")

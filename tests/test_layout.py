@@ -53,3 +53,27 @@ def test_serving_path_loads_without_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "ok", out.stderr
+
+
+# The one exception: the example may generate its chair with the numpy-only model.shapes.
+CLIENT_EXCEPTIONS = {"clients/python/examples/register_chair.py": {"model.shapes"}}
+
+
+def test_clients_never_import_the_server_torch_or_open3d():
+    forbidden = {"service", "index", "model", "torch", "open3d"}
+    for path, names in _imports("clients").items():
+        bad = {n for n in names if n.split(".")[0] in forbidden}
+        assert bad <= CLIENT_EXCEPTIONS.get(path, set()), f"{path} imports {bad}"
+    allowed = set(sys.stdlib_module_names) | {"corsair_client", "httpx", "pydantic", "numpy"}
+    for path, names in _imports("clients/python/corsair_client").items():
+        assert {n.split(".")[0] for n in names} <= allowed, f"{path} imports {names}"
+
+
+def test_the_client_sdk_loads_without_the_server():
+    blocked = "service", "index", "model", "torch", "open3d", "fastapi", "faiss"
+    code = (
+        f"import sys; sys.modules.update(dict.fromkeys({blocked!r}));"
+        "import corsair_client; print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "ok", out.stderr

@@ -1,17 +1,18 @@
 """Exceptions: one class per HTTP status family, transport failures apart.
 
-    CorsairError
-    ├── APIStatusError            the server answered with an error body
-    │   ├── BadRequestError       400, 422 (invalid_point_cloud, invalid_request, unreadable_file)
-    │   ├── UnauthorizedError     401
-    │   ├── ForbiddenError        403
-    │   ├── NotFoundError         404 (unknown_category, unknown_model, not_found)
-    │   ├── ConflictError         409
-    │   ├── PayloadTooLargeError  413 (too_many_points, payload_too_large)
-    │   ├── OverloadedError       429, 503 (overloaded, not_ready)
-    │   └── ServerError           other 5xx
-    └── APIConnectionError        no answer: refused, reset, DNS, ...
-        └── APITimeoutError       no answer in time
+CorsairError
+├── APIStatusError            the server answered with an error body
+│   ├── BadRequestError       400, 422 (invalid_point_cloud, invalid_request, unreadable_file)
+│   ├── UnauthorizedError     401
+│   ├── ForbiddenError        403
+│   ├── NotFoundError         404 (unknown_category, unknown_model, not_found)
+│   ├── ConflictError         409
+│   ├── PayloadTooLargeError  413 (too_many_points, payload_too_large)
+│   ├── OverloadedError       429, 503 (overloaded, not_ready)
+│   └── ServerError           other 5xx
+├── ResponseValidationError   a success answer that does not parse
+└── APIConnectionError        no answer: refused, reset, DNS, ...
+    └── APITimeoutError       no answer in time
 """
 
 from __future__ import annotations
@@ -69,6 +70,10 @@ class OverloadedError(APIStatusError):
 
 class ServerError(APIStatusError):
     pass
+
+
+class ResponseValidationError(CorsairError):
+    """A success answer that does not parse into this package's models (a version skew?)."""
 
 
 class APIConnectionError(CorsairError):

@@ -15,8 +15,9 @@ MAX_RETRY_DELAY = 8.0  # seconds, the cap of the doubling
 MAX_RETRY_AFTER = 60.0  # seconds; a longer Retry-After is ignored in favour of the backoff
 JITTER = 0.25  # each backoff delay is scaled by a random factor in [1 - JITTER, 1]
 
-# 408 request timeout, 409 conflict (per the common SDK policy), 429 too many requests; and 5xx.
-RETRY_STATUSES = frozenset({408, 409, 429})
+# 408 request timeout, 429 too many requests; and 5xx. Not 409: corsair's conflict (a cad_id in
+# several categories) is a property of the request, so a retry can only repeat it.
+RETRY_STATUSES = frozenset({408, 429})
 
 
 def should_retry(status_code: int) -> bool:

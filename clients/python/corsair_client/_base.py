@@ -1,0 +1,200 @@
+"""What the sync and async clients share: configuration, the request of every endpoint (a
+`Call`), the retry decision and the reading of answers. The clients add only the sending."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+from urllib.parse import quote
+
+import httpx
+from pydantic import BaseModel, ValidationError
+
+from corsair_client import _models as m
+from corsair_client._errors import ResponseValidationError, status_error
+from corsair_client._points import PointsLike, to_json_points, to_payload
+from corsair_client._retry import retry_delay, should_retry
+
+log = logging.getLogger("corsair_client")
+
+VERSION = "0.1.0"
+DEFAULT_BASE_URL = "http://127.0.0.1:8000"
+# A registration runs up to the server's time budget (5 s by default) per object, so reads
+# may take a while; a dead host should fail fast.
+DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
+Timeout = float | httpx.Timeout
+# The keyword options of register(), which are also the keys of a register_batch() object.
+REGISTER_OPTIONS = (
+    "cad_id", "top_k", "seed", "up", "symmetry_classes", "refine", "candidates", "time_budget_ms"
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Call:
+    """One endpoint's request, and the model its answer parses into (None: no body)."""
+
+    method: str
+    path: str
+    model: type[BaseModel] | None
+    params: dict[str, Any] | None = None
+    json: Any = None
+    form: dict[str, str] | None = None  # with `file`: a multipart upload
+    file: tuple[str, bytes] | None = None
+
+
+def _given(**values: Any) -> dict[str, Any]:
+    return {k: v for k, v in values.items() if v is not None}
+
+
+def _form_value(value: Any) -> str:
+    """Form fields are strings; the server decodes JSON lists and objects."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return json.dumps(value) if isinstance(value, (list, tuple, dict)) else str(value)
+
+
+def _with_points(
+    method: str, path: str, model: type[BaseModel], points: PointsLike, fields: dict
+) -> Call:
+    payload = to_payload(points)
+    if payload.file is not None:
+        form = {k: _form_value(v) for k, v in fields.items()}
+        return Call(method, path, model, form=form, file=payload.file)
+    return Call(method, path, model, json={**fields, "points": payload.points})
+
+
+def _register_fields(category: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    unknown = set(options) - set(REGISTER_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown register options {sorted(unknown)}; known: {REGISTER_OPTIONS}")
+    fields = _given(category=category, **options)
+    if "up" in fields:
+        fields["up"] = [float(v) for v in fields["up"]]  # a numpy vector too
+    if "candidates" in fields:
+        fields["candidates"] = list(fields["candidates"])
+    return fields
+
+
+def _model_path(cad_id: str) -> str:
+    return "/models/" + quote(cad_id, safe="")
+
+
+def retrieve(
+    points: PointsLike, category: str, k: int | None, candidates: Sequence[str] | None
+) -> Call:
+    pool = None if candidates is None else list(candidates)
+    fields = _given(category=category, k=k, candidates=pool)
+    return _with_points("POST", "/retrieve", m.RetrieveResponse, points, fields)
+
+
+def register(points: PointsLike, category: str, options: Mapping[str, Any]) -> Call:
+    fields = _register_fields(category, options)
+    return _with_points("POST", "/register", m.RegisterResponse, points, fields)
+
+
+def register_batch(objects: Sequence[Mapping[str, Any]]) -> Call:
+    bodies = []
+    for obj in objects:
+        options = {k: v for k, v in obj.items() if k not in ("points", "category")}
+        fields = _register_fields(obj["category"], options)
+        bodies.append({**fields, "points": to_json_points(obj["points"])})
+    return Call("POST", "/register/batch", m.RegisterBatchResponse, json={"objects": bodies})
+
+
+def list_models(category: str | None, offset: int, limit: int) -> Call:
+    params = _given(category=category, offset=offset, limit=limit)
+    return Call("GET", "/models", m.ModelList, params=params)
+
+
+def get_model(cad_id: str, category: str | None) -> Call:
+    return Call("GET", _model_path(cad_id), m.ModelInfo, params=_given(category=category))
+
+
+def add_model(
+    points: PointsLike, cad_id: str, category: str, symmetry_classes: int | None, source: str | None
+) -> Call:
+    fields = _given(cad_id=cad_id, category=category, symmetry_classes=symmetry_classes)
+    fields.update(_given(source=source))
+    return _with_points("POST", "/models", m.ModelWritten, points, fields)
+
+
+def delete_model(cad_id: str, category: str | None) -> Call:
+    return Call("DELETE", _model_path(cad_id), None, params=_given(category=category))
+
+
+def health() -> Call:
+    return Call("GET", "/health", m.Health)
+
+
+def ready() -> Call:
+    return Call("GET", "/ready", m.Ready)
+
+
+def version() -> Call:
+    return Call("GET", "/version", m.Version)
+
+
+class BaseClient:
+    def __init__(
+        self,
+        *,
+        base_url: str | None,
+        api_key: str | None,
+        timeout: Timeout,
+        max_retries: int,
+    ) -> None:
+        if max_retries < 0:
+            raise ValueError(f"max_retries must be >= 0; got {max_retries}")
+        base_url = base_url or os.environ.get("CORSAIR_BASE_URL") or DEFAULT_BASE_URL
+        self.base_url = base_url.rstrip("/")
+        self.api_key = api_key if api_key is not None else os.environ.get("CORSAIR_API_KEY")
+        self.timeout = timeout
+        self.max_retries = max_retries
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(base_url={self.base_url!r})"  # never the key
+
+    def _request(
+        self, http: httpx.Client | httpx.AsyncClient, call: Call, timeout: Timeout | None
+    ) -> httpx.Request:
+        headers = {"Accept": "application/json", "User-Agent": f"corsair-client/{VERSION}"}
+        if self.api_key:
+            headers["X-API-Key"] = self.api_key
+        return http.build_request(
+            call.method,
+            self.base_url + call.path,
+            params=call.params,
+            json=call.json,
+            data=call.form,
+            files={"file": call.file} if call.file else None,
+            headers=headers,
+            timeout=self.timeout if timeout is None else timeout,
+        )
+
+    def _retry_delay(self, retry: int, response: httpx.Response | None) -> float | None:
+        """Seconds before the next try, or None when this outcome is final."""
+        if retry >= self.max_retries:
+            return None
+        if response is not None and not (response.is_error and should_retry(response.status_code)):
+            return None
+        delay = retry_delay(retry, response.headers.get("retry-after") if response else None)
+        why = f"status {response.status_code}" if response is not None else "no answer"
+        log.info("corsair: %s; retry %d of %d in %.2f s", why, retry + 1, self.max_retries, delay)
+        return delay
+
+    @staticmethod
+    def _parse(call: Call, response: httpx.Response) -> Any:
+        if response.is_error:
+            raise status_error(response)
+        if call.model is None:
+            return None
+        try:
+            return call.model.model_validate_json(response.content)
+        except ValidationError as exc:
+            raise ResponseValidationError(
+                f"{call.method} {call.path}: the answer does not match {call.model.__name__}: {exc}"
+            ) from None

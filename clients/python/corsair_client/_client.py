@@ -1,0 +1,169 @@
+"""The synchronous client. AsyncCorsairClient (_async_client.py) mirrors it method for method."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from time import sleep
+from typing import Any
+
+import httpx
+
+from corsair_client import _base as calls
+from corsair_client import _models as m
+from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout
+from corsair_client._errors import transport_error
+from corsair_client._points import PointsLike
+from corsair_client._retry import DEFAULT_MAX_RETRIES
+
+
+class CorsairClient(BaseClient):
+    """A client of one corsair server.
+
+    base_url and api_key default to CORSAIR_BASE_URL / CORSAIR_API_KEY, then to
+    http://127.0.0.1:8000 and no key. `timeout` (seconds or an httpx.Timeout) applies to every
+    request, with a per-call `timeout=` override; failures worth another try (408, 409, 429,
+    5xx, no answer) are retried up to `max_retries` times (corsair_client._retry). Pass
+    `http_client` to use your own httpx.Client (proxies, TLS, ...): it is not closed by close().
+
+        with CorsairClient(base_url="http://robot-server:8000") as corsair:
+            pose = corsair.register(xyz, "chair", seed=0)
+            print(pose.cad_id, pose.R, pose.p)   # query ≈ R @ cad_point + p
+    """
+
+    def __init__(
+        self,
+        *,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+        max_retries: int = DEFAULT_MAX_RETRIES,
+        http_client: httpx.Client | None = None,
+    ) -> None:
+        super().__init__(
+            base_url=base_url, api_key=api_key, timeout=timeout, max_retries=max_retries
+        )
+        self._owns_http = http_client is None
+        self._http = http_client if http_client is not None else httpx.Client()
+
+    def _send(self, call: Call, timeout: Timeout | None) -> Any:
+        retry = 0
+        while True:
+            request = self._request(self._http, call, timeout)  # afresh: a body resends whole
+            try:
+                response = self._http.send(request)
+            except httpx.TransportError as exc:
+                delay = self._retry_delay(retry, None)
+                if delay is None:
+                    raise transport_error(exc, request) from exc
+            else:
+                delay = self._retry_delay(retry, response)
+                if delay is None:
+                    return self._parse(call, response)
+            sleep(delay)
+            retry += 1
+
+    def retrieve(
+        self,
+        points: PointsLike,
+        category: str,
+        *,
+        k: int | None = None,
+        candidates: Sequence[str] | None = None,
+        timeout: Timeout | None = None,
+    ) -> m.RetrieveResponse:
+        """The k CAD models of `category` most similar to `points`, nearest first.
+
+        points: an (N, 3) array (sent as base64 float32), nested lists, an Open3D point cloud,
+        or a file path (uploaded). candidates: restrict the search to these cad_ids."""
+        return self._send(calls.retrieve(points, category, k, candidates), timeout)
+
+    def register(
+        self,
+        points: PointsLike,
+        category: str,
+        *,
+        cad_id: str | None = None,
+        top_k: int | None = None,
+        seed: int | None = None,
+        up: Sequence[float] | None = None,
+        symmetry_classes: int | None = None,
+        refine: bool | None = None,
+        candidates: Sequence[str] | None = None,
+        time_budget_ms: float | None = None,
+        timeout: Timeout | None = None,
+    ) -> m.RegisterResponse:
+        """Retrieve (unless cad_id is given) and register: the CAD model's pose in the query
+        frame, `query ≈ R @ cad_point + p`. None leaves an option to the server's default.
+
+        A registration that finds no pose is no exception: status FAILED, R/p/T None."""
+        options = dict(
+            cad_id=cad_id, top_k=top_k, seed=seed, up=up, symmetry_classes=symmetry_classes,
+            refine=refine, candidates=candidates, time_budget_ms=time_budget_ms,
+        )  # fmt: skip
+        return self._send(calls.register(points, category, options), timeout)
+
+    def register_batch(
+        self, objects: Sequence[Mapping[str, Any]], *, timeout: Timeout | None = None
+    ) -> m.RegisterBatchResponse:
+        """Register the objects of one frame in one request; each object is a dict with
+        `points`, `category` and any register() option. Points may not be file paths here."""
+        return self._send(calls.register_batch(objects), timeout)
+
+    def list_models(
+        self,
+        category: str | None = None,
+        *,
+        offset: int = 0,
+        limit: int = 100,
+        timeout: Timeout | None = None,
+    ) -> m.ModelList:
+        """One page of the CAD library, ordered by category, then cad_id (limit <= 1000)."""
+        return self._send(calls.list_models(category, offset, limit), timeout)
+
+    def get_model(
+        self, cad_id: str, *, category: str | None = None, timeout: Timeout | None = None
+    ) -> m.ModelInfo:
+        """One model; ConflictError when the cad_id is in several categories and none is given."""
+        return self._send(calls.get_model(cad_id, category), timeout)
+
+    def add_model(
+        self,
+        path_or_points: PointsLike,
+        cad_id: str,
+        category: str,
+        *,
+        symmetry_classes: int | None = None,
+        source: str | None = None,
+        timeout: Timeout | None = None,
+    ) -> m.ModelWritten:
+        """Add a CAD model, or replace the model of that cad_id (`result` says which).
+
+        path_or_points: a mesh or point-cloud file (uploaded) or points as for retrieve()."""
+        call = calls.add_model(path_or_points, cad_id, category, symmetry_classes, source)
+        return self._send(call, timeout)
+
+    def delete_model(
+        self, cad_id: str, *, category: str | None = None, timeout: Timeout | None = None
+    ) -> None:
+        """Remove a model; the last model of a category takes the category with it."""
+        self._send(calls.delete_model(cad_id, category), timeout)
+
+    def health(self, *, timeout: Timeout | None = None) -> m.Health:
+        return self._send(calls.health(), timeout)
+
+    def ready(self, *, timeout: Timeout | None = None) -> m.Ready:
+        """Ready, or OverloadedError (503 not_ready) once the retries are spent."""
+        return self._send(calls.ready(), timeout)
+
+    def version(self, *, timeout: Timeout | None = None) -> m.Version:
+        return self._send(calls.version(), timeout)
+
+    def close(self) -> None:
+        if self._owns_http:
+            self._http.close()
+
+    def __enter__(self) -> CorsairClient:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()

@@ -1,0 +1,161 @@
+"""Typed answers, mirroring the service's response bodies by name and field (see /docs).
+
+tests/clients/test_contract.py checks these against the live OpenAPI schema. Unknown fields
+are ignored, so a newer server with more fields still parses. Pose convention:
+``query ≈ R @ cad_point + p``; R (3, 3), p (3,), T (4, 4) are float64 numpy arrays.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, PlainSerializer, PlainValidator, WithJsonSchema
+
+
+def _array(value: Any) -> np.ndarray:
+    return np.asarray(value, dtype=np.float64)
+
+
+def _array_schema(ndim: int) -> dict:
+    schema: dict = {"type": "number"}
+    for _ in range(ndim):
+        schema = {"type": "array", "items": schema}
+    return schema
+
+
+# A JSON nested list on the wire, a numpy array in Python (and a list again in model_dump).
+Vector = Annotated[
+    np.ndarray,
+    PlainValidator(_array),
+    PlainSerializer(np.ndarray.tolist),
+    WithJsonSchema(_array_schema(1)),
+]
+Matrix = Annotated[
+    np.ndarray,
+    PlainValidator(_array),
+    PlainSerializer(np.ndarray.tolist),
+    WithJsonSchema(_array_schema(2)),
+]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+
+class RegistrationStatus(str, Enum):
+    OK = "ok"
+    LOW_CONFIDENCE = "low_confidence"  # a pose, but a poor fit (high SCD or few inliers)
+    FAILED = "failed"  # no pose: R, p and T are None
+
+
+class RetrieveHit(_Model):
+    cad_id: str
+    distance: float  # L2 distance between global shape descriptors
+
+
+class RetrieveResponse(_Model):
+    category: str
+    results: list[RetrieveHit]  # nearest first
+    warnings: list[str]
+    timing_ms: dict[str, float]
+
+
+class Alternative(_Model):
+    cad_id: str
+    retrieval_distance: float | None
+    status: RegistrationStatus  # ok or failed
+    scd: float | None
+
+
+class RegisterResponse(_Model):
+    category: str
+    cad_id: str
+    status: RegistrationStatus
+    reason: str  # why the status is not ok; empty when ok
+    R: Matrix | None  # (3, 3) rotation of the CAD model into the query frame
+    p: Vector | None  # (3,) translation, query units
+    T: Matrix | None  # (4, 4) [[R, p], [0, 1]]
+    scd: float | None  # mean distance from each query point to the posed CAD model, query units
+    scd_before_refine: float | None
+    refined: bool
+    used_symmetry: bool
+    symmetry_classes: int
+    retrieval_distance: float | None
+    retrieval_margin: float | None
+    n_correspondences: int
+    n_inliers: int
+    inlier_ratio: float
+    alternatives: list[Alternative]
+    warnings: list[str]
+    timing_ms: dict[str, float]
+
+    @property
+    def found(self) -> bool:
+        """Whether a pose was found (status ok or low_confidence)."""
+        return self.status is not RegistrationStatus.FAILED
+
+
+class RegisterBatchResponse(_Model):
+    results: list[RegisterResponse]  # in the order of the objects
+    timing_ms: dict[str, float]
+
+
+class ModelInfo(_Model):
+    cad_id: str
+    category: str
+    source: str
+    n_points: int  # stored points, after voxel downsampling
+    symmetry_classes: int | None  # the model's own G; None: its category's
+
+
+class ModelList(_Model):
+    total: int  # models matching the filter, over all pages
+    offset: int
+    limit: int
+    models: list[ModelInfo]  # ordered by category, then cad_id
+
+
+class ModelWritten(ModelInfo):
+    result: Literal["created", "replaced"]
+    category_created: bool
+
+
+class Health(_Model):
+    status: str
+    version: str
+    extractor: str
+    categories: dict[str, int]  # CAD models per category
+
+
+class Ready(_Model):
+    status: str
+    categories: dict[str, int]
+
+
+class ExtractorVersion(_Model):
+    name: str
+    version: str
+
+
+class IndexCategory(_Model):
+    models: int
+    extractor: dict[str, Any]
+
+
+class Version(_Model):
+    service: str
+    extractor: ExtractorVersion
+    index: dict[str, IndexCategory]
+    libraries: dict[str, str]
+
+
+class ErrorDetail(_Model):
+    type: str
+    message: str
+    request_id: str
+
+
+class ErrorBody(_Model):
+    error: ErrorDetail

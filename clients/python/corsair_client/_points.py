@@ -1,0 +1,63 @@
+"""Point clouds to the wire: arrays as compact base64, lists as they are, files as uploads.
+
+The base64 form is ``{"dtype": "float32", "shape": [N, 3], "data": "<base64>"}``: the raw
+little-endian, C-order float32 bytes, about 4x smaller than JSON lists.
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# An (N, 3) numpy array, N x 3 nested lists, an Open3D PointCloud (anything with `.points`),
+# or the path of a point-cloud or mesh file the server reads (.npy .ply .pcd .xyz .pts .obj ...).
+PointsLike = np.ndarray | Sequence[Sequence[float]] | str | os.PathLike | Any
+
+
+@dataclass(frozen=True)
+class Payload:
+    """Either `points` (a JSON value) or `file` (name, bytes) for a multipart upload."""
+
+    points: Any = None
+    file: tuple[str, bytes] | None = None
+
+
+def encode_points(xyz: np.ndarray) -> dict:
+    """The base64 wire form of xyz (N, 3), as float32."""
+    arr = np.ascontiguousarray(xyz, dtype="<f4")
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"points must be an (N, 3) array; got shape {arr.shape}")
+    return {
+        "dtype": "float32",
+        "shape": list(arr.shape),
+        "data": base64.b64encode(arr.data).decode(),
+    }
+
+
+def to_payload(points: PointsLike) -> Payload:
+    if isinstance(points, (str, os.PathLike)):
+        path = Path(points)
+        return Payload(file=(path.name, path.read_bytes()))  # bytes, so a retry can resend them
+    if isinstance(points, np.ndarray):
+        return Payload(points=encode_points(points))
+    if hasattr(points, "points"):  # an Open3D PointCloud, duck-typed: Open3D is never imported
+        return Payload(points=encode_points(np.asarray(points.points)))
+    if isinstance(points, Sequence):
+        return Payload(points=[list(row) for row in points])  # the server checks the rows
+    raise TypeError(
+        "points must be an (N, 3) numpy array, nested lists, an Open3D point cloud or a file "
+        f"path; got {type(points).__name__}"
+    )
+
+
+def to_json_points(points: PointsLike) -> Any:
+    """The JSON form only, for bodies that cannot carry a file (POST /register/batch)."""
+    if isinstance(points, (str, os.PathLike)):
+        raise ValueError("register_batch takes arrays, lists or point clouds, not file paths")
+    return to_payload(points).points

@@ -1,0 +1,71 @@
+"""The CLI's client commands (service/cli.py) against the real in-process server."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from model.shapes import generate
+from service.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def query(tmp_path):
+    path = tmp_path / "scan.npy"
+    np.save(path, generate("chair", 3).sample(3000, seed=11) + [0.3, 0.0, -0.2])
+    return path
+
+
+def _run(server, *args, key=False):
+    env = {"CORSAIR_BASE_URL": server.url, "CORSAIR_API_KEY": server.api_key if key else ""}
+    return runner.invoke(app, [str(a) for a in args], env=env)
+
+
+def test_retrieve_prints_a_table_or_json(server, query):
+    r = _run(server, "retrieve", query, "--category", "chair", "--k", "2")
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    assert lines[0].split() == ["rank", "cad_id", "distance"] and len(lines) == 3
+    assert lines[1].split()[:2] == ["1", "demo-chair-0003"]
+    r = _run(server, "retrieve", query, "--category", "chair", "--json", "--url", server.url)
+    assert json.loads(r.output)["results"][0]["cad_id"] == "demo-chair-0003"
+
+
+def test_register_prints_the_pose(server, query):
+    r = _run(server, "register", query, "--category", "chair", "--seed", "0", "--up", "0,1,0")
+    assert r.exit_code == 0, r.output
+    assert "cad_id   demo-chair-0003" in r.output and "status   ok" in r.output
+    assert "R        [[" in r.output and "p        [" in r.output
+    r = _run(server, "register", query, "--category", "chair", "--cad-id", "demo-chair-0003",
+             "--json")  # fmt: skip
+    body = json.loads(r.output)
+    np.testing.assert_allclose(body["p"], [0.3, 0.0, -0.2], atol=0.03)
+    bad = _run(server, "register", query, "--category", "chair", "--up", "0,1")
+    assert bad.exit_code == 1 and "--up takes x,y,z" in bad.output
+
+
+def test_models_add_list_delete(server, tmp_path):
+    path = tmp_path / "mine.npy"
+    np.save(path, generate("chair", 60).sample(3000))
+    r = _run(server, "models", "add", path, "--cad-id", "cli-chair", "--category", "cli", key=True)
+    assert r.exit_code == 0, r.output
+    assert r.output.startswith("created cli/cli-chair:") and "(new category)" in r.output
+    r = _run(server, "models", "list", "--category", "cli")
+    assert r.output.splitlines()[1].split()[:2] == ["cli", "cli-chair"]
+    assert "1 of 1 models" in r.output
+    listed = json.loads(_run(server, "models", "list", "--limit", "3", "--json").output)
+    assert len(listed["models"]) == 3
+    r = _run(server, "models", "delete", "cli-chair", key=True)
+    assert (r.exit_code, r.output.strip()) == (0, "deleted cli-chair")
+
+
+def test_errors_are_one_line_and_exit_1(server, tmp_path, query):
+    r = _run(server, "models", "delete", "nope", key=True)
+    assert r.exit_code == 1 and "error: 404 unknown_model:" in r.output
+    r = _run(server, "models", "delete", "demo-chair-0000")
+    assert r.exit_code == 1 and "401 unauthorized" in r.output
+    r = _run(server, "retrieve", tmp_path / "missing.npy", "--category", "chair")
+    assert r.exit_code == 1 and "error:" in r.output

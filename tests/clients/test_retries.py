@@ -1,0 +1,180 @@
+"""The retry policy as a table, on a mocked transport: what the server does on each try ->
+how many tries the client makes and how the call ends. Sleeps are recorded, not slept."""
+
+import corsair_client
+import httpx
+import pytest
+from corsair_client import (
+    INITIAL_RETRY_DELAY,
+    APIConnectionError,
+    APIStatusError,
+    APITimeoutError,
+    BadRequestError,
+    ConflictError,
+    ForbiddenError,
+    NotFoundError,
+    OverloadedError,
+    PayloadTooLargeError,
+    ServerError,
+    UnauthorizedError,
+    _async_client,
+    _client,
+)
+
+HEALTH = {"status": "ok", "version": "0", "extractor": "x", "categories": {"chair": 1}}
+CONNECT, TIMEOUT = httpx.ConnectError("refused"), httpx.ReadTimeout("slow")
+
+
+def _error(status: int, headers=None) -> httpx.Response:
+    body = {"error": {"type": f"kind{status}", "message": f"says {status}", "request_id": "r1"}}
+    return httpx.Response(status, json=body, headers=headers)
+
+
+@pytest.fixture
+def sleeps(monkeypatch) -> list[float]:
+    slept: list[float] = []
+
+    async def async_sleep(seconds):
+        slept.append(seconds)
+
+    monkeypatch.setattr(_client, "sleep", slept.append)
+    monkeypatch.setattr(_async_client, "sleep", async_sleep)
+    return slept
+
+
+@pytest.fixture
+def mocked(kind, connect, sleeps):
+    """mocked(outcomes, **client kwargs) -> (client, tries): each try takes the next outcome,
+    an HTTP status (an error body), a Response, or an exception to raise."""
+
+    def _mocked(outcomes, **kwargs):
+        tries: list[httpx.Request] = []
+
+        def handler(request):
+            tries.append(request)
+            outcome = outcomes[len(tries) - 1]
+            if isinstance(outcome, Exception):
+                raise outcome
+            if isinstance(outcome, httpx.Response):
+                return outcome
+            return httpx.Response(200, json=HEALTH) if outcome == 200 else _error(outcome)
+
+        transport = httpx.MockTransport(handler)
+        http = httpx.Client if kind == "sync" else httpx.AsyncClient
+        client = connect(
+            base_url="http://corsair.test", http_client=http(transport=transport), **kwargs
+        )
+        return client, tries
+
+    return _mocked
+
+
+@pytest.mark.parametrize(
+    "outcomes,max_retries,tries,raises",
+    [
+        ([200], 2, 1, None),
+        ([503, 200], 2, 2, None),
+        ([429, 429, 200], 2, 3, None),
+        ([500, 502, 504], 2, 3, ServerError),
+        ([503, 503, 503], 2, 3, OverloadedError),
+        ([408, 200], 2, 2, None),
+        ([409, 200], 2, 1, ConflictError),
+        ([CONNECT, 200], 2, 2, None),
+        ([TIMEOUT, CONNECT, 200], 2, 3, None),
+        ([CONNECT, CONNECT, CONNECT], 2, 3, APIConnectionError),
+        ([TIMEOUT, TIMEOUT, TIMEOUT], 2, 3, APITimeoutError),
+        ([503], 0, 1, OverloadedError),
+        ([CONNECT], 0, 1, APIConnectionError),
+        ([503, 503, 503, 503, 503, 200], 5, 6, None),
+        # Never retried: the request itself is wrong, and will stay so.
+        ([400], 2, 1, BadRequestError),
+        ([401], 2, 1, UnauthorizedError),
+        ([403], 2, 1, ForbiddenError),
+        ([404], 2, 1, NotFoundError),
+        ([413], 2, 1, PayloadTooLargeError),
+        ([422], 2, 1, BadRequestError),
+        ([405], 2, 1, APIStatusError),
+    ],
+)
+def test_retry_table(mocked, sleeps, outcomes, max_retries, tries, raises):
+    client, seen = mocked(outcomes, max_retries=max_retries)
+    if raises is None:
+        assert client.health().status == "ok"
+    else:
+        with pytest.raises(raises) as excinfo:
+            client.health()
+        assert type(excinfo.value) is raises
+    assert len(seen) == tries and len(sleeps) == tries - 1
+
+
+def test_backoff_doubles_with_jitter(mocked, sleeps):
+    client, _ = mocked([503] * 6, max_retries=5)
+    with pytest.raises(OverloadedError):
+        client.health()
+    for i, delay in enumerate(sleeps):
+        full = min(INITIAL_RETRY_DELAY * 2**i, corsair_client.MAX_RETRY_DELAY)
+        assert full * 0.75 <= delay <= full, (i, delay)
+
+
+@pytest.mark.parametrize(
+    "status,retry_after,expected",
+    [
+        (503, "3", 3.0),
+        (429, "0.25", 0.25),
+        (503, "3600", None),  # past MAX_RETRY_AFTER: the backoff instead
+        (503, "Wed, 21 Oct 2015 07:28:00 GMT", None),  # dates are not honoured
+        (503, "-1", None),
+    ],
+)
+def test_retry_after_is_honoured(mocked, sleeps, status, retry_after, expected):
+    busy = _error(status, {"Retry-After": retry_after})
+    client, _ = mocked([busy, 200])
+    client.health()
+    if expected is None:
+        assert INITIAL_RETRY_DELAY * 0.75 <= sleeps[0] <= INITIAL_RETRY_DELAY
+    else:
+        assert sleeps == [expected]
+
+
+def test_retry_after_on_a_client_error_does_not_cause_a_retry(mocked, sleeps):
+    client, seen = mocked([_error(400, {"Retry-After": "1"}), 200])
+    with pytest.raises(BadRequestError):
+        client.health()
+    assert len(seen) == 1 and sleeps == []
+
+
+def test_the_error_body_becomes_the_exception(mocked):
+    client, _ = mocked([404])
+    with pytest.raises(NotFoundError) as excinfo:
+        client.health()
+    err = excinfo.value
+    assert (err.status_code, err.type, err.message, err.request_id) == (
+        404,
+        "kind404",
+        "says 404",
+        "r1",
+    )
+    assert "404 kind404: says 404 (request_id=r1)" in str(err)
+
+
+def test_a_foreign_error_page_is_still_typed(mocked):
+    page = httpx.Response(502, text="<html>bad gateway</html>", headers={"X-Request-ID": "p1"})
+    client, _ = mocked([page], max_retries=0)
+    with pytest.raises(ServerError) as excinfo:
+        client.health()
+    assert excinfo.value.type == "http_error" and "bad gateway" in excinfo.value.message
+    assert excinfo.value.request_id == "p1"
+
+
+def test_a_retried_upload_resends_the_same_body_and_headers(mocked, tmp_path):
+    (tmp_path / "q.npy").write_bytes(b"not really npy")
+    info = {"cad_id": "a", "category": "c", "source": "s", "n_points": 1, "symmetry_classes": None}
+    written = {**info, "result": "created", "category_created": False}
+    client, seen = mocked([503, httpx.Response(201, json=written)], api_key="k")
+    assert client.add_model(tmp_path / "q.npy", "a", "c").result == "created"
+    # The same parts each time (the multipart boundary is drawn afresh).
+    first, second = (
+        r.read().replace(r.headers["content-type"].split("=")[-1].encode(), b"") for r in seen
+    )
+    assert first == second and b"not really npy" in first and b'name="cad_id"' in first
+    assert all(r.headers["x-api-key"] == "k" for r in seen)

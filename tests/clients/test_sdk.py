@@ -1,0 +1,246 @@
+"""The SDK against a real in-process server (conftest.py); every test runs for the sync and the
+async client (the `connect` fixture)."""
+
+import asyncio
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import numpy as np
+import open3d as o3d
+import pytest
+from corsair_client import (
+    APIConnectionError,
+    APITimeoutError,
+    AsyncCorsairClient,
+    BadRequestError,
+    ConflictError,
+    CorsairClient,
+    ForbiddenError,
+    Health,
+    ModelWritten,
+    NotFoundError,
+    PayloadTooLargeError,
+    RegisterResponse,
+    RegistrationStatus,
+    RetrieveResponse,
+    UnauthorizedError,
+)
+
+from model.shapes import generate
+from service.registration.geometry import random_rotation
+
+ROT = random_rotation(np.random.default_rng(0))
+TRANS = np.array([0.3, 0.0, -0.2])
+
+
+def _query(category="chair", seed=3, n=3000) -> np.ndarray:
+    """A resampled copy of demo-<category>-000<seed>, posed by ROT and TRANS."""
+    return generate(category, seed).sample(n, seed=seed + 500) @ ROT.T + TRANS
+
+
+def _angle_deg(r1, r2) -> float:
+    cos = (np.trace(r1.T @ r2) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+
+
+def _as(form, xyz, tmp_path):
+    if form == "array":
+        return xyz
+    if form == "list":
+        return xyz.tolist()
+    if form == "open3d":
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    if form == "npy":
+        np.save(tmp_path / "q.npy", xyz)
+        return tmp_path / "q.npy"
+    path = str(tmp_path / "q.ply")
+    o3d.io.write_point_cloud(path, o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)))
+    return path
+
+
+def _assert_error(excinfo, status, kind, match):
+    err = excinfo.value
+    assert (err.status_code, err.type) == (status, kind), err
+    assert match in err.message and err.request_id
+    assert err.request_id == err.response.headers["x-request-id"]
+
+
+def test_health_ready_and_version_are_typed(connect, server):
+    c = connect(base_url=server.url)
+    health = c.health()
+    assert isinstance(health, Health) and health.categories == {"chair": 8, "table": 8}
+    assert c.ready().status == "ready"
+    v = c.version()
+    assert v.extractor.name == health.extractor and v.index["chair"].models == 8
+
+
+@pytest.mark.parametrize("form", ["array", "list", "open3d", "npy", "ply"])
+def test_retrieve_takes_every_form_of_points(connect, server, tmp_path, form):
+    c = connect(base_url=server.url)
+    out = c.retrieve(_as(form, _query(), tmp_path), "chair", k=3)
+    assert isinstance(out, RetrieveResponse) and len(out.results) == 3
+    assert out.results[0].cad_id == "demo-chair-0003"
+    assert [h.distance for h in out.results] == sorted(h.distance for h in out.results)
+    pool = ["demo-chair-0001", "demo-chair-0002"]
+    assert {h.cad_id for h in c.retrieve(_query(), "chair", candidates=pool).results} == set(pool)
+
+
+def test_register_recovers_the_pose_as_numpy_arrays(connect, server):
+    c = connect(base_url=server.url)
+    out = c.register(_query(), "chair", top_k=2, seed=0)
+    assert isinstance(out, RegisterResponse) and out.cad_id == "demo-chair-0003"
+    assert out.status is RegistrationStatus.OK and out.found and out.reason == ""
+    assert isinstance(out.R, np.ndarray) and out.R.shape == (3, 3) and out.p.shape == (3,)
+    assert _angle_deg(out.R, ROT) < 5 and np.linalg.norm(out.p - TRANS) < 0.03
+    np.testing.assert_allclose(out.T[:3, :3], out.R)
+    np.testing.assert_allclose(out.T[:3, 3], out.p)
+    assert [a.cad_id for a in out.alternatives] != [] and out.model_dump()["R"] == out.R.tolist()
+
+
+def test_register_options_travel_in_a_file_upload(connect, server, tmp_path):
+    c = connect(base_url=server.url)
+    up = ROT @ [0.0, 1.0, 0.0]  # the CAD model's +y in the query frame
+    path = _as("npy", _query(), tmp_path)
+    out = c.register(
+        path,
+        "chair",
+        candidates=("demo-chair-0003", "demo-chair-0004"),
+        top_k=1,
+        seed=1,
+        up=up,
+        refine=False,
+        symmetry_classes=2,
+        time_budget_ms=4000,
+    )
+    assert out.found and out.cad_id == "demo-chair-0003" and out.alternatives == []
+    assert out.refined is False and out.symmetry_classes == 2
+    np.testing.assert_allclose(out.R @ [0, 1, 0], up, atol=1e-6)  # up is honoured exactly
+    assert _angle_deg(out.R, ROT) < 5
+
+
+def test_register_batch_answers_in_order(connect, server):
+    c = connect(base_url=server.url)
+    objects = [
+        {"points": _query("table", 5), "category": "table", "seed": 0},
+        {"points": _query("chair", 2).tolist(), "category": "chair", "cad_id": "demo-chair-0002"},
+    ]
+    out = c.register_batch(objects)
+    assert [r.cad_id for r in out.results] == ["demo-table-0005", "demo-chair-0002"]
+    assert all(r.found for r in out.results) and "total" in out.timing_ms
+    with pytest.raises(ValueError, match="not file paths"):
+        c.register_batch([{"points": "q.npy", "category": "chair"}])
+
+
+def test_the_cad_library_round_trip(connect, server, kind, tmp_path):
+    c = connect(base_url=server.url, api_key=server.api_key)
+    cad_id = f"sdk-{kind}-chair"
+    np.save(tmp_path / "m.npy", generate("chair", 40).sample(3000, seed=1))
+    added = c.add_model(tmp_path / "m.npy", cad_id, "chair", symmetry_classes=4, source="scan")
+    assert isinstance(added, ModelWritten)
+    assert (added.result, added.category_created, added.symmetry_classes) == ("created", False, 4)
+    again = c.add_model(generate("chair", 41).sample(3000, seed=2), cad_id, "chair")
+    assert again.result == "replaced" and again.source == "http-upload"
+    got = c.get_model(cad_id, category="chair")
+    assert (got.cad_id, got.symmetry_classes) == (cad_id, None)
+    listed = c.list_models("chair", limit=1000)
+    assert cad_id in [m.cad_id for m in listed.models] and listed.total == len(listed.models)
+    assert len(c.list_models(offset=1, limit=2).models) == 2
+    assert c.delete_model(cad_id, category="chair") is None
+    with pytest.raises(NotFoundError) as excinfo:
+        c.get_model(cad_id)
+    _assert_error(excinfo, 404, "unknown_model", cad_id)
+
+
+def test_an_ambiguous_cad_id_is_a_conflict(connect, server, kind):
+    # max_retries=0: 409 is retried by policy (test_retries.py), which would only slow this down
+    c = connect(base_url=server.url, api_key=server.api_key, max_retries=0)
+    c.add_model(generate("table", 9).sample(2000), "demo-chair-0001", f"sdk-{kind}-cat")
+    with pytest.raises(ConflictError) as excinfo:
+        c.get_model("demo-chair-0001")
+    _assert_error(excinfo, 409, "conflict", "several categories")
+    c.delete_model("demo-chair-0001", category=f"sdk-{kind}-cat")
+
+
+def test_writes_need_the_right_key(connect, server):
+    points = generate("chair", 42).sample(2000)
+    with pytest.raises(UnauthorizedError) as excinfo:
+        connect(base_url=server.url).add_model(points, "nokey", "chair")
+    _assert_error(excinfo, 401, "unauthorized", "X-API-Key")
+    with pytest.raises(ForbiddenError) as excinfo:
+        connect(base_url=server.url, api_key="wrong").delete_model("demo-chair-0000")
+    _assert_error(excinfo, 403, "forbidden", "does not match")
+
+
+@pytest.mark.parametrize(
+    "call,error,status,etype,match",
+    [
+        (lambda c: c.retrieve(_query()[:5], "chair"), BadRequestError, 422,
+         "invalid_point_cloud", "32"),
+        (lambda c: c.retrieve([[0, 0, 0], [1, 2]] * 20, "chair"), BadRequestError, 422,
+         "invalid_point_cloud", ""),
+        (lambda c: c.register(_query(), "chair", top_k=0), BadRequestError, 422,
+         "invalid_request", "top_k"),
+        (lambda c: c.retrieve(_query(), "sofa"), NotFoundError, 404, "unknown_category", "sofa"),
+        (lambda c: c.register(_query(), "chair", cad_id="nope"), NotFoundError, 404,
+         "unknown_model", "nope"),
+        (lambda c: c.retrieve(np.zeros((20_001, 3)), "chair"), PayloadTooLargeError, 413,
+         "too_many_points", "20000"),  # the server's max_points is 20,000
+    ],
+)  # fmt: skip
+def test_error_answers_raise_typed_exceptions(connect, server, call, error, status, etype, match):
+    with pytest.raises(error) as excinfo:
+        call(connect(base_url=server.url))
+    _assert_error(excinfo, status, etype, match)
+
+
+def test_no_server_is_a_connection_error_and_a_slow_one_a_timeout(connect, server):
+    with socket.socket() as s:  # a port bound, never listened on: connections are refused
+        s.bind(("127.0.0.1", 0))
+        dead_url = f"http://127.0.0.1:{s.getsockname()[1]}"
+        with pytest.raises(APIConnectionError) as excinfo:
+            connect(base_url=dead_url, max_retries=0).health()
+    assert not isinstance(excinfo.value, APITimeoutError)
+    with pytest.raises(APITimeoutError):
+        connect(base_url=server.url, max_retries=0).register(_query(), "chair", timeout=0.001)
+
+
+def test_base_url_and_key_come_from_the_environment(connect, server, monkeypatch, kind):
+    monkeypatch.setenv("CORSAIR_BASE_URL", server.url)
+    monkeypatch.setenv("CORSAIR_API_KEY", server.api_key)
+    c = connect()
+    assert c.base_url == server.url and server.api_key not in repr(getattr(c, "_client", c))
+    assert c.add_model(generate("chair", 43).sample(2000), f"env-{kind}", "chair").cad_id
+    c.delete_model(f"env-{kind}")
+
+
+def test_context_managers_close_their_own_http_client_but_not_an_injected_one(server):
+    with CorsairClient(base_url=server.url) as c:
+        assert c.health().status == "ok"
+    assert c._http.is_closed
+    mine = httpx.Client()
+    with CorsairClient(base_url=server.url, http_client=mine) as c:
+        c.health()
+    assert not mine.is_closed
+    mine.close()
+
+    async def main():
+        async with AsyncCorsairClient(base_url=server.url) as a:
+            assert (await a.health()).status == "ok"
+        return a._http.is_closed
+
+    assert asyncio.run(main())
+
+
+def test_the_example_registers_a_generated_chair(server):
+    script = Path(__file__).resolve().parents[2] / "clients/python/examples/register_chair.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--url", server.url],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("cad_id demo-chair-0007, status ok"), out.stdout
+    angle = float(out.stdout.split("true pose: ")[1].split(" degrees")[0])
+    assert angle < 5, out.stdout

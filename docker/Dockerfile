@@ -1,26 +1,62 @@
-# corsair service image: the runtime only (no torch, no compilers), with the demo catalog baked in.
+# syntax=docker/dockerfile:1
+# corsair service image: the runtime only (no torch, no compilers), the demo catalog baked in.
 # Build from the repository root:  docker build -f docker/Dockerfile -t corsair .
-FROM python:3.11-slim AS runtime
+# (docker/compose.yaml does this; docker/Dockerfile.dockerignore keeps .venv and .cache out.)
 
+# --- build: wheels of the project and of every runtime dependency ----------------------------
+FROM python:3.11-slim-bookworm AS build
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+WORKDIR /src
+# Dependencies first, so this layer is rebuilt only when pyproject.toml changes. Every runtime
+# dependency ships binary wheels for CPython 3.11 on Linux: no compiler is needed here either.
+COPY pyproject.toml README.md ./
+RUN mkdir service index model \
+    && pip wheel --wheel-dir /wheels . \
+    && rm /wheels/corsair-*.whl
+COPY service service
+COPY index index
+COPY model model
+RUN pip wheel --no-deps --wheel-dir /wheels . \
+    && if ls /wheels | grep -iE '^(torch|nvidia)'; then echo "torch in the runtime" >&2; exit 1; fi
+# Shipped learned-encoder artifacts (.onnx + manifest), if any: an empty folder otherwise.
+RUN mkdir -p model/artifacts
+
+# --- runtime: Open3D's system libraries and the wheels, nothing else ---------------------------
+# Both stages on Debian 12 (bookworm), pinned: the system libraries below were checked against
+# what the wheels' native code links to on that release (docker/README.md).
+FROM python:3.11-slim-bookworm AS runtime
 # Open3D's Linux wheel needs these at import time.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libusb-1.0-0 libgl1 libegl1 libgomp1 \
     && rm -rf /var/lib/apt/lists/*
+RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
+    pip install --no-cache-dir --no-index --find-links=/wheels corsair \
+    && python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
+RUN useradd --create-home --uid 10001 corsair \
+    && mkdir -p /data/index /opt/corsair \
+    && chown corsair:corsair /data/index
+COPY --from=build /src/model/artifacts /opt/corsair/artifacts
 
-WORKDIR /app
-COPY pyproject.toml README.md ./
-COPY service service
-COPY index index
-COPY model model
-RUN pip install --no-cache-dir .
+# Settings (service/settings.py, CORSAIR_*), all overridable at `docker run -e` / compose.
+# The index folder is a named volume in compose: Docker fills an empty named volume with what
+# the image holds at that path, so the first start serves the demo catalog and later starts
+# serve what the API wrote. Replicas sharing it reload its manifest every RELOAD_INTERVAL_S.
+ENV CORSAIR_INDEX_DIR=/data/index \
+    CORSAIR_RELOAD_INTERVAL_S=2 \
+    CORSAIR_WORKERS=1 \
+    CORSAIR_LIMITS__MAX_CONCURRENT=2 \
+    CORSAIR_FEATURES__ONNX_THREADS=2 \
+    OMP_NUM_THREADS=2 \
+    OPENBLAS_NUM_THREADS=1 \
+    MKL_NUM_THREADS=1 \
+    PYTHONUNBUFFERED=1
 
-# The demo CAD catalog, built by the project's own command at image build time.
-RUN corsair index demo --out /app/demo-index
-
-RUN useradd --create-home --uid 10001 corsair
 USER corsair
-ENV CORSAIR_INDEX_DIR=/app/demo-index
+WORKDIR /home/corsair
+# The demo CAD catalog, built by the project's own command at image build time (~12 s).
+RUN corsair index demo --out /data/index
+
 EXPOSE 8000
-HEALTHCHECK --interval=10s --timeout=3s --start-period=60s \
-    CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health')"
-CMD ["corsair", "serve", "--index", "/app/demo-index", "--host", "0.0.0.0", "--port", "8000"]
+HEALTHCHECK --interval=10s --timeout=3s --start-period=60s --retries=3 \
+    CMD ["python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/ready', timeout=2)"]
+CMD ["corsair", "serve", "--host", "0.0.0.0", "--port", "8000"]

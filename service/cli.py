@@ -60,8 +60,13 @@ def serve(
     host: Annotated[str, typer.Option()] = "127.0.0.1",
     port: Annotated[int, typer.Option()] = 8000,
     log_level: Annotated[str, typer.Option()] = "info",
+    workers: Annotated[
+        int, typer.Option(envvar="CORSAIR_WORKERS", min=1, help="uvicorn worker processes")
+    ] = 1,
 ) -> None:
     """Serve POST /retrieve, POST /register and GET /health over HTTP."""
+    import os
+
     import uvicorn
 
     from service.api.main import create_app
@@ -71,9 +76,16 @@ def serve(
     settings = _settings(index_dir=index)
     # Load before binding the port: a missing or mismatched index fails here, with its message.
     pipeline = Pipeline.from_settings(settings)
-    app = create_app(settings, pipeline=pipeline)
     # corsair.access logs one line per request (with its id); uvicorn's own would repeat it.
-    uvicorn.run(app, host=host, port=port, log_level=log_level, access_log=False)
+    options = {"host": host, "port": port, "log_level": log_level, "access_log": False}
+    if workers == 1:
+        uvicorn.run(create_app(settings, pipeline=pipeline), **options)
+        return
+    # Several processes cannot share the loaded pipeline: each worker builds its own app from
+    # the environment and keeps in step with the others through the index reload polling.
+    del pipeline
+    os.environ["CORSAIR_INDEX_DIR"] = str(settings.index_dir)
+    uvicorn.run("service.api.main:create_app", factory=True, workers=workers, **options)
 
 
 @app.command()
@@ -388,6 +400,7 @@ def evaluate(
     out: Annotated[Path, typer.Option(help="report folder")] = Path(".cache/eval"),
     queries: Annotated[int, typer.Option(help="held-out queries per category")] = 20,
     database: Annotated[int, typer.Option(help="database models per category")] = 50,
+    draws: Annotated[int, typer.Option(help="random poses (and views) per query")] = 1,
     seed: Annotated[int, typer.Option()] = 0,
     methods: Annotated[
         str, typer.Option(help="comma-separated: open3d, nosym, sym, sym-icp")
@@ -405,5 +418,8 @@ def evaluate(
     logging.basicConfig(level="INFO", format="%(levelname)s %(message)s")
     folder = default_data() if data is None else None if data == "generated" else Path(data)
     keys = tuple(m.strip() for m in methods.split(",") if m.strip())
-    run(folder, out, queries=queries, database=database, seed=seed, methods=keys, cache=cache)
+    run(
+        folder, out, queries=queries, database=database, draws=draws, seed=seed, methods=keys,
+        cache=cache,
+    )  # fmt: skip
     typer.echo(f"{out / 'report.md'}: data {folder or 'generated'}, methods {', '.join(keys)}")

@@ -1,35 +1,183 @@
-"""What can be checked about the image without a Docker engine: it copies paths that exist and
-starts the service with a command line the CLI accepts."""
+"""What can be checked about the image and the compose file without a Docker engine: they name
+paths, commands and settings that exist, the image starts the command the test suite starts
+(tests/test_scale_out.py), and its runtime stage installs no torch and no compilers."""
 
 import json
 import re
 from pathlib import Path
 
+import typer.main
+import yaml
+from pydantic import BaseModel
 from typer.testing import CliRunner
 
+from service.api.main import create_app
 from service.cli import app
+from service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCKERFILE = (ROOT / "docker" / "Dockerfile").read_text()
+DOCKER = ROOT / "docker"
+DOCKERFILE = (DOCKER / "Dockerfile").read_text()
+COMPOSE = yaml.safe_load((DOCKER / "compose.yaml").read_text())
+NGINX_CONF = (DOCKER / "nginx.conf").read_text()
+
+# The image's entry command, which tests/test_scale_out.py starts with loopback addresses.
+ENTRY_COMMAND = ("corsair", "serve", "--host", "0.0.0.0", "--port", "8000")
+PORT = 8000
+# Variables of the image that are not corsair settings: the numerical libraries' threads.
+THREAD_VARIABLES = {"OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"}
+COMPILERS = ("gcc", "g++", "clang", "build-essential", "make", "cmake", "-dev")
 
 
-def test_every_copied_path_exists():
-    copies = re.findall(r"^COPY (.+) \S+$", DOCKERFILE, flags=re.M)
-    assert copies
-    for line in copies:
-        for path in line.split():
-            assert (ROOT / path).exists(), f"Dockerfile copies missing {path}"
+def instructions(text: str = DOCKERFILE) -> list[tuple[str, str, str]]:
+    """(stage, KEYWORD, arguments) of each instruction, continuation lines joined."""
+    joined = re.sub(r"\\\n", " ", "\n".join(ln for ln in text.splitlines() if ln[:1] != "#"))
+    out, stage = [], ""
+    for line in filter(None, (ln.strip() for ln in joined.splitlines())):
+        keyword, _, args = line.partition(" ")
+        if keyword == "FROM":
+            stage = args.split(" AS ")[-1]
+        out.append((stage, keyword, " ".join(args.split())))
+    return out
 
 
-def test_the_entry_command_is_a_valid_serve_command_line():
-    cmd = json.loads(re.search(r"^CMD (\[.+\])$", DOCKERFILE, flags=re.M).group(1))
-    assert cmd[:2] == ["corsair", "serve"]
-    r = CliRunner().invoke(app, [*cmd[1:], "--help"])
+def stage(name: str) -> list[tuple[str, str]]:
+    return [(k, a) for s, k, a in instructions() if s == name]
+
+
+def image_env() -> dict[str, str]:
+    """The ENV of the runtime stage."""
+    pairs = (a for k, a in stage("runtime") if k == "ENV")
+    return dict(p.split("=", 1) for args in pairs for p in args.split())
+
+
+def entry_command() -> list[str]:
+    (cmd,) = [json.loads(a) for k, a in stage("runtime") if k == "CMD"]
+    return cmd
+
+
+def compose_default(value: str) -> str:
+    """A compose value with each ${VAR:-default} replaced by its default."""
+    return re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", str(value))
+
+
+def test_the_entry_command_is_the_one_the_tests_start():
+    assert entry_command() == list(ENTRY_COMMAND)
+    r = CliRunner().invoke(app, [*ENTRY_COMMAND[1:], "--help"])
     assert r.exit_code == 0, r.output
-    # The index it serves is the one the image builds.
-    assert f"corsair index demo --out {cmd[cmd.index('--index') + 1]}" in DOCKERFILE
+    assert f"EXPOSE {PORT}" in DOCKERFILE and ENTRY_COMMAND[-1] == str(PORT)
 
 
-def test_the_image_installs_no_training_extra():
-    instructions = [ln for ln in DOCKERFILE.splitlines() if not ln.startswith("#")]
-    assert not any("torch" in ln or "[train]" in ln for ln in instructions)
+def test_the_image_builds_the_index_it_serves():
+    index_dir = image_env()["CORSAIR_INDEX_DIR"]
+    assert ("RUN", f"corsair index demo --out {index_dir}") in stage("runtime")
+    # ... and compose keeps it in the named volume, which Docker fills from the image.
+    for name in ("corsair", "replica"):
+        assert f"corsair-index:{index_dir}" in COMPOSE["services"][name]["volumes"]
+
+
+def test_every_copied_path_exists_and_is_in_the_build_context():
+    ignore = (DOCKER / "Dockerfile.dockerignore").read_text().split()
+    assert "*" in ignore, "the build context lets in only what is listed"
+    stages = {s for s, _, _ in instructions()}
+    copies = [a.split() for _, k, a in instructions() if k == "COPY"]
+    assert copies
+    for *sources, _dest in copies:
+        if sources[0].startswith("--from="):
+            assert sources[0].removeprefix("--from=") in stages
+            continue
+        for path in sources:
+            assert (ROOT / path).exists(), f"Dockerfile copies missing {path}"
+            assert f"!{path}" in ignore or f"!{path}/" in ignore, f"{path} is not in the context"
+
+
+def test_the_runtime_stage_has_no_torch_and_no_compilers():
+    runtime = " ".join(a for k, a in stage("runtime") if k in ("RUN", "COPY"))
+    assert "torch" not in runtime.replace("find_spec('torch')", "")  # that one checks for it
+    assert "[train]" not in DOCKERFILE
+    packages = re.search(r"apt-get install -y --no-install-recommends ([^&]+)", runtime).group(1)
+    assert set(packages.split()) == {"libusb-1.0-0", "libgl1", "libegl1", "libgomp1"}
+    assert not any(c in runtime.split() or c in packages for c in COMPILERS)
+    # It installs the wheels of the build stage only, and those of the runtime dependencies.
+    assert "pip install --no-cache-dir --no-index --find-links=/wheels corsair" in runtime
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    deps = re.search(r"^dependencies = \[(.*?)^\]", pyproject, flags=re.M | re.S).group(1)
+    assert not re.search(r'"(torch|onnx)\b', deps)  # the train extra's; onnxruntime is fine
+    assert re.fullmatch(r"python:3\.11-slim(-\w+)? AS runtime", stage("runtime")[0][1])
+
+
+def test_the_healthcheck_asks_for_readiness_on_the_served_port():
+    (check,) = [a for k, a in stage("runtime") if k == "HEALTHCHECK"]
+    url = re.search(r"http://127\.0\.0\.1:(\d+)(/\w+)", check)
+    assert url and int(url.group(1)) == PORT
+    paths = create_app(Settings()).openapi()["paths"]
+    assert url.group(2) == "/ready" and "get" in paths["/ready"]
+
+
+def test_every_variable_of_the_image_and_compose_is_a_setting():
+    serve = typer.main.get_command(app).commands["serve"]
+    cli_vars = {p.envvar for p in serve.params if p.envvar}
+    names = set(image_env()) | {
+        v for s in COMPOSE["services"].values() for v in s.get("environment", {})
+    }
+    for name in sorted(names - THREAD_VARIABLES - {"PYTHONUNBUFFERED"}):
+        assert _is_setting(name) or name in cli_vars, f"{name} is neither a setting nor an option"
+
+
+def _is_setting(name: str) -> bool:
+    if not name.startswith("CORSAIR_"):
+        return False
+    fields, model = name.removeprefix("CORSAIR_").lower().split("__"), Settings
+    for i, field in enumerate(fields):
+        if model is None or field not in model.model_fields:
+            return False
+        annotation = model.model_fields[field].annotation
+        nested = isinstance(annotation, type) and issubclass(annotation, BaseModel)
+        model = annotation if nested and i < len(fields) - 1 else None
+    return True
+
+
+def test_the_image_settings_are_valid(monkeypatch):
+    for name, value in image_env().items():
+        monkeypatch.setenv(name, value)
+    settings = Settings()
+    assert str(settings.index_dir) == image_env()["CORSAIR_INDEX_DIR"]
+    assert settings.reload_interval_s > 0  # replicas sharing the volume see each other's writes
+
+
+def test_compose_builds_the_image_from_files_that_exist():
+    for name in ("corsair", "replica"):
+        build = COMPOSE["services"][name]["build"]
+        context = (DOCKER / build["context"]).resolve()
+        assert context == ROOT and (context / build["dockerfile"]) == DOCKER / "Dockerfile"
+        assert "command" not in COMPOSE["services"][name]  # the image's CMD, checked above
+
+
+def test_compose_serves_one_replica_on_8000_by_default():
+    corsair = COMPOSE["services"]["corsair"]
+    assert "profiles" not in corsair
+    (port,) = corsair["ports"]
+    assert compose_default(port) == f"{PORT}:{PORT}"
+    assert set(COMPOSE["volumes"]) == {"corsair-index"}
+
+
+def test_the_scale_profile_puts_replicas_behind_nginx():
+    services = COMPOSE["services"]
+    replica, lb = services["replica"], services["lb"]
+    assert replica["profiles"] == lb["profiles"] == ["scale"]
+    assert "ports" not in replica and int(compose_default(replica["deploy"]["replicas"])) >= 2
+    assert lb["depends_on"] == {"replica": {"condition": "service_healthy"}}
+    # nginx's image is recent enough for `resolve` in an upstream (open source since 1.27.3).
+    assert tuple(map(int, re.match(r"nginx:(\d+)\.(\d+)", lb["image"]).groups())) >= (1, 28)
+    (volume,) = lb["volumes"]
+    source, target, _ = volume.split(":")
+    assert (DOCKER / source).is_file() and target == "/etc/nginx/nginx.conf"
+    # Its upstream is the replica service, on the port the image serves.
+    assert re.search(rf"^\s*server replica:{PORT} resolve ", NGINX_CONF, flags=re.M)
+
+
+def test_nginx_routes_around_failed_replicas():
+    retry = re.search(r"proxy_next_upstream (.+);", NGINX_CONF).group(1).split()
+    assert {"error", "timeout", "http_502", "http_503"} <= set(retry)
+    assert re.search(r"server replica:\S+ .*max_fails=\d+ fail_timeout=\d+s;", NGINX_CONF)
+    assert "add_header X-Upstream $upstream_addr always;" in NGINX_CONF

@@ -1,5 +1,6 @@
 # Two commands do everything on a fresh machine: `make run` and `make test`.
 # Each first runs `make setup` (a stamp file, so it is done once per pyproject change).
+# Set-up includes the `train` extra (torch==2.13.0, CPU build here) so the torch/ONNX parity tests run.
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
@@ -17,7 +18,7 @@ $(STAMP): pyproject.toml clients/python/pyproject.toml
 	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && ! dpkg -s $(SYSTEM_LIBS) >/dev/null 2>&1; then apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(SYSTEM_LIBS); fi
 	test -x $(BIN)/python || python3 -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,train]'
 	$(BIN)/pip install -q -e clients/python
 	touch $@
 

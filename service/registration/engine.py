@@ -140,10 +140,15 @@ class RegistrationEngine:
         seg_c = self._cad_segment(cad, g)
         q_parts = [np.flatnonzero(seg_q.labels == i) for i in range(g)]
         c_parts = [np.flatnonzero(seg_c.labels == i) for i in range(g)]
+        # A (query part, CAD part) pair recurs across mappings (twice for G = 4): search it once.
+        part_pairs: dict[tuple[int, int], np.ndarray] = {}
         for m in part_mappings(seg_q.centres, seg_c.centres):
-            pairs = [
-                nn_k_pairs(query.local, cad.local, k, q_parts[i], c_parts[m[i]]) for i in range(g)
-            ]
+            for i in range(g):
+                if (i, m[i]) not in part_pairs:
+                    part_pairs[i, m[i]] = nn_k_pairs(
+                        query.local, cad.local, k, q_parts[i], c_parts[m[i]]
+                    )
+            pairs = [part_pairs[i, m[i]] for i in range(g)]
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
 

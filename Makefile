@@ -42,7 +42,7 @@ bench: $(DEMO_INDEX)/manifest.json
 
 # Tables I-III of the paper on held-out shapes (ShapeNet when ../shared has it): .cache/eval/report.md
 eval: $(STAMP)
-	$(BIN)/corsair eval --out .cache/eval
+	$(BIN)/corsair eval --draws 3 --out .cache/eval
 
 clean:
 	rm -rf $(VENV) .cache

@@ -123,6 +123,39 @@ def export(
     typer.echo(f"{out}: {arch['name']}, {arch['parameters']:,} parameters, {trained}")
 
 
+@app.command()
+@_user_errors
+def train(
+    out: Annotated[Path, typer.Option(help="run folder: checkpoints, metrics.jsonl, config")],
+    category: Annotated[str | None, typer.Option(help="chair or table (overrides config)")] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="TrainConfig as JSON or YAML (model/train/config.py)")
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="continue from OUT's latest checkpoint")] = False,
+    steps: Annotated[int | None, typer.Option(min=1, help="train until this step")] = None,
+    data: Annotated[
+        str | None, typer.Option(help="PC15k folder of real shapes; 'none' for generated only")
+    ] = None,
+) -> None:
+    """Train the CORSAIR encoder (needs the train extra); resumable, see model/README.md.
+
+    Example: corsair train --category chair --out .cache/train/chair --steps 20000
+    """
+    try:
+        from model.train.config import load_config
+        from model.train.loop import train as run_training
+    except ImportError as exc:
+        raise ValueError(f"train needs torch: pip install -e '.[train]' ({exc})") from None
+
+    logging.basicConfig(level="INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cfg = load_config(config, category=category)
+    if data is not None:
+        real = None if data == "none" else data
+        cfg = cfg.model_copy(update={"data": cfg.data.model_copy(update={"real_path": real})})
+    result = run_training(cfg, out, resume=resume, steps=steps)
+    typer.echo(f"{result.checkpoint}: step {result.step}")
+
+
 @index_app.command("build")
 @_user_errors
 def index_build(

@@ -1,0 +1,95 @@
+"""Shapes to evaluate on, and the fixed split of each category into database and queries.
+
+Every shape is xyz (N, 3) float32 in its category-canonical pose (y up), as the CAD database
+expects. Queries are never in the database: the first `n_database` shapes of a category (sorted by
+id) are the database, the last `n_queries` the held-out queries.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from service.catalog import model_files
+from service.pointcloud import read_point_cloud
+
+# ShapeNet synset ids of the categories we serve.
+SYNSETS = {"03001627": "chair", "04379243": "table"}
+# Rotations about +y that map a real shape onto itself, assumed per category where the data has
+# no symmetry metadata: chairs have none (a mirror plane only), rectangular tables a half turn.
+ASSUMED_ROTATION_ORDER = {"chair": 1, "table": 2}
+ASSUMED, EXACT = "assumed for the category", "exact (generated)"
+# ../shared/data/shapenet_pc15k beside the repository checkout.
+SHAPENET_PC15K = Path(__file__).resolve().parents[3] / "shared" / "data" / "shapenet_pc15k"
+
+
+@dataclass(frozen=True, eq=False)
+class EvalShape:
+    """One shape in canonical pose; rotation_order: its rotations about +y (1 none, 0 every)."""
+
+    shape_id: str
+    category: str
+    xyz: np.ndarray  # (N, 3) float32
+    rotation_order: int
+    symmetry_source: str  # EXACT or ASSUMED
+    source: str  # the file, or the generator and seed
+
+
+@dataclass(frozen=True)
+class CategorySplit:
+    category: str
+    database: tuple[EvalShape, ...]
+    queries: tuple[EvalShape, ...]
+
+
+def default_data() -> Path | None:
+    """The ShapeNet PC15k folder when it is present, else None (generated shapes)."""
+    return SHAPENET_PC15K if SHAPENET_PC15K.is_dir() else None
+
+
+def split(category: str, shapes: list[EvalShape], n_database: int, n_queries: int):
+    """First n_database shapes -> database, last n_queries -> queries (disjoint)."""
+    if n_database < 1 or n_queries < 1:
+        raise ValueError("the database and the queries need at least one shape each")
+    if n_database + n_queries > len(shapes):
+        raise ValueError(
+            f"{category}: {len(shapes)} shapes cannot give {n_database} database models and "
+            f"{n_queries} disjoint queries; lower --database or --queries"
+        )
+    return CategorySplit(category, tuple(shapes[:n_database]), tuple(shapes[-n_queries:]))
+
+
+def load_folder(root: Path, n_database: int, n_queries: int) -> list[CategorySplit]:
+    """One split per sub-folder of root (a ShapeNet synset id or a category name)."""
+    folders = sorted(p for p in Path(root).iterdir() if p.is_dir())
+    if not folders:
+        raise FileNotFoundError(f"{root} has no category sub-folders of shape files")
+    splits = []
+    for folder in folders:
+        category = SYNSETS.get(folder.name, folder.name)
+        order = ASSUMED_ROTATION_ORDER.get(category, 1)
+        shapes = [
+            EvalShape(path.stem, category, read_point_cloud(path), order, ASSUMED, str(path))
+            for path in model_files(folder)
+        ]
+        splits.append(split(category, shapes, n_database, n_queries))
+    return splits
+
+
+def load_generated(
+    n_database: int, n_queries: int, seed: int = 0, n_points: int = 5_000
+) -> list[CategorySplit]:
+    """Procedural chairs and tables (model/shapes) with their exact symmetry, seeds seed, ..."""
+    from model.shapes import CATEGORIES, generate
+
+    splits = []
+    for category in CATEGORIES:
+        shapes = []
+        for i in range(seed, seed + n_database + n_queries):
+            shape = generate(category, i)
+            xyz = shape.sample(n_points, seed=i)
+            order = shape.symmetry.rotation_order
+            source = f"generated:{category}:seed={i}:{shape.style}"
+            shapes.append(EvalShape(f"gen-{category}-{i:04d}", category, xyz, order, EXACT, source))
+        splits.append(split(category, shapes, n_database, n_queries))
+    return splits

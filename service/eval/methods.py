@@ -1,0 +1,106 @@
+"""The registration methods compared side by side, behind one call: case in, pose out.
+
+Each is timed around the whole call: ours encodes the query (and retrieves, when the protocol
+leaves the model to retrieval) and registers against the indexed features; Open3D computes the
+FPFH of both clouds and runs its RANSAC.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.baselines.open3d_fpfh import register_open3d
+from service.pipeline import Pipeline
+
+METHODS = ("open3d", "nosym", "sym", "sym-icp")
+
+
+@dataclass(frozen=True)
+class Pose:
+    """``query ≈ rotation @ cad + translation``; NaN when `found` is False."""
+
+    cad_id: str
+    found: bool
+    rotation: np.ndarray
+    translation: np.ndarray
+    ms: float
+
+
+@dataclass(frozen=True)
+class Ours:
+    key: str
+    label: str
+    pipeline: Pipeline
+    refine: bool
+    seed: int
+
+    def solve(self, points: np.ndarray, category: str, cad_id: str | None) -> Pose:
+        """Register against cad_id, or against the top-1 retrieved model when it is None."""
+        start = time.perf_counter()
+        reg = self.pipeline.register(
+            points, category, cad_id, top_k=1, seed=self.seed, refine=self.refine
+        )
+        ms = 1000 * (time.perf_counter() - start)
+        r = reg.best.result
+        return Pose(reg.best.cad_id, r.found, r.rotation, r.translation, ms)
+
+
+@dataclass(frozen=True)
+class Open3D:
+    """Open3D FPFH + RANSAC on the raw clouds; without a cad_id it takes our top-1 retrieval
+    (it has no retrieval of its own), timed with it."""
+
+    key: str
+    label: str
+    pipeline: Pipeline  # for the CAD points, the category scale and the top-1 retrieval
+    cad_points: dict[tuple[str, str], np.ndarray]  # (category, cad_id) -> canonical xyz
+    max_iterations: int
+    seed: int
+
+    def solve(self, points: np.ndarray, category: str, cad_id: str | None) -> Pose:
+        start = time.perf_counter()
+        if cad_id is None:
+            cad_id = self.pipeline.retrieve(points, category, k=1).hits[0].cad_id
+        scale = self.pipeline.category(category).scale
+        rot, trans, inliers = register_open3d(
+            points,
+            self.cad_points[category, cad_id],
+            voxel=self.pipeline.extractor.voxel_size * scale,
+            max_iterations=self.max_iterations,
+            seed=self.seed,
+        )
+        ms = 1000 * (time.perf_counter() - start)
+        if inliers < 3:  # Open3D signals "nothing found" with an identity pose
+            rot, trans = np.full((3, 3), np.nan), np.full(3, np.nan)
+        return Pose(cad_id, inliers >= 3, rot, trans, ms)
+
+
+def build_methods(
+    keys: tuple[str, ...],
+    with_sym: Pipeline,
+    without_sym: Pipeline,
+    cad_points: dict[tuple[str, str], np.ndarray],
+    open3d_iterations: int,
+    seed: int,
+) -> list:
+    """The methods named by keys (a subset of METHODS), in METHODS order, labelled with the
+    extractor's name so the report stays true when the extractor changes."""
+    unknown = sorted(set(keys) - set(METHODS))
+    if unknown or not keys:
+        raise ValueError(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
+    ours = f"ours ({with_sym.extractor.name})"
+    table = {
+        "open3d": lambda: Open3D(
+            "open3d",
+            f"Open3D FPFH + RANSAC {open3d_iterations // 1000}k",
+            with_sym,
+            cad_points,
+            open3d_iterations,
+            seed,
+        ),
+        "nosym": lambda: Ours("nosym", f"{ours} w/o sym", without_sym, False, seed),
+        "sym": lambda: Ours("sym", f"{ours} w/ sym", with_sym, False, seed),
+        "sym-icp": lambda: Ours("sym-icp", f"{ours} w/ sym + ICP", with_sym, True, seed),
+    }
+    return [table[k]() for k in METHODS if k in keys]

@@ -1,0 +1,108 @@
+"""The evaluation metrics of the paper (Sec. V-A), written out in docs/evaluation.md.
+
+Rotations and translations follow ``query ≈ R @ cad + p``; angles are degrees, lengths are in the
+data's units. A failed registration has a non-finite pose and counts as an infinite error.
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from service.registration.geometry import rotation_error_deg, rotation_error_up_to_symmetry
+
+CHAMFER_POINTS = 2_048  # points per shape for the Chamfer-distance matrix
+
+
+def rre(rot_est: np.ndarray, rot_true: np.ndarray) -> float:
+    """arccos((tr(R_est^T R*) - 1) / 2) in degrees; inf for a failed (non-finite) pose."""
+    if not np.all(np.isfinite(rot_est)):
+        return float("inf")
+    return rotation_error_deg(rot_est, rot_true)
+
+
+def rotations_about_up(order: int) -> list[np.ndarray]:
+    """The `order` rotations about +y by multiples of 360/order degrees, identity first."""
+    angles = 2 * np.pi * np.arange(max(order, 1)) / max(order, 1)
+    c, s = np.cos(angles), np.sin(angles)
+    return [
+        np.array([[ci, 0.0, si], [0.0, 1.0, 0.0], [-si, 0.0, ci]])
+        for ci, si in zip(c, s, strict=True)
+    ]
+
+
+def rre_symmetric(rot_est: np.ndarray, rot_true: np.ndarray, rotation_order: int) -> float:
+    """RRE to the nearest equally correct pose R* S, S a rotation about the CAD model's up axis
+    mapping it onto itself: `rotation_order` of them (1: identity only; 0: every angle)."""
+    if not np.all(np.isfinite(rot_est)):
+        return float("inf")
+    if rotation_order != 0:
+        return rotation_error_up_to_symmetry(rot_est, rot_true, rotations_about_up(rotation_order))
+    # max over theta of tr(R_y(theta)^T A), A = R*^T R_est, in closed form.
+    a = rot_true.T @ rot_est
+    best_trace = np.hypot(a[0, 0] + a[2, 2], a[0, 2] - a[2, 0]) + a[1, 1]
+    return float(np.degrees(np.arccos(np.clip((best_trace - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def rte(trans_est: np.ndarray, trans_true: np.ndarray) -> float:
+    """||p_est - p*||_2; inf for a failed pose."""
+    if not np.all(np.isfinite(trans_est)):
+        return float("inf")
+    return float(np.linalg.norm(trans_est - trans_true))
+
+
+def scd(query_xyz: np.ndarray, cad_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> float:
+    """Mean distance from each query point to its nearest point of the posed CAD model R Y + p
+    (the service's SCD; the paper's sums squared distances); inf for a failed pose."""
+    if not (np.all(np.isfinite(rot)) and np.all(np.isfinite(trans))):
+        return float("inf")
+    dist, _ = cKDTree(cad_xyz).query((query_xyz - trans) @ rot, k=1)
+    return float(np.mean(dist))
+
+
+def chamfer_matrix(
+    rows: Sequence[np.ndarray], cols: Sequence[np.ndarray], n_points: int = CHAMFER_POINTS
+) -> np.ndarray:
+    """(len(rows), len(cols)) Chamfer distances d_CD = SCD(X, Y) + SCD(Y, X), each SCD a mean
+    nearest-neighbour distance, between canonical-pose shapes (n_points of each, seeded)."""
+    rng = np.random.default_rng(0)
+    pick = [_sample(x, n_points, rng) for x in rows], [_sample(y, n_points, rng) for y in cols]
+    trees = [cKDTree(y) for y in pick[1]]
+    out = np.empty((len(rows), len(cols)))
+    for i, x in enumerate(pick[0]):
+        tree_x = cKDTree(x)
+        for j, (y, tree_y) in enumerate(zip(pick[1], trees, strict=True)):
+            out[i, j] = tree_y.query(x, k=1)[0].mean() + tree_x.query(y, k=1)[0].mean()
+    return out
+
+
+def _sample(xyz: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    return xyz if len(xyz) <= n else xyz[rng.choice(len(xyz), n, replace=False)]
+
+
+def m_of(n_database: int, tau: float = 0.1) -> int:
+    """M = tau x |database|, at least 1 (Precision@M, P_G)."""
+    return max(1, int(round(tau * n_database)))
+
+
+def positive_set(cd_row: np.ndarray, m: int) -> np.ndarray:
+    """P_G: indices of the m database models nearest by Chamfer distance (rank <= tau |Y|)."""
+    return np.argsort(cd_row, kind="stable")[:m]
+
+
+def precision_at_m(retrieved: Sequence[int], cd_row: np.ndarray, m: int) -> float:
+    """(1/M) x the number of the top-M retrieved models that are in P_G; in [0, 1]."""
+    positives = set(positive_set(cd_row, m).tolist())
+    return sum(int(i) in positives for i in list(retrieved)[:m]) / m
+
+
+def top1_cd(retrieved_top1: int, cd_row: np.ndarray, cd_database: np.ndarray) -> float:
+    """Chamfer distance between the top-1 retrieved model and the ground-truth most similar one
+    (0 when they are the same model); cd_database is the (|Y|, |Y|) matrix."""
+    return float(cd_database[retrieved_top1, int(np.argmin(cd_row))])
+
+
+def percent_below(values: Sequence[float], thresholds: Sequence[float]) -> list[float]:
+    """Percentage of values <= each threshold (failures are inf, so never below)."""
+    v = np.asarray(values, dtype=np.float64)
+    return [float(100.0 * np.mean(v <= t)) if len(v) else float("nan") for t in thresholds]

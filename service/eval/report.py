@@ -1,0 +1,213 @@
+"""The outputs of `corsair eval`: results.json (every number), report.md (the tables) and PNG
+pictures (the RRE cumulative distribution as in the paper's Fig. 5, and a few alignments)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from service.eval import paper
+from service.eval.figures import plot_alignment, plot_rre_cdf
+from service.eval.tables import FULL, GT_SIMILAR, PARTIAL, RANDOM_POSITIVE, RRE_DEG, RTE, TOP1
+
+
+def write(out: Path, result: dict, renders, cad_points: dict) -> None:
+    """results.json, report.md, rre_cdf.png and alignment_*.png into out."""
+    (out / "results.json").write_text(json.dumps(result, indent=1) + "\n")
+    pictures = [plot_rre_cdf(out / "rre_cdf.png", result)]
+    for i, (case, poses, errors) in enumerate(renders):
+        path = out / f"alignment_{i}_{case.category}.png"
+        pictures.append(plot_alignment(path, case, poses, errors, cad_points, result))
+    (out / "report.md").write_text(markdown(result, [p.name for p in pictures]))
+
+
+def _pct(row: dict, key: str) -> list[str]:
+    return [f"{v:.1f}" for v in row[key].values()]
+
+
+def _deg(value: float | None) -> str:
+    return "failed" if value is None else f"{value:.1f}"
+
+
+def _cells(values) -> str:
+    return "| " + " | ".join(str(v) for v in values) + " |"
+
+
+def _rows(table: list[dict], category: str, role: str) -> list[dict]:
+    return [r for r in table if r["category"] == category and r["cad_role"] == role]
+
+
+def _categories(result: dict) -> list[str]:
+    return sorted({r["category"] for r in result["table1"]})
+
+
+def table1_md(result: dict) -> list[str]:
+    labels, lines = result["config"]["labels"], []
+    head = [f"RRE<={t:g}°" for t in RRE_DEG] + [f"RTE<={t:g}" for t in RTE["I"]]
+    for cat in _categories(result):
+        rows = _rows(result["table1"], cat, RANDOM_POSITIVE)
+        lines += [f"**{cat}** ({rows[0]['n'] if rows else 0} pairs, % of pairs)", ""]
+        lines += [_cells(["method", *head, "median RRE °", "failed", "median ms"])]
+        lines += ["|---" + "|---:" * (len(head) + 3) + "|"]
+        for r in rows:
+            lines.append(
+                _cells(
+                    [
+                        labels[r["method"]],
+                        *_pct(r, "rre_pct"),
+                        *_pct(r, "rte_pct"),
+                        _deg(r["median_rre_deg"]),
+                        r["failed"],
+                        f"{r['median_ms']:.0f}",
+                    ]
+                )
+            )
+        for name, values in paper.TABLE1.get(cat, {}).items():
+            lines.append(_cells([f"*{paper.LABEL}: {name}*", *values, "-", "-", "-"]))
+        lines.append("")
+    return lines
+
+
+def table2_md(result: dict) -> list[str]:
+    labels, lines = result["config"]["labels"], []
+    head = [f"RRE<={t:g}°" for t in RRE_DEG] + [f"RTE<={t:g}" for t in RTE["II"]]
+    for cat in _categories(result):
+        n = next((r["n"] for r in result["table2"] if r["category"] == cat), 0)
+        lines += [f"**{cat}** ({n} partial views, % of views; SCD x 1e-2)", ""]
+        lines += [
+            _cells(["CAD model", "method", *head, "SCD", "median RRE °", "failed", "median ms"])
+        ]
+        lines += ["|---|---" + "|---:" * (len(head) + 4) + "|"]
+        for role in (GT_SIMILAR, TOP1):
+            for r in _rows(result["table2"], cat, role):
+                scd = "-" if r["mean_scd"] is None else f"{100 * r['mean_scd']:.2f}"
+                lines.append(
+                    _cells(
+                        [
+                            role,
+                            labels[r["method"]],
+                            *_pct(r, "rre_pct"),
+                            *_pct(r, "rte_pct"),
+                            scd,
+                            _deg(r["median_rre_deg"]),
+                            r["failed"],
+                            f"{r['median_ms']:.0f}",
+                        ]
+                    )
+                )
+        for (role, reg), values in paper.TABLE2.get(cat, {}).items():
+            lines.append(
+                _cells([f"*{role}*", f"*{paper.LABEL}: CORSAIR {reg}*", *values, "-", "-", "-"])
+            )
+        lines.append("")
+    return lines
+
+
+def table3_md(result: dict) -> list[str]:
+    cats, ext = _categories(result), result["config"]["extractor"]["name"]
+    rows = {(r["category"], r["kind"]): r for r in result["table3"]}
+    head = [x for c in cats for x in (f"{c} P@M %", f"{c} top-1 CD", f"{c} top-1 = GT %")]
+    lines = [_cells(["method", "query", *head]), "|---|---" + "|---:" * len(head) + "|"]
+    for kind in (FULL, PARTIAL):
+        cells = []
+        for c in cats:
+            r = rows.get((c, kind))
+            cells += (
+                ["-"] * 3
+                if r is None
+                else [
+                    f"{r['precision_at_m_pct']:.1f}",
+                    f"{r['top1_cd']:.4f}",
+                    f"{r['top1_is_gt_pct']:.0f}",
+                ]
+            )
+        lines.append(_cells([f"ours ({ext}), every variant", kind, *cells]))
+    chance = []
+    for c in cats:
+        r = rows.get((c, FULL))
+        chance += (
+            ["-"] * 3
+            if r is None
+            else [f"{r['chance_precision_at_m_pct']:.1f}", f"{r['chance_top1_cd']:.4f}", "-"]
+        )
+    lines.append(_cells(["random retrieval (chance, exact expectation)", "any", *chance]))
+    lines.append(
+        _cells(["Open3D FPFH + RANSAC", "-", *["n/a (no retrieval)"] + ["-"] * (len(head) - 1)])
+    )
+    for name, per_cat in paper.TABLE3.items():
+        cells = [x for c in cats for x in (*per_cat.get(c, ("-", "-")), "-")]
+        lines.append(_cells([f"*{paper.LABEL}: {name}*", "full shape, random pose", *cells]))
+    return lines
+
+
+def timing_md(result: dict) -> list[str]:
+    labels = result["config"]["labels"]
+    groups = [("I", RANDOM_POSITIVE), ("II", GT_SIMILAR), ("II", TOP1)]
+    lines = [
+        _cells(["method", "Table I", "Table II, GT model", "Table II, top-1 (with retrieval)"]),
+        "|---|---:|---:|---:|",
+    ]
+    for key, label in labels.items():
+        cells = []
+        for table, role in groups:
+            ms = [
+                r["ms"]
+                for r in result["records"]
+                if r["method"] == key and r["table"] == table and r["cad_role"] == role
+            ]
+            cells.append(f"{np.median(ms):.0f}" if ms else "-")
+        lines.append(_cells([label, *cells]))
+    retrieval = [r["ms"] for r in result["retrievals"]]
+    if retrieval:
+        lines += [
+            "",
+            f"Retrieval alone (encode + search, k = M): median {np.median(retrieval):.0f} ms.",
+        ]
+    return lines
+
+
+def markdown(result: dict, pictures: list[str]) -> str:
+    c, m = result["config"], result["machine"]
+    ext = c["extractor"]
+    lines = [
+        "# corsair eval",
+        "",
+        f"Data: {c['data']}; per category {c['database']} database models and {c['queries']} "
+        f"held-out queries, {c['draws']} random pose(s) and view(s) each; seed {c['seed']}; "
+        f"{c['points']} query points; view noise "
+        f"{c['noise']:g} x diagonal. Features: {ext['name']} v{ext['version']} (voxel "
+        f"{ext['voxel_size']}). Symmetry for the RRE: "
+        + ", ".join(f"{k}: {v}" for k, v in c["symmetry"].items())
+        + ".",
+        f"Machine: {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, Open3D "
+        f"{m['open3d']}; load average {m['load_average_at_start']} at start, "
+        f"{m['load_average_at_end']} at end. Wall time {result['wall_s']:.0f} s.",
+        "",
+        "Metric definitions: docs/evaluation.md. Rows in italics are the paper's published "
+        "numbers, on its own data, for reference; they were not measured here.",
+        "",
+        "## Table I: full shapes, random SO(3) pose, a random one of the 10% most similar",
+        "",
+        *table1_md(result),
+        "## Table II: partial noisy views, random SO(3) pose",
+        "",
+        "The paper's rows are Scan2CAD (real scans); its SCD sums squared distances, ours is a "
+        "mean distance, so the SCD columns are not comparable.",
+        "",
+        *table2_md(result),
+        "## Table III: retrieval (Precision@M, M = 10% of the database; top-1 Chamfer distance)",
+        "",
+        *table3_md(result),
+        "",
+        "## Time per call, median ms (same pairs, interleaved)",
+        "",
+        *timing_md(result),
+        "",
+        f"Paper: {paper.TIMING}.",
+        "",
+        "## Pictures",
+        "",
+        *[f"![{p}]({p})" for p in pictures],
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,237 @@
+"""`run`: load the split, build a fresh database index, run every method on the same cases,
+and write the report. Everything is seeded; nothing is cached unless asked."""
+
+import json
+import logging
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from index.store import CadIndex, write_category
+from service.catalog import _encode_all
+from service.eval import metrics, report
+from service.eval.data import CategorySplit, load_folder, load_generated
+from service.eval.methods import METHODS, build_methods
+from service.eval.tables import (
+    FULL,
+    PARTIAL,
+    TOP1,
+    make_cases,
+    retrieval_record,
+    score,
+    summarise_registration,
+    summarise_retrieval,
+)
+from service.factories import get_engine, get_extractor
+from service.features.base import Features
+from service.pipeline import Pipeline
+from service.settings import Settings
+
+log = logging.getLogger("corsair.eval")
+
+
+def load(data: Path | None, n_database: int, n_queries: int, seed: int) -> list[CategorySplit]:
+    """The split of `data` (a folder of category folders), or of generated shapes when None."""
+    if data is None:
+        return load_generated(n_database, n_queries, seed)
+    return load_folder(data, n_database, n_queries)
+
+
+def build_index(splits, settings: Settings, index_dir: Path) -> CadIndex:
+    """Encode every database shape with the configured extractor into index_dir."""
+    extractor, m = get_extractor(settings), settings.matching
+    for split in splits:
+        items = [(s.shape_id, s.source, s.xyz) for s in split.database]
+        g = m.symmetry_classes.get(split.category, m.default_symmetry_classes)
+        write_category(index_dir, _encode_all(split.category, items, extractor, g))
+    return CadIndex.load(index_dir)
+
+
+def cached_index(splits, settings: Settings, folder: Path) -> CadIndex:
+    """Reuse folder's index when it was built from the same shapes with the same features."""
+    key = {
+        "features": settings.features.model_dump(mode="json"),
+        "database": {s.category: [x.shape_id for x in s.database] for s in splits},
+    }
+    stamp = folder / "eval-key.json"
+    if stamp.is_file() and json.loads(stamp.read_text()) == key:
+        log.info("reusing the cached index %s", folder)
+        return CadIndex.load(folder)
+    index = build_index(splits, settings, folder)
+    stamp.write_text(json.dumps(key))
+    return index
+
+
+def pipelines(index: CadIndex, settings: Settings) -> tuple[Pipeline, Pipeline]:
+    """Ours with and without symmetry-aided matching, sharing one index."""
+    matching = settings.matching.model_copy(update={"use_symmetry": False})
+    plain = settings.model_copy(update={"matching": matching})
+    with_sym = Pipeline(index, get_extractor(settings), get_engine(settings), settings)
+    return with_sym, Pipeline(index, get_extractor(plain), get_engine(plain), plain)
+
+
+def machine() -> dict:
+    import open3d
+
+    return {
+        "cpu_count": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "open3d": open3d.__version__,
+        "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
+def run(
+    data: Path | None,
+    out: Path,
+    *,
+    queries: int = 20,
+    database: int = 50,
+    draws: int = 1,
+    seed: int = 0,
+    methods: tuple[str, ...] = METHODS,
+    settings: Settings | None = None,
+    n_points: int = 5_000,
+    noise: float = 0.005,
+    open3d_iterations: int = 100_000,
+    cache: bool = False,
+    alignments: int = 4,
+    progress: bool = True,
+) -> dict:
+    """Tables I-III on `data` (None: generated shapes); writes report.md, results.json and PNGs
+    into out and returns the results. queries and database count shapes per category; each query
+    is posed (and viewed) `draws` times."""
+    settings = settings or Settings()
+    started, info = time.perf_counter(), machine()
+    splits = load(data, database, queries, seed)
+    out.mkdir(parents=True, exist_ok=True)
+    with_sym, without_sym = pipelines(fresh_or_cached_index(splits, settings, out, cache), settings)
+    warm_cad_splits(with_sym)
+    shapes = {(s.category, x.shape_id): x for s in splits for x in s.database}
+    cad_points = {key: x.xyz for key, x in shapes.items()}
+    chosen = build_methods(
+        tuple(methods), with_sym, without_sym, cad_points, open3d_iterations, seed
+    )
+    log.info("Chamfer-distance matrices ...")
+    cds = {s.category: chamfer_matrices(s) for s in splits}
+    cases = [
+        c
+        for i, s in enumerate(splits)
+        for c in make_cases(s, cds[s.category][0], seed, i, n_points, noise, draws)
+    ]
+    log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
+    retrievals = retrieve_all(with_sym, splits, cases, cds)
+    orders = {key: x.rotation_order for key, x in shapes.items()}
+    records, renders = register_all(chosen, cases, cad_points, orders, alignments, progress)
+    options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
+                   noise=noise, open3d_iterations=open3d_iterations)  # fmt: skip
+    result = {
+        "config": describe(data, options, chosen, with_sym, splits, settings),
+        "machine": {**info, "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
+        "table1": summarise_registration(records, "I"),
+        "table2": summarise_registration(records, "II"),
+        "table3": summarise_retrieval(retrievals, cds),
+        "records": records,
+        "retrievals": retrievals,
+        "wall_s": round(time.perf_counter() - started, 1),
+    }
+    report.write(out, result, renders, cad_points)
+    return result
+
+
+def describe(data, options: dict, methods, pipeline: Pipeline, splits, settings: Settings) -> dict:
+    """The run's configuration, as recorded in results.json and the report."""
+    return {
+        "data": str(data) if data else "generated (model/shapes)",
+        **options,
+        "methods": [m.key for m in methods],
+        "labels": {m.key: m.label for m in methods},
+        "extractor": pipeline.extractor.describe(),
+        "symmetry": {s.category: s.database[0].symmetry_source for s in splits},
+        "settings": settings.model_dump(mode="json", exclude={"api_key"}),
+    }
+
+
+def fresh_or_cached_index(splits, settings: Settings, out: Path, cache: bool) -> CadIndex:
+    """A fresh index in a temporary folder (read into memory, so the folder goes at once), or
+    with cache the one in out/index when it matches."""
+    if cache:
+        return cached_index(splits, settings, out / "index")
+    with tempfile.TemporaryDirectory(prefix="corsair-eval-") as tmp:
+        return build_index(splits, settings, Path(tmp))
+
+
+def warm_cad_splits(pipeline: Pipeline) -> None:
+    """Segment every CAD model now, as a running service has them cached after its first
+    requests, so that no method's timing includes a one-off CAD split."""
+    if not pipeline.settings.matching.use_symmetry:
+        return
+    for cat in pipeline.index.categories.values():
+        for cad_id in cat.cad_ids:
+            m = cat.get(cad_id)
+            g = m.symmetry_classes or cat.symmetry_classes
+            if g >= 2:  # the engine's cache is keyed by the model's own feature array
+                pipeline.engine._cad_segment(Features(m.xyz, m.local, m.global_), g)
+
+
+def chamfer_matrices(split: CategorySplit) -> tuple[np.ndarray, np.ndarray]:
+    """(queries x database) and (database x database) Chamfer distances, canonical poses."""
+    db = [d.xyz for d in split.database]
+    return metrics.chamfer_matrix([q.xyz for q in split.queries], db), metrics.chamfer_matrix(
+        db, db
+    )
+
+
+def retrieve_all(pipeline: Pipeline, splits, cases, cds) -> list[dict]:
+    """Table III: the top-M of the full posed shape (Table I's query) and of the partial view."""
+    by_split = {s.category: s for s in splits}
+    records = []
+    for case in cases:
+        if case.table == "II" and case.cad_role != TOP1:
+            continue  # one retrieval per partial view
+        split = by_split[case.category]
+        q = [x.shape_id for x in split.queries].index(case.query_id)
+        m = metrics.m_of(len(split.database))
+        start = time.perf_counter()
+        hits = pipeline.retrieve(case.points, case.category, k=m).hits
+        ms = 1000 * (time.perf_counter() - start)
+        kind = FULL if case.table == "I" else PARTIAL
+        ids, (cd, cd_db) = [h.cad_id for h in hits], cds[case.category]
+        records.append(retrieval_record(split, q, kind, ids, cd, cd_db, ms))
+    return records
+
+
+def register_all(methods, cases, cad_points, orders, n_renders: int, progress: bool):
+    """Every method on every case, interleaved (so load changes hit all methods alike); the
+    first method calls are a warm-up. Returns the records and a few Table II top-1 cases with
+    every method's pose and RRE, for the alignment pictures."""
+    for m in methods:  # warm-up: lazy imports, first allocations; not recorded
+        m.solve(cases[0].points, cases[0].category, cases[0].cad_id)
+    records, renders = [], []
+    picks = _render_picks(cases, n_renders)
+    for i, case in enumerate(tqdm(cases, desc="registering", disable=not progress)):
+        poses, errors = {}, {}
+        for m in methods:
+            pose = m.solve(case.points, case.category, case.cad_id)
+            key = (case.category, pose.cad_id)
+            records.append({**score(case, pose, cad_points[key], orders[key]), "method": m.key})
+            poses[m.key], errors[m.key] = pose, records[-1]["rre_deg"]
+        if i in picks:
+            renders.append((case, poses, errors))
+    return records, renders
+
+
+def _render_picks(cases, n: int) -> set[int]:
+    """Indices of the first n Table II top-1 cases, alternating between categories."""
+    by_cat: dict[str, list[int]] = {}
+    for i, c in enumerate(cases):
+        if c.table == "II" and c.cad_role == TOP1:
+            by_cat.setdefault(c.category, []).append(i)
+    order = [i for group in zip(*by_cat.values(), strict=False) for i in group] if by_cat else []
+    return set(order[:n])

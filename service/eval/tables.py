@@ -1,0 +1,186 @@
+"""The protocol of each table: which queries, which CAD model, and the numbers summarised.
+
+Table I (paper Table I): a held-out full shape under a random SO(3) pose, registered with a random
+one of its P_G (the 10% of the database nearest by Chamfer distance). Table II (paper Table II):
+a partial noisy view under a random SO(3) pose, registered with the ground-truth most similar
+model (lowest Chamfer distance) and with the top-1 retrieved one. Table III (paper Table III):
+retrieval of the full posed shape and of the partial view: Precision@M and top-1 Chamfer distance.
+"""
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.eval import metrics
+from service.eval.data import CategorySplit
+from service.eval.views import diagonal, partial_view, posed, random_pose, subsample
+
+RRE_DEG = (5.0, 15.0, 45.0)
+RTE = {"I": (0.03, 0.05, 0.10), "II": (0.05, 0.10, 0.15)}  # the paper's, data units
+RANDOM_POSITIVE, GT_SIMILAR, TOP1 = "random of P_G", "GT most similar", "top-1 retrieved"
+FULL, PARTIAL = "full shape, random pose", "partial noisy view, random pose"
+
+
+@dataclass(frozen=True, eq=False)
+class Case:
+    """One registration problem: ``points ≈ rotation @ canonical query + translation``."""
+
+    table: str  # "I" or "II"
+    category: str
+    query_id: str
+    draw: int  # which of the query's random poses (and views)
+    points: np.ndarray  # (N, 3) float32, the posed query
+    rotation: np.ndarray  # R*
+    translation: np.ndarray  # p*, data units
+    cad_role: str
+    cad_id: str | None  # fixed by the protocol; None: whatever retrieval returns first
+
+
+def make_cases(
+    split: CategorySplit,
+    cd: np.ndarray,
+    seed: int,
+    cat_no: int,
+    n_points: int,
+    noise: float,
+    draws: int = 1,
+) -> list[Case]:
+    """Table I and Table II cases of every query of one category, `draws` random poses (and
+    views) each; cd is (queries, database). Every (query, draw, table) has its own seeded
+    stream, so a case does not depend on the others, nor on how many there are."""
+    m, ids = metrics.m_of(len(split.database)), [s.shape_id for s in split.database]
+    scale = float(np.median([diagonal(s.xyz) for s in split.database]))
+    cases = []
+    for q, shape in enumerate(split.queries):
+        for d in range(draws):
+            # Table I: the full shape, posed, against a random one of its 10% most similar.
+            rng = np.random.default_rng([seed, cat_no, q, d, 1])
+            partner = ids[int(rng.choice(metrics.positive_set(cd[q], m)))]
+            rot, trans = random_pose(rng, scale)
+            full = posed(subsample(shape.xyz, n_points, rng), rot, trans)
+            case = Case(
+                "I", shape.category, shape.shape_id, d, full, rot, trans, RANDOM_POSITIVE, partner
+            )
+            cases.append(case)
+            # Table II: a partial noisy view, posed, against the GT most similar and the top-1.
+            rng = np.random.default_rng([seed, cat_no, q, d, 2])
+            view = partial_view(shape.xyz, rng, noise, n_points)
+            rot, trans = random_pose(rng, scale)
+            points, gt = posed(view, rot, trans), ids[int(np.argmin(cd[q]))]
+            for role, cad_id in ((GT_SIMILAR, gt), (TOP1, None)):
+                case = Case(
+                    "II", shape.category, shape.shape_id, d, points, rot, trans, role, cad_id
+                )
+                cases.append(case)
+    return cases
+
+
+def score(case: Case, pose, cad_xyz: np.ndarray, rotation_order: int) -> dict:
+    """The record of one method on one case: errors, SCD and time (failures: None errors)."""
+    rre_sym = metrics.rre_symmetric(pose.rotation, case.rotation, rotation_order)
+    values = {
+        "rre_deg": rre_sym,
+        "rre_plain_deg": metrics.rre(pose.rotation, case.rotation),
+        "rte": metrics.rte(pose.translation, case.translation),
+        "scd": metrics.scd(case.points, cad_xyz, pose.rotation, pose.translation),
+    }
+    return {
+        "table": case.table,
+        "category": case.category,
+        "query": case.query_id,
+        "draw": case.draw,
+        "cad_role": case.cad_role,
+        "cad_id": pose.cad_id,
+        "found": bool(pose.found),
+        "rotation_order": rotation_order,
+        "ms": round(pose.ms, 2),
+        **{k: (round(v, 6) if np.isfinite(v) else None) for k, v in values.items()},
+    }
+
+
+def _finite(value: float) -> float | None:
+    return value if np.isfinite(value) else None  # JSON has no infinity
+
+
+def _inf(values):
+    return [np.inf if v is None else v for v in values]
+
+
+def summarise_registration(records: list[dict], table: str) -> list[dict]:
+    """One row per (category, CAD role, method): % below each RRE/RTE threshold, median RRE,
+    mean SCD over found poses, failures, median ms."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        if r["table"] == table:
+            groups[r["category"], r["cad_role"], r["method"]].append(r)
+    rows = []
+    for (category, role, method), rs in groups.items():
+        rre, rte = _inf([r["rre_deg"] for r in rs]), _inf([r["rte"] for r in rs])
+        scds = [r["scd"] for r in rs if r["scd"] is not None and r["found"]]
+        rows.append(
+            {
+                "category": category,
+                "cad_role": role,
+                "method": method,
+                "n": len(rs),
+                "failed": sum(not r["found"] for r in rs),
+                "rre_pct": dict(
+                    zip(map(str, RRE_DEG), metrics.percent_below(rre, RRE_DEG), strict=True)
+                ),
+                "rte_pct": dict(
+                    zip(map(str, RTE[table]), metrics.percent_below(rte, RTE[table]), strict=True)
+                ),
+                "median_rre_deg": _finite(float(np.median(rre))),
+                "mean_scd": float(np.mean(scds)) if scds else None,
+                "median_ms": float(np.median([r["ms"] for r in rs])),
+            }
+        )
+    return rows
+
+
+def retrieval_record(
+    split: CategorySplit, q: int, kind: str, hits, cd: np.ndarray, cd_db: np.ndarray, ms: float
+) -> dict:
+    """Precision@M and top-1 CD of one retrieval; hits are cad_ids, nearest first."""
+    ids = [s.shape_id for s in split.database]
+    ranked = [ids.index(h) for h in hits]
+    m = metrics.m_of(len(ids))
+    return {
+        "category": split.category,
+        "query": split.queries[q].shape_id,
+        "kind": kind,
+        "retrieved": list(hits),
+        "gt_most_similar": ids[int(np.argmin(cd[q]))],
+        "precision_at_m": metrics.precision_at_m(ranked, cd[q], m),
+        "top1_cd": metrics.top1_cd(ranked[0], cd[q], cd_db),
+        "ms": round(ms, 2),
+    }
+
+
+def summarise_retrieval(records: list[dict], cds: dict[str, tuple]) -> list[dict]:
+    """One row per (category, query kind), plus the chance level of random retrieval:
+    Precision@M = M/|Y| x 100 and the mean CD of a random database model to the GT one."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        groups[r["category"], r["kind"]].append(r)
+    rows = []
+    for (category, kind), rs in groups.items():
+        cd, cd_db = cds[category]
+        chance_cd = float(np.mean([cd_db[:, int(np.argmin(row))].mean() for row in cd]))
+        rows.append(
+            {
+                "category": category,
+                "kind": kind,
+                "n": len(rs),
+                "m": metrics.m_of(len(cd_db)),
+                "precision_at_m_pct": 100 * float(np.mean([r["precision_at_m"] for r in rs])),
+                "top1_cd": float(np.mean([r["top1_cd"] for r in rs])),
+                "top1_is_gt_pct": 100
+                * float(np.mean([r["retrieved"][0] == r["gt_most_similar"] for r in rs])),
+                "chance_precision_at_m_pct": 100 * metrics.m_of(len(cd_db)) / len(cd_db),
+                "chance_top1_cd": chance_cd,
+                "median_ms": float(np.median([r["ms"] for r in rs])),
+            }
+        )
+    return rows

@@ -1,0 +1,83 @@
+"""The whole evaluation on six generated shapes with tiny budgets: every output is written and
+every number is in range. Not an accuracy test."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from service.cli import app
+from service.eval import run
+from service.eval.data import load_folder
+from service.settings import Settings
+
+TINY = Settings(ransac={"max_iterations": 400, "screen_iterations": 100})
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    kw = {"queries": 1, "database": 2, "settings": TINY, "n_points": 1500}
+    result = run(None, out, **kw, open3d_iterations=1000, alignments=2, progress=False)
+    return out, result
+
+
+def test_the_report_json_and_pictures_are_written(report):
+    out, result = report
+    names = {p.name for p in out.iterdir()}
+    assert {"report.md", "results.json", "rre_cdf.png"} <= names
+    assert {"alignment_0_chair.png", "alignment_1_table.png"} <= names
+    assert all((out / n).stat().st_size > 1000 for n in names if n.endswith(".png"))
+    assert json.loads((out / "results.json").read_text())["config"]["queries"] == 1
+    text = (out / "report.md").read_text()
+    for heading in ("Table I", "Table II", "Table III", "paper (their data, learned features"):
+        assert heading in text
+
+
+def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
+    _, result = report
+    labels = result["config"]["labels"]
+    assert list(labels) == ["open3d", "nosym", "sym", "sym-icp"]
+    assert all(
+        f"ours ({result['config']['extractor']['name']})" in labels[k]
+        for k in labels
+        if k != "open3d"
+    )
+    # 2 categories x 1 query: 1 Table I case + 2 Table II cases each, 4 methods each.
+    assert len(result["records"]) == 2 * 3 * 4
+    for r in result["records"]:
+        assert r["ms"] > 0
+        if r["found"]:
+            assert 0 <= r["rre_deg"] <= r["rre_plain_deg"] + 1e-6 <= 180 + 1e-6
+            assert r["rte"] >= 0 and r["scd"] >= 0
+    for row in result["table1"] + result["table2"]:
+        assert all(0 <= v <= 100 for v in [*row["rre_pct"].values(), *row["rte_pct"].values()])
+        assert row["median_ms"] > 0
+    for row in result["table3"]:
+        assert 0 <= row["precision_at_m_pct"] <= 100 and row["top1_cd"] >= 0
+
+
+def test_queries_are_never_in_the_database(tmp_path):
+    folder = tmp_path / "03001627"
+    folder.mkdir()
+    for i in range(5):
+        np.save(folder / f"shape{i}.npy", np.random.default_rng(i).uniform(size=(100, 3)))
+    (split,) = load_folder(tmp_path, n_database=3, n_queries=2)
+    assert split.category == "chair"
+    assert [s.shape_id for s in split.database] == ["shape0", "shape1", "shape2"]
+    assert [s.shape_id for s in split.queries] == ["shape3", "shape4"]
+    with pytest.raises(ValueError, match="disjoint"):
+        load_folder(tmp_path, n_database=4, n_queries=2)
+
+
+def test_the_cli_runs_one_method_and_rejects_unknown_ones(tmp_path, monkeypatch):
+    monkeypatch.setenv("CORSAIR_RANSAC__MAX_ITERATIONS", "300")
+    monkeypatch.setenv("CORSAIR_RANSAC__SCREEN_ITERATIONS", "100")
+    base = ["eval", "--data", "generated", "--queries", "1", "--database", "2"]
+    r = CliRunner().invoke(app, [*base, "--methods", "sym", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "report.md").is_file()
+    r = CliRunner().invoke(app, [*base, "--methods", "magic", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 1
+    assert "unknown methods ['magic']" in r.output

@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+
+from service.eval import metrics
+from service.registration.geometry import random_rotation, rotation_about
+
+Y, X = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+
+
+def yaw(deg: float) -> np.ndarray:
+    return rotation_about(Y, np.radians(deg))
+
+
+def test_rre_of_a_known_rotation_is_its_angle():
+    true = random_rotation(np.random.default_rng(0))
+    assert metrics.rre(true @ rotation_about(X, np.radians(30.0)), true) == pytest.approx(30.0)
+    assert metrics.rre(true, true) == pytest.approx(0.0, abs=1e-5)
+
+
+def test_a_failed_pose_has_infinite_errors():
+    nan_rot, nan_p = np.full((3, 3), np.nan), np.full(3, np.nan)
+    assert metrics.rre(nan_rot, np.eye(3)) == np.inf
+    assert metrics.rre_symmetric(nan_rot, np.eye(3), 2) == np.inf
+    assert metrics.rte(nan_p, np.zeros(3)) == np.inf
+    assert metrics.scd(np.zeros((4, 3)), np.zeros((4, 3)), nan_rot, nan_p) == np.inf
+
+
+@pytest.mark.parametrize(
+    ("order", "flip_deg", "expected"),
+    [(1, 180.0, 180.0), (2, 180.0, 0.0), (2, 170.0, 10.0), (4, 90.0, 0.0), (4, 100.0, 10.0)],
+)
+def test_symmetric_rre_picks_the_nearest_symmetric_pose(order, flip_deg, expected):
+    true = random_rotation(np.random.default_rng(1))
+    estimate = true @ yaw(flip_deg)  # the CAD model turned about its own up axis
+    assert metrics.rre_symmetric(estimate, true, order) == pytest.approx(expected, abs=1e-4)
+    assert metrics.rre(estimate, true) == pytest.approx(flip_deg, abs=1e-4)
+
+
+def test_continuous_symmetry_leaves_only_the_tilt_of_the_up_axis():
+    true = random_rotation(np.random.default_rng(2))
+    estimate = true @ yaw(73.0) @ rotation_about(X, np.radians(12.0))
+    assert metrics.rre_symmetric(estimate, true, 0) == pytest.approx(12.0, abs=1e-4)
+    brute = min(metrics.rre(estimate, true @ yaw(a)) for a in np.arange(0.0, 360.0, 0.05))
+    assert metrics.rre_symmetric(estimate, true, 0) == pytest.approx(brute, abs=0.05)
+
+
+def test_rte_and_scd_of_known_poses():
+    assert metrics.rte(np.array([0.3, 0.4, 0.0]), np.zeros(3)) == pytest.approx(0.5)
+    cad = np.random.default_rng(3).uniform(-0.5, 0.5, size=(200, 3))
+    rot, trans = random_rotation(np.random.default_rng(4)), np.array([1.0, 2.0, 3.0])
+    query = cad @ rot.T + trans
+    assert metrics.scd(query, cad, rot, trans) == pytest.approx(0.0, abs=1e-9)
+    two_points, origin = np.array([[0.0, 0.0, 1.0], [0.0, 2.0, 0.0]]), np.zeros((1, 3))
+    assert metrics.scd(two_points, origin, np.eye(3), np.zeros(3)) == pytest.approx(1.5)
+
+
+# Query 0 is nearest (by Chamfer distance) to database models 2 and 0, then 1, 3, 4, ...
+CD_ROW = np.array([0.2, 0.3, 0.1, *np.arange(0.4, 2.05, 0.1)])
+
+
+def test_precision_at_m_on_a_hand_made_distance_row():
+    m = metrics.m_of(len(CD_ROW))  # 10% of 20 models
+    assert m == 2
+    assert sorted(metrics.positive_set(CD_ROW, m)) == [0, 2]
+    assert metrics.precision_at_m([2, 0, 5], CD_ROW, m) == 1.0
+    assert metrics.precision_at_m([0, 7], CD_ROW, m) == 0.5
+    assert metrics.precision_at_m([7, 2], CD_ROW, m) == 0.5  # order within the top M is free
+    assert metrics.precision_at_m([3, 4, 2], CD_ROW, m) == 0.0  # only the first M count
+
+
+def test_top1_cd_is_the_distance_to_the_ground_truth_most_similar_model():
+    cd_db = np.array([[0.0, 0.4, 0.2], [0.4, 0.0, 0.3], [0.2, 0.3, 0.0]])
+    row = np.array([0.5, 0.6, 0.1])  # the ground-truth most similar is model 2
+    assert metrics.top1_cd(2, row, cd_db) == 0.0
+    assert metrics.top1_cd(0, row, cd_db) == pytest.approx(0.2)
+
+
+def test_chamfer_matrix_is_zero_on_the_diagonal_and_symmetric():
+    rng = np.random.default_rng(5)
+    shapes = [rng.uniform(-0.5, 0.5, size=(300, 3)) * s for s in (1.0, 1.2, 0.7)]
+    cd = metrics.chamfer_matrix(shapes, shapes)
+    assert np.allclose(np.diag(cd), 0.0)
+    assert np.allclose(cd, cd.T)
+    assert cd[0, 1] > 0
+
+
+def test_percent_below_counts_failures_as_above_every_threshold():
+    assert metrics.percent_below([1.0, 10.0, np.inf, 50.0], [5.0, 15.0, 45.0]) == [25.0, 50.0, 50.0]

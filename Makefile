@@ -9,7 +9,7 @@ SYSTEM_LIBS := libusb-1.0-0 libgl1 libegl1 libgomp1
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: setup run test lint bench eval demo-index clean
+.PHONY: setup run test lint bench eval drill demo-index clean
 
 setup: $(STAMP)
 
@@ -43,6 +43,10 @@ bench: $(DEMO_INDEX)/manifest.json
 # Tables I-III of the paper on held-out shapes (ShapeNet when ../shared has it): .cache/eval/report.md
 eval: $(STAMP)
 	$(BIN)/corsair eval --draws 3 --out .cache/eval
+
+# Reliability drills on loopback (load, soak, reload, SIGKILL, SIGTERM): docs/reliability.md
+drill: $(STAMP)
+	$(BIN)/python tests/reliability/drill.py --requests 2000 --out docs/reliability.json --doc docs/reliability.md
 
 clean:
 	rm -rf $(VENV) .cache

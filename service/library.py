@@ -12,7 +12,13 @@ from dataclasses import dataclass
 
 from index import store
 from index.store import CadIndex, CadModel, CategoryIndex
-from service.errors import Conflict, IndexMismatch, InvalidRequest, UnknownModel
+from service.errors import (
+    Conflict,
+    IndexMismatch,
+    InvalidPointCloud,
+    InvalidRequest,
+    UnknownModel,
+)
 from service.features.base import category_scale
 from service.pipeline import Pipeline
 from service.pointcloud import as_points
@@ -80,7 +86,10 @@ class CadLibrary:
         with self._lock:
             # An existing category keeps its scale; a new one takes this model's.
             current = self.pipeline.index.categories.get(category)
-            scale = current.scale if current is not None else category_scale([xyz])
+            try:
+                scale = current.scale if current is not None else category_scale([xyz])
+            except ValueError as exc:  # every point at one spot: no size to scale by
+                raise InvalidPointCloud(f"points: {exc}") from None
             model = self._encode(cad_id, category, xyz / scale, symmetry_classes, source)
             try:
                 data, replaced = store.upsert_models(

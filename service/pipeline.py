@@ -57,7 +57,8 @@ class Registration:
 def unit_up(up) -> np.ndarray:
     """The gravity-up direction as a unit (3,) vector; InvalidRequest when it is not one."""
     vec = np.asarray(up, dtype=np.float64)
-    norm = float(np.linalg.norm(vec)) if vec.shape == (3,) and np.isfinite(vec).all() else 0.0
+    ok = vec.shape == (3,) and np.isfinite(vec).all()
+    norm = float(np.hypot.reduce(vec)) if ok else 0.0  # hypot: 1e308 entries do not overflow
     if norm < 1e-9:
         raise InvalidRequest(f"up must be 3 finite numbers, not all zero; got {up!r}")
     return vec / norm

@@ -27,6 +27,8 @@ STATUS = {
 }
 
 
+# FastAPI's detail for a JSON body it cannot decode (not UTF-8).
+FASTAPI_PARSE_ERROR = "There was an error parsing the body"
 # Framework errors (unknown path, wrong method, ...) by status code; others are "http_error".
 HTTP_TYPES = {
     400: "bad_request",
@@ -82,6 +84,17 @@ def _location(loc) -> str:
     return ".".join(str(part) for part in loc if part != "body") or "body"
 
 
+def _describe(request: Request, e: dict) -> str:
+    """One validation error as `where: what`; FastAPI's JSON and content-type faults (routes
+    that take a JSON body parameter) in the words parse_body uses for them."""
+    if e["type"] == "json_invalid":
+        return f"body is not valid JSON: {e.get('ctx', {}).get('error', e['msg'])}"
+    if tuple(e["loc"]) == ("body",) and isinstance(e.get("input"), bytes):  # not parsed as JSON
+        content_type = request.headers.get("content-type") or "(none)"
+        return f"unsupported content type {content_type!r}; send application/json"
+    return f"{_location(e['loc'])}: {e['msg']}"
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(errors.CorsairError)
     async def corsair_error(request: Request, exc: errors.CorsairError) -> JSONResponse:
@@ -89,6 +102,12 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(HTTPException)
     async def http_error(request: Request, exc: HTTPException) -> JSONResponse:
+        if exc.status_code == 400:
+            # Only a body that cannot be parsed raises 400 here (Starlette's multipart parser,
+            # FastAPI's JSON decoding): the same fault as parse_body's, so 422 invalid_request.
+            detail = "not UTF-8 JSON" if exc.detail == FASTAPI_PARSE_ERROR else exc.detail
+            message = f"the request body cannot be parsed: {detail}"
+            return error_response(422, "invalid_request", message, request_id=_request_id(request))
         code = HTTP_TYPES.get(exc.status_code, "http_error")
         message, rid = _http_message(request, exc), _request_id(request)
         return error_response(exc.status_code, code, message, request_id=rid, headers=exc.headers)
@@ -96,7 +115,7 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         first = exc.errors()[:3]
-        message = "; ".join(f"{_location(e['loc'])}: {e['msg']}" for e in first)
+        message = "; ".join(_describe(request, e) for e in first)
         return error_response(422, "invalid_request", message, request_id=_request_id(request))
 
     @app.exception_handler(Exception)

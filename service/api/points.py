@@ -10,7 +10,7 @@ import binascii
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, StrictFloat
 
 from service.errors import InvalidPointCloud, TooManyPoints
 
@@ -23,7 +23,8 @@ class EncodedPoints(BaseModel):
     data: str = Field(description="base64 of the N*3 elements, C order")
 
 
-Points = list[list[float]] | EncodedPoints
+# Strict: a JSON string is not a coordinate ("0.5" is refused, not coerced); ints are numbers.
+Points = list[list[StrictFloat]] | EncodedPoints
 POINTS_DESCRIPTION = (
     "query cloud in the CAD models' units: N x 3 nested lists, or the compact "
     '{"dtype": "float32", "shape": [N, 3], "data": "<base64>"} form'

@@ -7,7 +7,6 @@ in this process are serialised by a lock; index/store.py flocks against other pr
 """
 
 import re
-import threading
 from dataclasses import dataclass
 
 from index import store
@@ -51,7 +50,8 @@ class CadLibrary:
 
     def __init__(self, pipeline: Pipeline):
         self.pipeline = pipeline
-        self._lock = threading.Lock()
+        # Shared with the reload watcher: a reload never swaps in an index older than a write.
+        self._lock = pipeline.write_lock
 
     def models(self, category: str | None = None) -> list[CadModel]:
         """Every model (of `category`, when given), ordered by category then cad_id."""

@@ -1,6 +1,7 @@
 """Retrieval and registration, end to end, without the web (the CLI, tests and benchmarks call it
 directly). Built once, shared by threads, holds no per-request state."""
 
+import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -76,6 +77,9 @@ class Pipeline:
         self.extractor = extractor
         self.engine = engine
         self.settings = settings
+        # Held by whoever writes the index folder and swaps the result in (the library) and by
+        # the reload watcher while it swaps, so the two cannot interleave.
+        self.write_lock = threading.RLock()
         for cat in index.categories.values():
             check_compatible(cat, extractor)
 

@@ -36,7 +36,12 @@ class IndexWatcher:
         if signature is None or signature == self._seen:
             return False
         index = CadIndex.load(self.index_dir)
-        self.pipeline.swap_index(index)
+        with self.pipeline.write_lock:
+            # A write in this process may have landed while we loaded: then this index is
+            # already stale; the next tick loads the newer one.
+            if self._signature() != signature:
+                return False
+            self.pipeline.swap_index(index)
         self._seen = signature
         counts = {name: len(cat) for name, cat in index.categories.items()}
         log.info("index reloaded from %s: %s", self.index_dir, counts)

@@ -66,3 +66,27 @@ def test_the_running_service_reloads_on_its_own(index_copy):
         r = client.post("/retrieve", json={"category": "stool", "points": points.tolist(), "k": 1})
         assert r.status_code == 200 and r.json()["results"][0]["cad_id"] == "demo-stool-0000"
         assert np.isfinite(r.json()["results"][0]["distance"])
+
+
+def test_a_reload_that_raced_a_local_write_does_not_undo_it(index_copy, monkeypatch):
+    from service import reload as reload_module
+    from service.library import CadLibrary
+
+    pipeline = Pipeline.from_settings(Settings(index_dir=index_copy))
+    library = CadLibrary(pipeline)
+    watcher = IndexWatcher(pipeline, index_copy, interval_s=1.0)
+    write_category(index_copy, _stools(1))  # another replica's write: the watcher will reload
+    real_load = reload_module.CadIndex.load
+
+    def load_then_local_write(path):
+        stale = real_load(path)  # the index as it was when the watcher looked
+        library.add("late-chair", "chair", generate("chair", 60).sample(2000, seed=1))
+        return stale
+
+    monkeypatch.setattr(reload_module.CadIndex, "load", load_then_local_write)
+    assert watcher.check() is False  # the manifest moved on while loading: no stale swap
+    assert "late-chair" in pipeline.index.categories["chair"]
+    monkeypatch.setattr(reload_module.CadIndex, "load", real_load)
+    assert watcher.check() is True  # the next tick takes both writes
+    assert "late-chair" in pipeline.index.categories["chair"]
+    assert "stool" in pipeline.index.categories

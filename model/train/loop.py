@@ -1,0 +1,274 @@
+"""The training loop: data -> D -> P_G/N_G -> triplets -> losses -> AdamW, with validation on
+held-out shapes, periodic checkpoints and resume.
+
+Local and global features are trained jointly (one backward of pos + w_neg * neg + w_tri *
+triplet per step), not in two stages: the encoder is shared and the embedding head is small.
+Same seed, same run: the data of step s depends only on (seed, s) and the torch RNG state is
+checkpointed, so a resumed run continues the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.encoder.resunet import get_model
+from model.train import checkpoint as ckpt
+from model.train.batch import collate
+from model.train.chamfer import cached_chamfer_matrix
+from model.train.config import TrainConfig
+from model.train.data import TrainShape, fixed_samples, generated, load_real
+from model.train.losses import local_loss, triplet_loss
+from model.train.pairs import GlobalSets, global_sets
+from model.train.triplets import Triplet, TripletSampler
+from model.train.validate import (
+    ValidationSet,
+    build_validation,
+    evaluate,
+    fpfh_extractor,
+    torch_extractor,
+)
+
+log = logging.getLogger(__name__)
+
+METHOD = "CORSAIR (Sec. IV-A/B): contrastive local + triplet global, joint"
+D_SEED = 0  # the samples of D do not depend on the run's seed, so its cache is shared
+VAL_DATABASE_GENERATED = 50  # database size for validation on generated shapes only
+
+
+@dataclass(frozen=True)
+class TrainData:
+    shapes: list[TrainShape]
+    sets: GlobalSets
+    validation: ValidationSet
+    summary: dict
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    step: int
+    checkpoint: Path
+    history: list[dict] = field(default_factory=list)
+
+
+def build_data(config: TrainConfig) -> TrainData:
+    """Training shapes, their D and global sets, and the fixed validation set."""
+    dc, folder = config.data, config.real_folder()
+    real_train, real_val = [], []
+    if folder is not None:
+        real_train, real_val = load_real(folder, config.category, dc.val_per_category)
+    gen = generated(config.category, dc.generated, dc.generated_seed)
+    shapes = real_train + gen
+    if len(shapes) < 3:
+        raise ValueError("training needs at least 3 shapes (real or generated)")
+    clouds = fixed_samples(shapes, dc.chamfer_points, D_SEED)
+    dist = cached_chamfer_matrix(dc.cache_dir, clouds, None, dc.chamfer_queries)
+    pc = config.pairs
+    sets = global_sets(dist, pc.tau_pos, pc.tau_neg, pc.delta_pos, pc.delta_neg)
+    if real_val:
+        queries, database = real_val, real_train
+    else:  # no real shapes: held-out generated seeds against the first generated ones
+        queries = generated(config.category, config.val.max_pairs, dc.val_generated_seed)
+        database = gen[:VAL_DATABASE_GENERATED]
+    vs = build_validation(
+        queries[: config.val.max_pairs],
+        database,
+        points=dc.points,
+        chamfer_points=dc.chamfer_points,
+        chamfer_queries=dc.chamfer_queries,
+        top_fraction=config.val.top_fraction,
+        seed=config.val.seed,
+        cache_dir=dc.cache_dir,
+    )
+    summary = {
+        "real_folder": str(folder) if folder else None,
+        "real_train": len(real_train),
+        "generated": len(gen),
+        "anchors": len(sets.anchors),
+        "mean_positives": float(np.mean([len(p) for p in sets.positives])),
+        "mean_negatives": float(np.mean([len(n) for n in sets.negatives])),
+        "validation_queries": [s.shape_id for s in queries[: config.val.max_pairs]],
+        "validation_database": len(database),
+    }
+    return TrainData(shapes, sets, vs, summary)
+
+
+def sampler(config: TrainConfig, data: TrainData) -> TripletSampler:
+    return TripletSampler(
+        data.shapes,
+        data.sets,
+        real_weight=config.data.real_weight,
+        points=config.data.points,
+        voxel_size=config.voxel_size,
+        augment_params=config.augment,
+        pair_params=config.pairs,
+        loss_params=config.loss,
+        seed=config.seed,
+    )
+
+
+def train_step(model, optimizer, triplets: list[Triplet], config: TrainConfig) -> dict:
+    """One forward/backward/step on the triplets' 3B views; the loss terms as floats."""
+    batch = collate([v for t in triplets for v in t.views])
+    local, global_ = model(batch.feats, batch.maps, batch.batch_s8, batch.num_clouds)
+    pos, neg = [], []
+    for k, t in enumerate(triplets):
+        p, n = local_loss(*(local[batch.rows(3 * k + c)] for c in range(3)), t, config.loss)
+        pos.append(p)
+        neg.append(n)
+    g = global_.reshape(len(triplets), 3, -1)
+    tri = triplet_loss(g[:, 0], g[:, 1], g[:, 2], config.loss.triplet_margin)
+    pos_loss, neg_loss = torch.stack(pos).mean(), torch.stack(neg).mean()
+    loss = pos_loss + config.loss.negative_weight * neg_loss + config.loss.triplet_weight * tri
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if config.optim.grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.optim.grad_clip)
+    optimizer.step()
+    return {
+        "loss": loss.item(),
+        "pos": pos_loss.item(),
+        "neg": neg_loss.item(),
+        "triplet": tri.item(),
+        "matched": float(np.mean([t.matched for t in triplets])),
+        "pairs": float(np.mean([len(t.positives) for t in triplets])),
+        "voxels": int(batch.offsets[-1]),
+    }
+
+
+def validate(model, config: TrainConfig, vs: ValidationSet) -> dict:
+    model.eval()
+    metrics = evaluate(
+        torch_extractor(model, config.voxel_size),
+        vs,
+        config.val.match_radius * config.voxel_size,
+        config.val.inlier_ratio,
+    )
+    model.train()
+    return metrics
+
+
+def _resume(out: Path, config: TrainConfig, resume: bool, steps: int | None):
+    """(model, config, extra or None): fresh, or from OUT's latest checkpoint."""
+    latest = ckpt.latest_checkpoint(out)
+    if latest is not None and not resume:
+        raise ValueError(f"{out} already holds checkpoints ({latest.name}): pass --resume")
+    if latest is None:
+        if resume:
+            log.info("no checkpoint in %s: starting afresh", out)
+        torch.manual_seed(config.seed)
+        model = get_model(config.architecture, config.out_channels).train()
+        return model, config, None
+    model, saved, extra = ckpt.load_state(latest)
+    if saved.model_copy(update={"steps": config.steps}) != config:
+        log.warning("resuming with the config stored in %s, not the one given", latest)
+    config = saved if steps is None else saved.model_copy(update={"steps": steps})
+    log.info("resuming %s at step %d", latest, extra["step"])
+    return model, config, extra
+
+
+def _append(path: Path, record: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def train(
+    config: TrainConfig,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    steps: int | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train (or resume) in OUT until config.steps (or `steps`); returns the last checkpoint."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    if steps is not None:
+        config = config.model_copy(update={"steps": steps})
+    model, config, extra = _resume(out, config, resume, steps)
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=config.optim.lr, weight_decay=config.optim.weight_decay
+    )
+    start, history = 0, []
+    if extra is not None:
+        optimizer.load_state_dict(extra["optimizer"])
+        torch.set_rng_state(extra["torch_rng"])
+        start, history = extra["step"], list(extra["history"])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(config.model_dump_json(indent=2) + "\n")
+    data = build_data(config)
+    draw = sampler(config, data)
+    baseline = _baseline(out, config, data.validation)
+    best = max((h["inlier_ratio"] for h in history), default=-1.0)
+    if start == 0:
+        history.append({"step": 0, **validate(model, config, data.validation)})
+        _append(out / "metrics.jsonl", {"val": history[-1]})
+        log.info("validation at step 0: %s", history[-1])
+
+    def save(step: int) -> Path:
+        recipe = {
+            "method": METHOD,
+            "config": config.model_dump(mode="json"),
+            "step": step,
+            "data": data.summary,
+            "validation": history[-1] if history else None,
+            "baseline_fpfh": baseline,
+        }
+        state = {"step": step, "history": history}
+        keep = config.keep_checkpoints
+        return ckpt.save_state(out, model, optimizer, config, recipe, state, keep)
+
+    path = ckpt.latest_checkpoint(out)
+    window: list[dict] = []
+    bar = tqdm(range(start, config.steps), initial=start, total=config.steps, mininterval=5)
+    tic = time.perf_counter()
+    for step in bar:
+        lr = config.optim.lr * config.optim.lr_gamma_per_1000 ** (step / 1000)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        window.append(train_step(model, optimizer, draw.step(step, config.batch), config))
+        done = step + 1
+        if done % config.log_every == 0 or done == config.steps:
+            record = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
+            seconds = (time.perf_counter() - tic) / len(window)
+            record |= {"step": done, "lr": lr, "sec_per_step": seconds}
+            _append(out / "metrics.jsonl", record)
+            bar.set_postfix(loss=f"{record['loss']:.3f}", pos=f"{record['pos']:.3f}")
+            log.info("step %d: %s", done, {k: round(v, 4) for k, v in record.items()})
+            window, tic = [], time.perf_counter()
+        validated = done % config.val.every == 0 or done == config.steps
+        if validated:
+            history.append({"step": done, **validate(model, config, data.validation)})
+            _append(out / "metrics.jsonl", {"val": history[-1]})
+            log.info("validation at step %d: %s", done, history[-1])
+        if validated or done % config.checkpoint_every == 0:
+            path = save(done)
+            if validated and history[-1]["inlier_ratio"] > best:
+                best = history[-1]["inlier_ratio"]
+                ckpt.mark_best(out, path)
+    bar.close()
+    if path is None:  # nothing to do: steps <= the checkpoint's step, and no checkpoint yet
+        path = save(start)
+    return TrainResult(out, max(start, config.steps), path, history)
+
+
+def _baseline(out: Path, config: TrainConfig, vs: ValidationSet) -> dict | None:
+    """FPFH on the same validation pairs, computed once per OUT (baseline_fpfh.json)."""
+    path = out / "baseline_fpfh.json"
+    if not config.val.fpfh_baseline:
+        return None
+    if path.is_file():
+        return json.loads(path.read_text())
+    radius = config.val.match_radius * config.voxel_size
+    metrics = evaluate(fpfh_extractor(config.voxel_size), vs, radius, config.val.inlier_ratio)
+    path.write_text(json.dumps(metrics, indent=2) + "\n")
+    log.info("FPFH baseline on the validation pairs: %s", metrics)
+    return metrics

@@ -234,8 +234,9 @@ def upsert_models(
 
     A missing category (or index) is created with `symmetry_classes`, `extractor` and `scale`; an
     existing one keeps its own G and must have been built by the same extractor
-    (EXTRACTOR_IDENTITY) with the same feature sizes, at the same scale, else ValueError. Replaced models keep their place, new ones go last.
-    Returns the category as written and the cad_ids that were replaced.
+    (EXTRACTOR_IDENTITY) with the same feature sizes, at the same scale, else ValueError.
+    Replaced models keep their place, new ones go last. Returns the category as written and the
+    cad_ids that were replaced.
     """
     if not models:
         raise ValueError(f"category {category!r}: no models to add")

@@ -10,7 +10,7 @@ Examples:
 import functools
 import logging
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -77,7 +77,9 @@ def serve(
     # Load before binding the port: a missing or mismatched index fails here, with its message.
     pipeline = Pipeline.from_settings(settings)
     # corsair.access logs one line per request (with its id); uvicorn's own would repeat it.
-    options = {"host": host, "port": port, "log_level": log_level, "access_log": False}
+    options: dict[str, Any] = {
+        "host": host, "port": port, "log_level": log_level, "access_log": False
+    }  # fmt: skip
     if workers == 1:
         uvicorn.run(create_app(settings, pipeline=pipeline), **options)
         return

@@ -53,7 +53,7 @@ def test_a_good_registration_is_ok_with_every_quality_figure(client):
     _, points, *_ = _posed("chair", 4)
     body = _register(client, category="chair", points=points.tolist(), top_k=1)
     assert body["status"] == "ok" and body["reason"] == ""
-    assert STAGES <= set(body["timing_ms"])
+    assert set(body["timing_ms"]) >= STAGES
     assert body["n_inliers"] > 12 and 0 < body["inlier_ratio"] <= 1
     assert body["retrieval_margin"] is not None and body["retrieval_margin"] >= 0
     assert np.array(body["T"]).shape == (4, 4) and body["T"][3] == [0, 0, 0, 1]

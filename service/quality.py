@@ -5,6 +5,7 @@ import weakref
 import numpy as np
 
 from index.store import CategoryIndex
+from service.features.base import bbox_diagonal
 from service.registration.engine import RegistrationResult
 from service.settings import Settings
 
@@ -12,13 +13,9 @@ from service.settings import Settings
 _diagonals: "weakref.WeakKeyDictionary[CategoryIndex, float]" = weakref.WeakKeyDictionary()
 
 
-def _diagonal(xyz: np.ndarray) -> float:
-    return float(np.linalg.norm(xyz.max(0) - xyz.min(0)))
-
-
 def catalog_diagonal(cat: CategoryIndex) -> float:
     if cat not in _diagonals:
-        _diagonals[cat] = float(np.median([_diagonal(cat.get(i).xyz) for i in cat.cad_ids]))
+        _diagonals[cat] = float(np.median([bbox_diagonal(cat.get(i).xyz) for i in cat.cad_ids]))
     return _diagonals[cat]
 
 
@@ -45,7 +42,7 @@ def assess(result: RegistrationResult, settings: Settings, voxel: float) -> tupl
 def extent_warning(query_xyz: np.ndarray, cat: CategoryIndex, low=0.2, high=2.0) -> str:
     """A warning when the query's size is implausible next to the category's models (wrong
     units, or a cloud that holds more than one object); empty when it looks right."""
-    ratio = _diagonal(query_xyz) / max(catalog_diagonal(cat), 1e-12)
+    ratio = bbox_diagonal(query_xyz) / max(catalog_diagonal(cat), 1e-12)
     if low <= ratio <= high:
         return ""
     return (

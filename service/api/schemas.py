@@ -4,7 +4,7 @@ Units: CAD models and queries are in the same units (the demo catalog: unit-scal
 bounding-box diagonal about 1). Pose convention: ``query ≈ R @ cad_point + p``.
 """
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
@@ -125,6 +125,12 @@ class ErrorDetail(BaseModel):
 
 class ErrorBody(BaseModel):
     error: ErrorDetail
+
+
+# The error answers of the point-taking routes, for their OpenAPI `responses`.
+POINT_ROUTE_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorBody} for code in (404, 413, 422)
+}
 
 
 class Health(BaseModel):

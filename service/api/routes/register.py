@@ -1,6 +1,5 @@
 import math
 import time
-from typing import Any
 
 from fastapi import APIRouter, Request
 from starlette.concurrency import run_in_threadpool
@@ -11,8 +10,8 @@ from service.api.deps import PipelineDep
 from service.api.metrics import observe_stages
 from service.api.points import decode_points
 from service.api.schemas import (
+    POINT_ROUTE_ERRORS,
     Alternative,
-    ErrorBody,
     RegisterBatchRequest,
     RegisterBatchResponse,
     RegisterRequest,
@@ -23,7 +22,6 @@ from service.pipeline import Pipeline, Registration
 from service.registration.geometry import to_matrix
 
 router = APIRouter(tags=["registration"])
-ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorBody} for c in (404, 413, 422)}
 
 
 def _finite(x: float) -> float | None:
@@ -88,7 +86,7 @@ def _run(pipeline: Pipeline, body: RegisterRequest, route: str = "/register") ->
 @router.post(
     "/register",
     response_model=RegisterResponse,
-    responses=ERRORS,
+    responses=POINT_ROUTE_ERRORS,
     openapi_extra=openapi_body(RegisterRequest),
 )
 async def register(request: Request, pipeline: PipelineDep) -> RegisterResponse:
@@ -112,7 +110,7 @@ def _run_batch(pipeline: Pipeline, body: RegisterBatchRequest) -> RegisterBatchR
     return RegisterBatchResponse(results=results, timing_ms={"total": total})
 
 
-@router.post("/register/batch", response_model=RegisterBatchResponse, responses=ERRORS)
+@router.post("/register/batch", response_model=RegisterBatchResponse, responses=POINT_ROUTE_ERRORS)
 async def register_batch(body: RegisterBatchRequest, pipeline: PipelineDep):
     """Register several objects of one frame; each object is a /register body.
 

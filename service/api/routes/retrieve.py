@@ -1,5 +1,3 @@
-from typing import Any
-
 from fastapi import APIRouter, Request
 from starlette.concurrency import run_in_threadpool
 
@@ -8,16 +6,15 @@ from service.api.context import annotate
 from service.api.deps import PipelineDep
 from service.api.metrics import observe_stages
 from service.api.points import decode_points
-from service.api.schemas import ErrorBody, RetrieveHit, RetrieveRequest, RetrieveResponse
+from service.api.schemas import POINT_ROUTE_ERRORS, RetrieveHit, RetrieveRequest, RetrieveResponse
 
 router = APIRouter(tags=["retrieval"])
-ERRORS: dict[int | str, dict[str, Any]] = {c: {"model": ErrorBody} for c in (404, 413, 422)}
 
 
 @router.post(
     "/retrieve",
     response_model=RetrieveResponse,
-    responses=ERRORS,
+    responses=POINT_ROUTE_ERRORS,
     openapi_extra=openapi_body(RetrieveRequest),
 )
 async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:

@@ -50,6 +50,7 @@ def _ms(fn, *args):
 def _bench_size(model: str, n: int, repeats: int, threads: int) -> dict:
     """One size, in its own process: medians over `repeats` chairs."""
     from model.shapes import generate
+    from service.features.invariants import input_features
     from service.features.kernel_maps import build_kernel_maps, voxelise
     from service.features.learned import OUTPUT_NAMES, LearnedExtractor
 
@@ -63,17 +64,21 @@ def _bench_size(model: str, n: int, repeats: int, threads: int) -> dict:
     for xyz in clouds:
         voxels, t_vox = _ms(voxelise, xyz, extractor.voxel_size)
         maps, t_maps = _ms(build_kernel_maps, voxels.coords)
-        feeds = {"feats": np.ones((len(voxels.coords), 1), np.float32), **maps.maps}
+        feats, t_in = _ms(
+            input_features, extractor.input_features, voxels.means, extractor.voxel_size
+        )
+        feeds = {"feats": feats, **maps.maps}
         _, t_enc = _ms(session.run, OUTPUT_NAMES, feeds)
         _, t_all = _ms(extractor.extract, xyz)
-        rows.append((t_vox, t_maps, t_enc, t_all, *maps.sizes))
+        rows.append((t_vox, t_maps, t_in, t_enc, t_all, *maps.sizes))
     peak = _rss_mib("VmHWM")
     tracemalloc.start()
     build_kernel_maps(voxelise(clouds[0], extractor.voxel_size).coords)
     maps_peak = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
     medians = [statistics.median(col) for col in zip(*rows, strict=True)]
-    keys = ("voxelise_ms", "maps_ms", "encoder_ms", "extract_ms", "n_s1", "n_s2", "n_s4", "n_s8")
+    keys = ("voxelise_ms", "maps_ms", "inputs_ms", "encoder_ms", "extract_ms")
+    keys += ("n_s1", "n_s2", "n_s4", "n_s8")
     result = {"points": n, **dict(zip(keys, medians, strict=True))}
     return result | {"rss_loaded_mib": loaded, "rss_peak_mib": peak, "maps_peak_mib": maps_peak}
 
@@ -83,16 +88,16 @@ def markdown(results: list[dict], model: str, threads: int, repeats: int) -> str
         f"model {Path(model).name}, onnxruntime intra-op threads {threads}, {os.cpu_count()} CPUs "
         f"({platform.processor() or platform.machine()}), medians of {repeats} chairs",
         "",
-        "| points | voxels s1/s2/s4/s8 | voxelise ms | maps ms | encoder ms | voxelise + maps"
-        " + encoder ms | extract ms | peak RSS MiB (after load) | maps peak MiB |",
-        "| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| points | voxels s1/s2/s4/s8 | voxelise ms | maps ms | inputs ms | encoder ms | sum ms"
+        " | extract ms | peak RSS MiB (after load) | maps peak MiB |",
+        "| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in results:
         voxels = "/".join(f"{r[k]:.0f}" for k in ("n_s1", "n_s2", "n_s4", "n_s8"))
-        total = r["voxelise_ms"] + r["maps_ms"] + r["encoder_ms"]
+        total = r["voxelise_ms"] + r["maps_ms"] + r["inputs_ms"] + r["encoder_ms"]
         lines.append(
             f"| {r['points']:,} | {voxels} | {r['voxelise_ms']:.1f} | {r['maps_ms']:.1f} | "
-            f"{r['encoder_ms']:.1f} | {total:.1f} | {r['extract_ms']:.1f} | "
+            f"{r['inputs_ms']:.1f} | {r['encoder_ms']:.1f} | {total:.1f} | {r['extract_ms']:.1f} | "
             f"{r['rss_peak_mib']:.0f} ({r['rss_loaded_mib']:.0f}) | {r['maps_peak_mib']:.1f} |"
         )
     five = next((r for r in results if r["points"] == 5_000), None)

@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 
 from model.encoder.resunet import ResUNet, get_model
+from service.features.invariants import channels
 
 FORMAT = "corsair-encoder-checkpoint/1"
 
@@ -18,16 +19,18 @@ class EncoderConfig:
     """What defines a trained encoder besides its weights.
 
     voxel_size is in input units (the paper's 0.03 for unit-scale objects); training is the
-    recipe that produced the weights (data, losses, epochs, seed), None for an untrained model.
+    recipe that produced the weights (data, losses, epochs, seed), None for an untrained model;
+    input_features names the per-voxel input (service/features/invariants.py KINDS).
     """
 
     architecture: str = "resunet"
     out_channels: int = 32
     voxel_size: float = 0.03
     training: dict | None = None
+    input_features: str = "ones"
 
     def build(self) -> ResUNet:
-        return get_model(self.architecture, self.out_channels)
+        return get_model(self.architecture, self.out_channels, channels(self.input_features))
 
 
 def save_checkpoint(

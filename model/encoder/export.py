@@ -22,8 +22,8 @@ from model.encoder.checkpoint import EncoderConfig, load_checkpoint
 from model.encoder.resunet import ResUNet
 from model.encoder.sparse import fold_batchnorm
 from service.features.kernel_maps import MAP_NAMES, build_kernel_maps, voxelise
+from service.features.invariants import input_features
 from service.features.learned import (
-    INPUT_FEATURES,
     INPUT_NAMES,
     KERNEL,
     MANIFEST_FORMAT,
@@ -48,11 +48,13 @@ class _Graph(nn.Module):
         return self.net(feats, dict(zip(MAP_NAMES, maps, strict=True)))
 
 
-def example_inputs(xyz: np.ndarray, voxel_size: float) -> tuple[torch.Tensor, ...]:
+def example_inputs(
+    xyz: np.ndarray, voxel_size: float, kind: str = "ones"
+) -> tuple[torch.Tensor, ...]:
     """The graph's inputs for one cloud xyz (N, 3): feats, then the maps in MAP_NAMES order."""
     voxels = voxelise(xyz, voxel_size)
     maps = build_kernel_maps(voxels.coords)
-    feats = torch.ones((len(voxels.coords), 1))
+    feats = torch.from_numpy(input_features(kind, voxels.means, voxel_size))
     return (feats, *(torch.from_numpy(maps.maps[name]) for name in MAP_NAMES))
 
 
@@ -70,7 +72,9 @@ def export_onnx(model: ResUNet, config: EncoderConfig, out: str | Path, weights:
     out.parent.mkdir(parents=True, exist_ok=True)
     net = fold_batchnorm(copy.deepcopy(model))
     # Trace on a real shape: every level has several voxels, so no size-1 dim gets baked in.
-    inputs = example_inputs(generate("chair", 0).sample(2000), config.voxel_size)
+    inputs = example_inputs(
+        generate("chair", 0).sample(2000), config.voxel_size, config.input_features
+    )
     # The TorchScript exporter is deprecated in favour of dynamo, which needs onnxscript and
     # gains nothing for this static graph; silence its warning rather than every caller's logs.
     with torch.no_grad(), warnings.catch_warnings():
@@ -92,7 +96,7 @@ def export_onnx(model: ResUNet, config: EncoderConfig, out: str | Path, weights:
         "voxel_size": config.voxel_size,
         "local_dim": model.out_channels,
         "global_dim": model.global_dim,
-        "input_features": INPUT_FEATURES,
+        "input_features": config.input_features,
         "kernel": KERNEL,
         "opset": OPSET,
         "inputs": list(INPUT_NAMES),
@@ -121,9 +125,10 @@ def export_random_init(
     voxel_size: float = 0.03,
     out_channels: int = 32,
     seed: int = 0,
+    input_features: str = "ones",
 ) -> dict:
     """Export an UNTRAINED model (manifest: trained false), to exercise the serving path."""
     torch.manual_seed(seed)
-    config = EncoderConfig(architecture, out_channels, voxel_size, training=None)
+    config = EncoderConfig(architecture, out_channels, voxel_size, None, input_features)
     weights = {"source": "random-init", "seed": seed, "sha256": None}
     return export_onnx(config.build().eval(), config, out, weights)

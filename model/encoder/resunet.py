@@ -60,7 +60,8 @@ class EmbeddingHead(nn.Module):
 class ResUNet(nn.Module):
     """FCGF's ResUNet (ResUNetBN2 with kernel 3 everywhere) + the CORSAIR embedding head.
 
-    forward(feats, maps): feats (N_s1, IN_CHANNELS) float32, a constant 1 per voxel as in FCGF;
+    forward(feats, maps): feats (N_s1, in_channels) float32: a constant 1 per voxel as in FCGF,
+    or that and rotation-invariant geometry (service/features/invariants.py);
     maps the kernel maps of kernel_maps.build_kernel_maps, by name. Returns local (N_s1,
     out_channels) unit rows, row i for voxel i (sorted-key order), and global (B, EMBED[-1])
     unit rows. conv1 is 3x3x3, not FCGF's 5x5x5: at voxel 0.03 on unit-scale objects the
@@ -68,16 +69,15 @@ class ResUNet(nn.Module):
     """
 
     NAME = "resunet"
-    IN_CHANNELS = 1
     CHANNELS = (32, 64, 128, 256)  # encoder outputs at s1, s2, s4, s8
     TR_CHANNELS = (32, 64, 64, 128)  # decoder: conv1_tr (1x1, s1), s1, s2, s4 outputs
     EMBED_CHANNELS = (512, 512, 256)  # 1x1 conv, then the fully connected layers
 
-    def __init__(self, out_channels: int = 32):
+    def __init__(self, out_channels: int = 32, in_channels: int = 1):
         super().__init__()
-        self.out_channels = out_channels
+        self.out_channels, self.in_channels = out_channels, in_channels
         ch, tr = self.CHANNELS, self.TR_CHANNELS
-        self.conv1, self.block1 = ConvBN(self.IN_CHANNELS, ch[0]), BasicBlock(ch[0])
+        self.conv1, self.block1 = ConvBN(in_channels, ch[0]), BasicBlock(ch[0])
         self.conv2, self.block2 = ConvBN(ch[0], ch[1]), BasicBlock(ch[1])
         self.conv3, self.block3 = ConvBN(ch[1], ch[2]), BasicBlock(ch[2])
         self.conv4, self.block4 = ConvBN(ch[2], ch[3]), BasicBlock(ch[3])
@@ -125,7 +125,7 @@ class ResUNet(nn.Module):
         return {
             "name": self.NAME,
             "class": type(self).__name__,
-            "in_channels": self.IN_CHANNELS,
+            "in_channels": self.in_channels,
             "channels": list(self.CHANNELS),
             "tr_channels": list(self.TR_CHANNELS),
             "embed_channels": list(self.EMBED_CHANNELS),
@@ -148,8 +148,8 @@ class ResUNetSmall(ResUNet):
 ARCHITECTURES: dict[str, type[ResUNet]] = {cls.NAME: cls for cls in (ResUNet, ResUNetSmall)}
 
 
-def get_model(name: str, out_channels: int = 32) -> ResUNet:
+def get_model(name: str, out_channels: int = 32, in_channels: int = 1) -> ResUNet:
     """A freshly initialised encoder of architecture `name` (a key of ARCHITECTURES)."""
     if name not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {name!r}; known: {', '.join(ARCHITECTURES)}")
-    return ARCHITECTURES[name](out_channels)
+    return ARCHITECTURES[name](out_channels, in_channels)

@@ -16,28 +16,32 @@ import numpy as np
 import torch
 
 from model.train.data import View
+from service.features.invariants import input_features
 from service.features.kernel_maps import build_kernel_maps, voxelise
 
 
 @dataclass(frozen=True)
 class ViewVoxels:
-    """coords (M, 3) int64 voxel coordinates; xyz (M, 3) voxel means (posed); ncc (M, 3)."""
+    """coords (M, 3) int64 voxel coordinates; xyz (M, 3) voxel means (posed); ncc (M, 3);
+    feats (M, C) the network's input features (service/features/invariants.py)."""
 
     coords: np.ndarray
     xyz: np.ndarray
     ncc: np.ndarray
+    feats: np.ndarray
 
 
-def voxelise_view(view: View, voxel_size: float) -> ViewVoxels:
+def voxelise_view(view: View, voxel_size: float, input_kind: str = "ones") -> ViewVoxels:
     voxels = voxelise(view.xyz, voxel_size)
     counts = np.bincount(voxels.inverse)[:, None]
     ncc = np.stack([np.bincount(voxels.inverse, weights=view.ncc[:, d]) for d in range(3)], 1)
-    return ViewVoxels(voxels.coords, voxels.means, (ncc / counts).astype(np.float32))
+    feats = input_features(input_kind, voxels.means, voxel_size)
+    return ViewVoxels(voxels.coords, voxels.means, (ncc / counts).astype(np.float32), feats)
 
 
 @dataclass(frozen=True)
 class Batch:
-    """The network's input for C views: feats (N, 1), maps by name, batch_s8 (N_s8,)."""
+    """The network's input for C views: feats (N, C_in), maps by name, batch_s8 (N_s8,)."""
 
     feats: torch.Tensor
     maps: dict[str, torch.Tensor]
@@ -55,7 +59,7 @@ def collate(views: list[ViewVoxels]) -> Batch:
     maps = build_kernel_maps(coords, batch)
     offsets = np.cumsum([0] + [len(v.coords) for v in views])
     return Batch(
-        feats=torch.ones((len(coords), 1)),
+        feats=torch.from_numpy(np.concatenate([v.feats for v in views])),
         maps={name: torch.from_numpy(m) for name, m in maps.maps.items()},
         batch_s8=torch.from_numpy(maps.batch[3]),
         num_clouds=len(views),

@@ -30,7 +30,9 @@ def latest_checkpoint(out: str | Path) -> Path | None:
 
 
 def encoder_config(config: TrainConfig, recipe: dict) -> EncoderConfig:
-    return EncoderConfig(config.architecture, config.out_channels, config.voxel_size, recipe)
+    return EncoderConfig(
+        config.architecture, config.out_channels, config.voxel_size, recipe, config.input_features
+    )
 
 
 def save_state(

@@ -117,6 +117,9 @@ class TrainConfig(_Section):
     architecture: str = "resunet-small"
     out_channels: int = Field(32, ge=1)
     voxel_size: float = Field(0.03, gt=0)
+    input_features: Literal["ones", "invariant"] = Field(
+        "invariant", description="per-voxel input: FCGF's constant or invariant geometry"
+    )
     seed: int = 0
     steps: int = Field(20_000, ge=1)
     batch: int = Field(2, ge=1, description="(Y, P, N) triplets per step")

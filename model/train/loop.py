@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from model.encoder.resunet import get_model
+from service.features.invariants import channels
 from model.train import checkpoint as ckpt
 from model.train.batch import collate
 from model.train.chamfer import cached_chamfer_matrix
@@ -111,6 +112,7 @@ def sampler(config: TrainConfig, data: TrainData) -> TripletSampler:
         pair_params=config.pairs,
         loss_params=config.loss,
         seed=config.seed,
+        input_features=config.input_features,
     )
 
 
@@ -146,7 +148,7 @@ def train_step(model, optimizer, triplets: list[Triplet], config: TrainConfig) -
 def validate(model, config: TrainConfig, vs: ValidationSet) -> dict:
     model.eval()
     metrics = evaluate(
-        torch_extractor(model, config.voxel_size),
+        torch_extractor(model, config.voxel_size, config.input_features),
         vs,
         config.val.match_radius * config.voxel_size,
         config.val.inlier_ratio,
@@ -164,7 +166,8 @@ def _resume(out: Path, config: TrainConfig, resume: bool, steps: int | None):
         if resume:
             log.info("no checkpoint in %s: starting afresh", out)
         torch.manual_seed(config.seed)
-        model = get_model(config.architecture, config.out_channels).train()
+        in_channels = channels(config.input_features)
+        model = get_model(config.architecture, config.out_channels, in_channels).train()
         return model, config, None
     model, saved, extra = ckpt.load_state(latest)
     if saved.model_copy(update={"steps": config.steps}) != config:

@@ -55,6 +55,7 @@ class TripletSampler:
         pair_params: PairsConfig,
         loss_params: LossConfig,
         seed: int,
+        input_features: str = "ones",
     ):
         anchors = sets.anchors
         if len(anchors) == 0:
@@ -65,14 +66,16 @@ class TripletSampler:
         self.real_weight = real_weight if len(self.real_anchors) and len(self.gen_anchors) else 0
         self.points, self.voxel = points, voxel_size
         self.aug, self.pp, self.lp = augment_params, pair_params, loss_params
-        self.seed = seed
+        self.seed, self.input_features = seed, input_features
 
     def step(self, step: int, batch: int) -> list[Triplet]:
         return [self.triplet(np.random.default_rng([self.seed, step, k])) for k in range(batch)]
 
     def _view(self, index: int, rng: np.random.Generator) -> ViewVoxels:
         ncc = self.shapes[index].sample(self.points, rng)
-        return voxelise_view(augment(ncc, index, rng, self.aug), self.voxel)
+        return voxelise_view(
+            augment(ncc, index, rng, self.aug), self.voxel, self.input_features
+        )
 
     def _anchor(self, rng: np.random.Generator) -> int:
         use_real = len(self.gen_anchors) == 0 or rng.random() < self.real_weight

@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from model.encoder.resunet import ResUNet
 from model.train.chamfer import cached_chamfer_matrix
 from model.train.data import TrainShape, View, fixed_samples
+from service.features.invariants import input_features
 from service.features.kernel_maps import build_kernel_maps, voxelise
 from service.registration.geometry import random_rotation
 
@@ -82,13 +83,13 @@ def build_validation(
     return ValidationSet(tuple(pairs), same, db, tuple(relevant), m)
 
 
-def torch_extractor(model: ResUNet, voxel_size: float) -> Extract:
+def torch_extractor(model: ResUNet, voxel_size: float, input_kind: str = "ones") -> Extract:
     """The served path (voxelise, maps, one cloud) with the torch model in eval mode."""
 
     def extract(xyz: np.ndarray):
         voxels = voxelise(xyz, voxel_size)
         maps = build_kernel_maps(voxels.coords)
-        feats = torch.ones((len(voxels.coords), 1))
+        feats = torch.from_numpy(input_features(input_kind, voxels.means, voxel_size))
         with torch.no_grad():
             local, global_ = model(feats, {k: torch.from_numpy(v) for k, v in maps.maps.items()})
         return voxels.means, local.numpy(), global_[0].numpy()

@@ -16,6 +16,8 @@ import numpy as np
 
 from service.errors import InvalidPointCloud
 from service.features.base import MIN_VOXELS, Features
+from service.features.invariants import KINDS as INPUT_KINDS
+from service.features.invariants import input_features
 from service.features.kernel_maps import (
     LEVELS,
     MAP_NAMES,
@@ -29,7 +31,6 @@ log = logging.getLogger(__name__)
 MANIFEST_FORMAT = "corsair-encoder-onnx/1"
 INPUT_NAMES = ("feats", *MAP_NAMES)
 OUTPUT_NAMES = ("local", "global")
-INPUT_FEATURES = "ones"  # one constant feature per occupied voxel, as in FCGF
 # What this module's kernel maps provide; a model that needs other maps cannot be served.
 KERNEL = {"size": 3, "levels": LEVELS}
 
@@ -60,7 +61,6 @@ def read_manifest(onnx_path: str | Path) -> dict:
         "format": MANIFEST_FORMAT,
         "inputs": list(INPUT_NAMES),
         "outputs": list(OUTPUT_NAMES),
-        "input_features": INPUT_FEATURES,
         "kernel": KERNEL,
     }
     for key, value in expected.items():
@@ -69,6 +69,11 @@ def read_manifest(onnx_path: str | Path) -> dict:
                 f"{path}: {key} is {manifest.get(key)!r}, but this service serves {value!r}; "
                 "re-export the model with this version of corsair"
             )
+    if manifest.get("input_features") not in INPUT_KINDS:
+        raise ValueError(
+            f"{path}: input_features is {manifest.get('input_features')!r}, but this service "
+            f"computes only {', '.join(INPUT_KINDS)}; re-export the model with this corsair"
+        )
     for key in ("voxel_size", "local_dim", "global_dim"):
         if not isinstance(manifest.get(key), (int, float)) or manifest[key] <= 0:
             raise ValueError(f"{path}: {key} must be a positive number; got {manifest.get(key)!r}")
@@ -118,6 +123,7 @@ class LearnedExtractor:
         # The weights' hash is the version: an index built by other weights is refused.
         self.version = ("" if m["trained"] else "untrained-") + m["onnx_sha256"][:12]
         self.voxel_size = float(m["voxel_size"])
+        self.input_features = m["input_features"]
         if not m["trained"]:
             log.warning("%s holds an UNTRAINED encoder: its features are meaningless", model_path)
 
@@ -132,7 +138,7 @@ class LearnedExtractor:
                 f"least {MIN_VOXELS} are needed (is the cloud in the CAD models' units?)"
             )
         maps = build_kernel_maps(voxels.coords)
-        feats = np.ones((len(voxels.coords), 1), dtype=np.float32)
+        feats = input_features(self.input_features, voxels.means, self.voxel_size)
         local, global_ = self._session.run(OUTPUT_NAMES, {"feats": feats, **maps.maps})
         return Features(voxels.means, local, global_[0])
 

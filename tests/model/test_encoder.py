@@ -19,6 +19,7 @@ from model.encoder.sparse import ConvBN, SparseConv, fold_batchnorm  # noqa: E40
 from model.shapes import generate  # noqa: E402
 from service.cli import app  # noqa: E402
 from service.features.kernel_maps import MAP_NAMES, build_kernel_maps, voxelise  # noqa: E402
+from service.features.invariants import channels  # noqa: E402
 from service.features.learned import manifest_path  # noqa: E402
 
 GRID = 8  # dense reference grid, voxels per axis at the fine level
@@ -225,3 +226,21 @@ def test_every_architecture_has_a_unique_name():
     assert all(name == cls.NAME for name, cls in ARCHITECTURES.items())
     with pytest.raises(ValueError, match="unknown architecture"):
         get_model("pointnet")
+
+
+def test_invariant_inputs_export_with_their_kind_and_onnx_matches_torch(tmp_path):
+    torch.manual_seed(4)
+    config = EncoderConfig("resunet-small", 16, 0.03, training={"t": 1}, input_features="invariant")
+    model = _randomise_norms(config.build())
+    assert model.describe()["in_channels"] == channels("invariant")
+    save_checkpoint(tmp_path / "c.pt", model, config)
+    manifest = export_checkpoint(tmp_path / "c.pt", tmp_path / "c.onnx")
+    assert manifest["input_features"] == "invariant"
+    inputs = example_inputs(generate("chair", 7).sample(5000), 0.03, "invariant")
+    assert inputs[0].shape == (len(inputs[1]), channels("invariant"))
+    local, global_ = _run_torch(model, inputs)
+    session = ort.InferenceSession(str(tmp_path / "c.onnx"), providers=["CPUExecutionProvider"])
+    feeds = {n.name: t.numpy() for n, t in zip(session.get_inputs(), inputs, strict=True)}
+    ort_local, ort_global = session.run(["local", "global"], feeds)
+    assert np.abs(ort_local - local).max() <= 1e-4
+    assert np.abs(ort_global - global_).max() <= 1e-4

@@ -77,13 +77,13 @@ def _fake_model(tmp_path, **changes):
     """A stand-in .onnx file and a manifest for it (read_manifest never parses the graph)."""
     onnx = tmp_path / "m.onnx"
     onnx.write_bytes(b"not really onnx")
-    from service.features.learned import INPUT_FEATURES, INPUT_NAMES, KERNEL, MANIFEST_FORMAT
+    from service.features.learned import INPUT_NAMES, KERNEL, MANIFEST_FORMAT
 
     manifest = {
         "format": MANIFEST_FORMAT,
         "inputs": list(INPUT_NAMES),
         "outputs": ["local", "global"],
-        "input_features": INPUT_FEATURES,
+        "input_features": "ones",
         "kernel": KERNEL,
         "voxel_size": 0.03,
         "local_dim": 32,
@@ -128,3 +128,15 @@ def test_factory_builds_the_learned_backend_from_settings(model_path):
         get_extractor(Settings(features=features | {"voxel_size": 0.05}))
     with pytest.raises(ValueError, match="needs features.model_path"):
         get_extractor(Settings(features={"backend": "learned"}))
+
+
+def test_a_model_with_invariant_inputs_is_served_with_them(tmp_path):
+    pytest.importorskip("torch")
+    from model.encoder.export import export_random_init
+
+    out = tmp_path / "inv.onnx"
+    export_random_init(out, "resunet-small", VOXEL, out_channels=16, input_features="invariant")
+    extractor = LearnedExtractor(out)
+    assert extractor.input_features == "invariant"
+    f = extractor.extract(generate("table", 1).sample(3000))
+    assert f.local.shape == (len(f.xyz), 16) and np.isfinite(f.local).all()

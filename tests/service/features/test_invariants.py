@@ -1,0 +1,51 @@
+"""The encoder's input features: invariant to pose, one row per voxel, defined everywhere."""
+
+import numpy as np
+import pytest
+
+from model.shapes import generate
+from service.features.invariants import KINDS, channels, input_features
+from service.features.kernel_maps import voxelise
+from service.registration.geometry import random_rotation
+
+VOXEL = 0.03
+
+
+def _means(xyz):
+    return voxelise(xyz, VOXEL).means
+
+
+@pytest.mark.parametrize("category,seed", [("chair", 0), ("table", 3)])
+def test_invariant_features_do_not_change_with_the_pose(category, seed):
+    means = _means(generate(category, seed).sample(5000)).astype(np.float64)
+    rotation = random_rotation(np.random.default_rng(seed))
+    before = input_features("invariant", means, VOXEL)
+    after = input_features("invariant", means @ rotation.T + [3.0, -2.0, 0.5], VOXEL)
+    assert before.shape == (len(means), KINDS["invariant"]) and before.dtype == np.float32
+    np.testing.assert_allclose(after, before, atol=1e-4)
+
+
+def test_features_tell_flat_regions_from_edges_and_follow_the_voxel_order():
+    # A flat square plate: its interior is planar, its rim is offset from its neighbourhood.
+    grid = np.stack(np.meshgrid(np.arange(30), np.arange(30), indexing="ij"), -1).reshape(-1, 2)
+    plate = np.column_stack([grid * VOXEL, np.zeros(len(grid))])
+    f = input_features("invariant", plate, VOXEL)
+    interior = np.all((grid >= 6) & (grid < 24), axis=1)
+    planarity, scattering, offset = f[:, 2], f[:, 3], f[:, 4]
+    assert planarity[interior].min() > 0.95 and scattering.max() < 1e-6
+    assert offset[~interior].mean() > 5 * offset[interior].mean()
+    # Rows follow the input rows: a permutation of the voxels permutes the features.
+    order = np.random.default_rng(0).permutation(len(plate))
+    np.testing.assert_allclose(input_features("invariant", plate[order], VOXEL), f[order], atol=1e-5)
+
+
+def test_ones_are_fcgf_constant_input_and_tiny_clouds_stay_finite():
+    means = _means(generate("chair", 1).sample(2000))
+    np.testing.assert_array_equal(input_features("ones", means, VOXEL), np.ones((len(means), 1)))
+    for cloud in (np.zeros((1, 3)), np.array([[0, 0, 0], [0.01, 0, 0]], float)):
+        assert np.isfinite(input_features("invariant", cloud, VOXEL)).all()
+
+
+def test_unknown_kind_is_refused_by_name():
+    with pytest.raises(ValueError, match="unknown input features 'normals'; known: ones, invariant"):
+        channels("normals")

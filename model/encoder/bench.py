@@ -22,8 +22,6 @@ import tracemalloc
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 SIZES = (2_000, 5_000, 20_000, 100_000)
 TARGET_MS = 40.0
 

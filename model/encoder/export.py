@@ -21,8 +21,8 @@ from torch import nn
 from model.encoder.checkpoint import EncoderConfig, load_checkpoint
 from model.encoder.resunet import ResUNet
 from model.encoder.sparse import fold_batchnorm
-from service.features.kernel_maps import MAP_NAMES, build_kernel_maps, voxelise
 from service.features.invariants import input_features
+from service.features.kernel_maps import MAP_NAMES, build_kernel_maps, voxelise
 from service.features.learned import (
     INPUT_NAMES,
     KERNEL,

@@ -92,6 +92,14 @@ class ResUNet(nn.Module):
     def global_dim(self) -> int:
         return self.EMBED_CHANNELS[-1]
 
+    def encode(self, feats: torch.Tensor, maps: Mapping[str, torch.Tensor]):
+        """The encoder's outputs at s1, s2, s4, s8; out_s8 is the bottleneck Z(X)."""
+        out_s1 = self.block1(self.conv1(feats, maps["sub_s1"]), maps["sub_s1"])
+        out_s2 = self.block2(self.conv2(out_s1, maps["down_s1_s2"]), maps["sub_s2"])
+        out_s4 = self.block3(self.conv3(out_s2, maps["down_s2_s4"]), maps["sub_s4"])
+        out_s8 = self.block4(self.conv4(out_s4, maps["down_s4_s8"]), maps["sub_s8"])
+        return out_s1, out_s2, out_s4, out_s8
+
     def forward(
         self,
         feats: torch.Tensor,
@@ -99,11 +107,7 @@ class ResUNet(nn.Module):
         batch_s8: torch.Tensor | None = None,
         num_clouds: int = 1,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        # Encoder; each block's output is kept as the skip tensor of its stride.
-        out_s1 = self.block1(self.conv1(feats, maps["sub_s1"]), maps["sub_s1"])
-        out_s2 = self.block2(self.conv2(out_s1, maps["down_s1_s2"]), maps["sub_s2"])
-        out_s4 = self.block3(self.conv3(out_s2, maps["down_s2_s4"]), maps["sub_s4"])
-        out_s8 = self.block4(self.conv4(out_s4, maps["down_s4_s8"]), maps["sub_s8"])
+        out_s1, out_s2, out_s4, out_s8 = self.encode(feats, maps)
 
         # Embedding module on the bottleneck Z(X) = out_s8: the global feature g^X.
         global_ = self.embedding(out_s8, batch_s8, num_clouds)

@@ -110,10 +110,19 @@ class ValConfig(_Section):
     top_fraction: float = Field(0.1, gt=0, le=1, description="partner + retrieval M fraction")
     max_pairs: int = Field(20, ge=1, description="validation shapes used, at most")
     fpfh_baseline: bool = Field(True, description="score FPFH on the same pairs, once per run")
+    best_metric: Literal["inlier_ratio", "precision_at_m"] = Field(
+        "inlier_ratio", description="what best.pt maximises"
+    )
 
 
 class TrainConfig(_Section):
     category: Literal["chair", "table"] = "chair"
+    init_from: str | None = Field(
+        None, description="checkpoint whose weights start a fresh run (e.g. the local stage)"
+    )
+    train: Literal["all", "embedding"] = Field(
+        "all", description="'embedding': the encoder is frozen and only the triplet loss trains"
+    )
     architecture: str = "resunet-small"
     out_channels: int = Field(32, ge=1)
     voxel_size: float = Field(0.03, gt=0)

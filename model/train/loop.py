@@ -1,8 +1,10 @@
 """The training loop: data -> D -> P_G/N_G -> triplets -> losses -> AdamW, with validation on
 held-out shapes, periodic checkpoints and resume.
 
-Local and global features are trained jointly (one backward of pos + w_neg * neg + w_tri *
-triplet per step), not in two stages: the encoder is shared and the embedding head is small.
+By default local and global features are trained jointly (one backward of pos + w_neg * neg +
+w_tri * triplet per step). `train: embedding` with `init_from` is the second of two stages
+instead: the encoder of a local-stage checkpoint is frozen (BatchNorm in eval mode, no gradient)
+and only the embedding head learns, from the triplet loss.
 Same seed, same run: the data of step s depends only on (seed, s) and the torch RNG state is
 checkpointed, so a resumed run continues the uninterrupted one.
 """
@@ -18,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from model.encoder.checkpoint import load_checkpoint
 from model.encoder.resunet import get_model
-from service.features.invariants import channels
 from model.train import checkpoint as ckpt
 from model.train.batch import collate
 from model.train.chamfer import cached_chamfer_matrix
@@ -35,6 +37,7 @@ from model.train.validate import (
     fpfh_extractor,
     torch_extractor,
 )
+from service.features.invariants import channels
 
 log = logging.getLogger(__name__)
 
@@ -116,8 +119,39 @@ def sampler(config: TrainConfig, data: TrainData) -> TripletSampler:
     )
 
 
+def embedding_step(model, optimizer, triplets: list[Triplet], config: TrainConfig) -> dict:
+    """One triplet-loss step of the embedding head on a frozen encoder's bottleneck."""
+    batch = collate([v for t in triplets for v in t.views])
+    with torch.no_grad():
+        bottleneck = model.encode(batch.feats, batch.maps)[-1]
+    global_ = model.embedding(bottleneck, batch.batch_s8, batch.num_clouds)
+    g = global_.reshape(len(triplets), 3, -1)
+    tri = triplet_loss(g[:, 0], g[:, 1], g[:, 2], config.loss.triplet_margin)
+    optimizer.zero_grad(set_to_none=True)
+    tri.backward()
+    if config.optim.grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(model.embedding.parameters(), config.optim.grad_clip)
+    optimizer.step()
+    with torch.no_grad():
+        d_pos = (g[:, 0] - g[:, 1]).norm(dim=1).mean().item()
+        d_neg = (g[:, 0] - g[:, 2]).norm(dim=1).mean().item()
+    return {"loss": tri.item(), "triplet": tri.item(), "d_pos": d_pos, "d_neg": d_neg,
+            "voxels": int(batch.offsets[-1])}  # fmt: skip
+
+
+def set_mode(model, config: TrainConfig) -> None:
+    """Training mode; with a frozen encoder only the embedding head is in it."""
+    if config.train == "embedding":
+        model.eval()
+        model.embedding.train()
+    else:
+        model.train()
+
+
 def train_step(model, optimizer, triplets: list[Triplet], config: TrainConfig) -> dict:
     """One forward/backward/step on the triplets' 3B views; the loss terms as floats."""
+    if config.train == "embedding":
+        return embedding_step(model, optimizer, triplets, config)
     batch = collate([v for t in triplets for v in t.views])
     local, global_ = model(batch.feats, batch.maps, batch.batch_s8, batch.num_clouds)
     pos, neg = [], []
@@ -153,7 +187,7 @@ def validate(model, config: TrainConfig, vs: ValidationSet) -> dict:
         config.val.match_radius * config.voxel_size,
         config.val.inlier_ratio,
     )
-    model.train()
+    set_mode(model, config)
     return metrics
 
 
@@ -167,14 +201,32 @@ def _resume(out: Path, config: TrainConfig, resume: bool, steps: int | None):
             log.info("no checkpoint in %s: starting afresh", out)
         torch.manual_seed(config.seed)
         in_channels = channels(config.input_features)
-        model = get_model(config.architecture, config.out_channels, in_channels).train()
+        model = get_model(config.architecture, config.out_channels, in_channels)
+        if config.init_from is not None:
+            _initialise(model, config)
+        set_mode(model, config)
         return model, config, None
     model, saved, extra = ckpt.load_state(latest)
+    set_mode(model, saved)
     if saved.model_copy(update={"steps": config.steps}) != config:
         log.warning("resuming with the config stored in %s, not the one given", latest)
     config = saved if steps is None else saved.model_copy(update={"steps": steps})
     log.info("resuming %s at step %d", latest, extra["step"])
     return model, config, extra
+
+
+def _initialise(model, config: TrainConfig) -> None:
+    """Start from init_from's weights; its architecture and inputs must be this run's."""
+    source, encoder, _ = load_checkpoint(config.init_from)
+    ours = (config.architecture, config.out_channels, config.voxel_size, config.input_features)
+    theirs = (encoder.architecture, encoder.out_channels, encoder.voxel_size)
+    if ours != (*theirs, encoder.input_features):
+        raise ValueError(
+            f"init_from {config.init_from} is {theirs + (encoder.input_features,)}, "
+            f"but this run is {ours}"
+        )
+    model.load_state_dict(source.state_dict())
+    log.info("initialised from %s", config.init_from)
 
 
 def _append(path: Path, record: dict) -> None:
@@ -197,8 +249,9 @@ def train(
     if steps is not None:
         config = config.model_copy(update={"steps": steps})
     model, config, extra = _resume(out, config, resume, steps)
+    trained = model.embedding if config.train == "embedding" else model
     optimizer = torch.optim.AdamW(
-        model.parameters(), lr=config.optim.lr, weight_decay=config.optim.weight_decay
+        trained.parameters(), lr=config.optim.lr, weight_decay=config.optim.weight_decay
     )
     start, history = 0, []
     if extra is not None:
@@ -210,7 +263,8 @@ def train(
     data = build_data(config)
     draw = sampler(config, data)
     baseline = _baseline(out, config, data.validation)
-    best = max((h["inlier_ratio"] for h in history), default=-1.0)
+    metric = config.val.best_metric
+    best = max((h[metric] for h in history), default=-1.0)
     if start == 0:
         history.append({"step": 0, **validate(model, config, data.validation)})
         _append(out / "metrics.jsonl", {"val": history[-1]})
@@ -244,7 +298,7 @@ def train(
             seconds = (time.perf_counter() - tic) / len(window)
             record |= {"step": done, "lr": lr, "sec_per_step": seconds}
             _append(out / "metrics.jsonl", record)
-            bar.set_postfix(loss=f"{record['loss']:.3f}", pos=f"{record['pos']:.3f}")
+            bar.set_postfix(loss=f"{record['loss']:.3f}")
             log.info("step %d: %s", done, {k: round(v, 4) for k, v in record.items()})
             window, tic = [], time.perf_counter()
         validated = done % config.val.every == 0 or done == config.steps
@@ -254,8 +308,8 @@ def train(
             log.info("validation at step %d: %s", done, history[-1])
         if validated or done % config.checkpoint_every == 0:
             path = save(done)
-            if validated and history[-1]["inlier_ratio"] > best:
-                best = history[-1]["inlier_ratio"]
+            if validated and history[-1][metric] > best:
+                best = history[-1][metric]
                 ckpt.mark_best(out, path)
     bar.close()
     if path is None:  # nothing to do: steps <= the checkpoint's step, and no checkpoint yet

@@ -73,9 +73,7 @@ class TripletSampler:
 
     def _view(self, index: int, rng: np.random.Generator) -> ViewVoxels:
         ncc = self.shapes[index].sample(self.points, rng)
-        return voxelise_view(
-            augment(ncc, index, rng, self.aug), self.voxel, self.input_features
-        )
+        return voxelise_view(augment(ncc, index, rng, self.aug), self.voxel, self.input_features)
 
     def _anchor(self, rng: np.random.Generator) -> int:
         use_real = len(self.gen_anchors) == 0 or rng.random() < self.real_weight

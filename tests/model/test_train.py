@@ -187,3 +187,35 @@ def test_three_steps_checkpoint_resume_export_and_serve(tmp_path):
     assert m["architecture"]["name"] == "resunet-small"
     feats = extractor.extract(generated("chair", 1, 7)[0].sample(2000, np.random.default_rng(0)))
     assert feats.local.shape == (len(feats.xyz), 32) and feats.global_.shape == (256,)
+
+
+def test_embedding_stage_trains_only_the_head_of_a_local_stage_checkpoint(tmp_path):
+    tiny = TINY | {"data": TINY["data"] | {"cache_dir": str(tmp_path / "cache")}}
+    local = tmp_path / "local.json"
+    local.write_text(json.dumps(tiny | {"loss": TINY["loss"] | {"triplet_weight": 0.0}}))
+    runner = CliRunner()
+    base = ["train", "--category", "chair", "--steps", "2"]
+    result = runner.invoke(app, [*base, "--config", str(local), "--out", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    start = latest_checkpoint(tmp_path / "a")
+
+    stage = tiny | {"init_from": str(start), "train": "embedding"}
+    stage["val"] = TINY["val"] | {"best_metric": "precision_at_m"}
+    (tmp_path / "b.json").write_text(json.dumps(stage))
+    args = [*base, "--config", str(tmp_path / "b.json"), "--out", str(tmp_path / "b")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    before, _, _ = load_state(start)
+    after, saved, _ = load_state(latest_checkpoint(tmp_path / "b"))
+    assert saved.train == "embedding" and (tmp_path / "b" / "best.pt").is_file()
+    old, new = before.state_dict(), after.state_dict()
+    head = [k for k in new if k.startswith("embedding.")]
+    assert head and all(not torch.equal(old[k], new[k]) for k in head if k.endswith("weight"))
+    # The frozen encoder, BatchNorm running statistics included, is bit-identical.
+    assert all(torch.equal(old[k], new[k]) for k in new if not k.startswith("embedding."))
+
+    stage["architecture"] = "resunet"
+    (tmp_path / "c.json").write_text(json.dumps(stage))
+    args = [*base, "--config", str(tmp_path / "c.json"), "--out", str(tmp_path / "c")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 1 and "init_from" in result.output

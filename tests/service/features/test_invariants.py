@@ -36,7 +36,9 @@ def test_features_tell_flat_regions_from_edges_and_follow_the_voxel_order():
     assert offset[~interior].mean() > 5 * offset[interior].mean()
     # Rows follow the input rows: a permutation of the voxels permutes the features.
     order = np.random.default_rng(0).permutation(len(plate))
-    np.testing.assert_allclose(input_features("invariant", plate[order], VOXEL), f[order], atol=1e-5)
+    np.testing.assert_allclose(
+        input_features("invariant", plate[order], VOXEL), f[order], atol=1e-5
+    )
 
 
 def test_ones_are_fcgf_constant_input_and_tiny_clouds_stay_finite():
@@ -47,5 +49,7 @@ def test_ones_are_fcgf_constant_input_and_tiny_clouds_stay_finite():
 
 
 def test_unknown_kind_is_refused_by_name():
-    with pytest.raises(ValueError, match="unknown input features 'normals'; known: ones, invariant"):
+    with pytest.raises(
+        ValueError, match="unknown input features 'normals'; known: ones, invariant"
+    ):
         channels("normals")

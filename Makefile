@@ -22,8 +22,9 @@ $(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(BIN)/pip install -q -e clients/python
 	touch $@
 
-# The embedded default catalog: generated chairs and tables, built once and cached.
-$(DEMO_INDEX)/manifest.json: $(STAMP) $(wildcard model/shapes/*.py service/features/*.py)
+# The embedded default catalog: generated chairs and tables, built once and cached; rebuilt when
+# a shipped per-category model changes (it encodes that category).
+$(DEMO_INDEX)/manifest.json: $(STAMP) $(wildcard model/shapes/*.py service/features/*.py model/artifacts/*.onnx)
 	$(BIN)/corsair index demo --out $(DEMO_INDEX)
 
 demo-index: $(DEMO_INDEX)/manifest.json

@@ -15,11 +15,12 @@ RUN mkdir service index model \
     && rm /wheels/corsair-*.whl
 COPY service service
 COPY index index
+# model/ includes model/artifacts/, the shipped per-category encoders (<category>.onnx and its
+# manifest): the wheel carries them as package data (pyproject.toml), and the service serves
+# each category with its own from site-packages/model/artifacts/ (FeatureSettings.models).
 COPY model model
 RUN pip wheel --no-deps --wheel-dir /wheels . \
     && if ls /wheels | grep -iE '^(torch|nvidia)'; then echo "torch in the runtime" >&2; exit 1; fi
-# Shipped learned-encoder artifacts (.onnx + manifest), if any: an empty folder otherwise.
-RUN mkdir -p model/artifacts
 
 # --- runtime: Open3D's system libraries and the wheels, nothing else ---------------------------
 # Both stages on Debian 12 (bookworm), pinned: the system libraries below were checked against
@@ -32,10 +33,14 @@ RUN apt-get update \
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
     pip install --no-cache-dir --no-index --find-links=/wheels corsair \
     && python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
+# Every encoder of the build context reached the image, where the service looks for them.
+RUN --mount=type=bind,from=build,source=/src/model,target=/tmp/model \
+    python -c "from pathlib import Path; from service.settings import shipped_models as m; \
+want, got = m(Path('/tmp/model/artifacts')), m(); print('per-category models:', sorted(got)); \
+assert sorted(want) == sorted(got), (want, got)"
 RUN useradd --create-home --uid 10001 corsair \
-    && mkdir -p /data/index /opt/corsair \
+    && mkdir -p /data/index \
     && chown corsair:corsair /data/index
-COPY --from=build /src/model/artifacts /opt/corsair/artifacts
 
 # Settings (service/settings.py, CORSAIR_*), all overridable at `docker run -e` / compose.
 # The index folder is a named volume in compose: Docker fills an empty named volume with what

@@ -4,7 +4,7 @@ Examples:
     corsair index demo --out .cache/demo-index
     corsair index build --category chair --source ~/cad/chairs --out my-index
     corsair serve --index my-index --host 127.0.0.1 --port 8000
-    corsair export --random-init --out model/artifacts/untrained.onnx
+    corsair export --random-init --out .cache/untrained.onnx
 """
 
 import functools
@@ -106,7 +106,8 @@ def export(
 ) -> None:
     """Export the encoder to ONNX for the learned feature backend (needs the train extra).
 
-    Example: corsair export --checkpoint runs/best.pt --out model/artifacts/resunet.onnx
+    Example: corsair export --checkpoint runs/best.pt --out model/artifacts/chair.onnx
+    (model/artifacts/<category>.onnx serves that category by default).
     """
     if (checkpoint is None) == (not random_init):
         raise ValueError("give exactly one of --checkpoint CKPT and --random-init")
@@ -172,14 +173,18 @@ def index_build(
     """Add or replace CATEGORY in the index OUT, one model per file in SOURCE (id = file stem)."""
     from index.store import write_category
     from service.catalog import build_from_folder
-    from service.factories import get_extractor
+    from service.factories import get_extractors
 
     logging.basicConfig(level="INFO", format="%(levelname)s %(message)s")
     settings = _settings()
     g = _symmetry_classes(settings, category, symmetry_classes)
-    data = build_from_folder(source, category, get_extractor(settings), g, mesh_points)
+    extractor = get_extractors(settings).for_category(category)  # the one that will serve it
+    data = build_from_folder(source, category, extractor, g, mesh_points)
     write_category(out, data)
-    typer.echo(f"{out}: category {category!r} now holds {len(data.models)} models (G={g})")
+    typer.echo(
+        f"{out}: category {category!r} now holds {len(data.models)} models (G={g}), "
+        f"features {extractor.name}"
+    )
 
 
 @index_app.command("demo")
@@ -193,12 +198,13 @@ def index_demo(
     from index.store import write_category
     from model.shapes import CATEGORIES
     from service.catalog import build_generated
-    from service.factories import get_extractor
+    from service.factories import get_extractors
 
     settings = _settings()
-    extractor = get_extractor(settings)
+    extractors = get_extractors(settings)
     for category in CATEGORIES:
         g = _symmetry_classes(settings, category, None)
+        extractor = extractors.for_category(category)
         write_category(out, build_generated(category, per_category, extractor, g, seed))
     typer.echo(f"{out}: demo catalog, {per_category} models per category {CATEGORIES}")
 

@@ -5,6 +5,8 @@ turned into input units here, once.
 """
 
 import math
+from collections.abc import Mapping
+from pathlib import Path
 
 from service.features.base import FeatureExtractor
 from service.registration.engine import EngineParams, RegistrationEngine
@@ -13,29 +15,61 @@ from service.settings import FeatureSettings, Settings
 
 
 def get_extractor(settings: Settings) -> FeatureExtractor:
+    """The default extractor: `features.backend`, for every category features.models omits."""
     f = settings.features
     if f.backend == "classical-fpfh":
         from service.features.classical import ClassicalExtractor
 
         return ClassicalExtractor(f.voxel_size, f.normal_radius_voxels, f.feature_radius_voxels)
     if f.backend == "learned":
-        return _learned_extractor(f)
+        if f.model_path is None:
+            raise ValueError(
+                "feature backend 'learned' needs features.model_path "
+                "(CORSAIR_FEATURES__MODEL_PATH): an .onnx written by `corsair export`"
+            )
+        return _learned_extractor(f, f.model_path)
     raise ValueError(f"unknown feature backend {f.backend!r}; available: classical-fpfh, learned")
 
 
-def _learned_extractor(f: FeatureSettings) -> FeatureExtractor:
+class Extractors:
+    """The feature extractor of each category: its own learned model when features.models names
+    one, else the default. Built once; each extractor is thread-safe and shared."""
+
+    def __init__(
+        self, default: FeatureExtractor, by_category: Mapping[str, FeatureExtractor] | None = None
+    ):
+        self.default = default
+        self.by_category = dict(by_category or {})
+
+    def for_category(self, category: str) -> FeatureExtractor:
+        return self.by_category.get(category, self.default)
+
+
+def get_extractors(settings: Settings) -> Extractors:
+    """The default extractor and one LearnedExtractor per model file (categories naming the same
+    file share it, and its onnxruntime session)."""
+    f = settings.features
+    default = get_extractor(settings)
+    loaded: dict[Path, FeatureExtractor] = {}
+    if f.backend == "learned" and f.model_path is not None:
+        loaded[f.model_path.resolve()] = default
+    by_category = {}
+    for category, path in sorted(f.models.items()):
+        key = Path(path).resolve()
+        if key not in loaded:
+            loaded[key] = _learned_extractor(f, path)
+        by_category[category] = loaded[key]
+    return Extractors(default, by_category)
+
+
+def _learned_extractor(f: FeatureSettings, model_path: Path) -> FeatureExtractor:
     from service.features.learned import LearnedExtractor
 
-    if f.model_path is None:
-        raise ValueError(
-            "feature backend 'learned' needs features.model_path (CORSAIR_FEATURES__MODEL_PATH): "
-            "an .onnx written by `corsair export`"
-        )
-    extractor = LearnedExtractor(f.model_path, intra_op_threads=f.onnx_threads)
+    extractor = LearnedExtractor(model_path, intra_op_threads=f.onnx_threads)
     # The model fixes the voxel size; the RANSAC and ICP thresholds are in voxels of the settings.
     if not math.isclose(extractor.voxel_size, f.voxel_size):
         raise ValueError(
-            f"{f.model_path} was trained at voxel size {extractor.voxel_size}, but "
+            f"{model_path} was trained at voxel size {extractor.voxel_size}, but "
             f"features.voxel_size is {f.voxel_size}; set CORSAIR_FEATURES__VOXEL_SIZE="
             f"{extractor.voxel_size}"
         )

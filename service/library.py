@@ -18,7 +18,7 @@ from service.errors import (
     InvalidRequest,
     UnknownModel,
 )
-from service.features.base import category_scale
+from service.features.base import FeatureExtractor, category_scale
 from service.pipeline import Pipeline
 from service.pointcloud import as_points
 
@@ -90,14 +90,15 @@ class CadLibrary:
                 scale = current.scale if current is not None else category_scale([xyz])
             except ValueError as exc:  # every point at one spot: no size to scale by
                 raise InvalidPointCloud(f"points: {exc}") from None
-            model = self._encode(cad_id, category, xyz / scale, symmetry_classes, source)
+            extractor = self.pipeline.extractor_for(category)
+            model = self._encode(extractor, cad_id, category, xyz / scale, symmetry_classes, source)
             try:
                 data, replaced = store.upsert_models(
                     self.pipeline.settings.index_dir,
                     category,
                     (model,),
                     symmetry_classes=g if symmetry_classes is None else symmetry_classes,
-                    extractor=self.pipeline.extractor.describe(),
+                    extractor=extractor.describe(),
                     scale=scale,
                 )
             except ValueError as exc:  # the category on disk holds other features
@@ -106,11 +107,18 @@ class CadLibrary:
             self._swap(category, CategoryIndex(data))
         return ModelWrite(model, not replaced, category_created)
 
+    @staticmethod
     def _encode(
-        self, cad_id: str, category: str, xyz, symmetry_classes: int | None, source: str
+        extractor: FeatureExtractor,
+        cad_id: str,
+        category: str,
+        xyz,
+        symmetry_classes: int | None,
+        source: str,
     ) -> CadModel:
-        """Canonical-scale points -> the model as stored: downsampled xyz and its features."""
-        f = self.pipeline.extractor.extract(xyz)
+        """Canonical-scale points -> the model as stored: downsampled xyz and the features of
+        its category's extractor (the one its queries are encoded with)."""
+        f = extractor.extract(xyz)
         return CadModel(cad_id, category, source, f.xyz, f.local, f.global_, symmetry_classes)
 
     def delete(self, cad_id: str, category: str | None = None) -> str:

@@ -9,7 +9,7 @@ import numpy as np
 
 from index.store import CadIndex, CategoryIndex
 from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
-from service.factories import get_engine, get_extractor
+from service.factories import Extractors, get_engine, get_extractors
 from service.features.base import FeatureExtractor, Features
 from service.pointcloud import as_points
 from service.quality import assess, extent_warning
@@ -69,31 +69,37 @@ class Pipeline:
     def __init__(
         self,
         index: CadIndex,
-        extractor: FeatureExtractor,
+        extractors: Extractors,
         engine: RegistrationEngine,
         settings: Settings,
     ):
         self.index = index
-        self.extractor = extractor
+        self.extractors = extractors
         self.engine = engine
         self.settings = settings
         # Held by whoever writes the index folder and swaps the result in (the library) and by
         # the reload watcher while it swaps, so the two cannot interleave.
         self.write_lock = threading.RLock()
-        for cat in index.categories.values():
-            check_compatible(cat, extractor)
+        self._check(index)
 
     def swap_index(self, index: CadIndex) -> None:
         """Serve `index` from now on. Requests in flight keep the snapshot they started with:
         they read `self.index` once, and an index is never modified in place."""
-        for cat in index.categories.values():
-            check_compatible(cat, self.extractor)
+        self._check(index)
         self.index = index
+
+    def _check(self, index: CadIndex) -> None:
+        for name, cat in index.categories.items():
+            check_compatible(cat, self.extractor_for(name))
 
     @classmethod
     def from_settings(cls, settings: Settings) -> "Pipeline":
         index = CadIndex.load(settings.index_dir)
-        return cls(index, get_extractor(settings), get_engine(settings), settings)
+        return cls(index, get_extractors(settings), get_engine(settings), settings)
+
+    def extractor_for(self, category: str) -> FeatureExtractor:
+        """The extractor that encodes `category`'s queries and models (features.models)."""
+        return self.extractors.for_category(category)
 
     def category(self, name: str, index: CadIndex | None = None) -> CategoryIndex:
         categories = (index or self.index).categories
@@ -102,12 +108,12 @@ class Pipeline:
             raise UnknownCategory(f"category {name!r} is not in the index; known: {known}")
         return categories[name]
 
-    def encode(self, points, scale: float = 1.0) -> Features:
-        """Validated query points -> features at the extractor's resolution, computed on the
-        points divided by the category's scale (its canonical units)."""
+    def encode(self, points, category: str, scale: float = 1.0) -> Features:
+        """Validated query points -> features by the category's extractor, at its resolution,
+        computed on the points divided by the category's scale (its canonical units)."""
         limits = self.settings.limits
         xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
-        return self.extractor.extract(xyz / np.float32(scale))
+        return self.extractor_for(category).extract(xyz / np.float32(scale))
 
     def search(
         self, cat: CategoryIndex, feats: Features, k: int, candidates: list[str] | None = None
@@ -140,7 +146,7 @@ class Pipeline:
         self, points, category: str, k: int | None = None, candidates: list[str] | None = None
     ) -> Retrieval:
         watch, cat = Stopwatch(), self.category(category)
-        feats = self.encode(points, cat.scale)
+        feats = self.encode(points, category, cat.scale)
         watch.lap("encode")
         hits = self.search(cat, feats, k or self.settings.retrieval.default_k, candidates)
         watch.lap("retrieve")
@@ -172,7 +178,7 @@ class Pipeline:
             )
         options = self._options(seed, refine, up, time_budget_ms)
         # Encode the query: local features F^X and global feature g^X.
-        query = self.encode(points, cat.scale)
+        query = self.encode(points, category, cat.scale)
         watch.lap("encode")
         # Retrieve the top_k models in global-feature space, unless the caller named one.
         hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates)
@@ -192,7 +198,8 @@ class Pipeline:
         ]
         attempts.sort(key=lambda a: a.result.scd)  # failures (scd = inf) last, stable
         # Judged in canonical units (thresholds are in voxels), reported in the caller's.
-        status, reason = assess(attempts[0].result, self.settings, self.extractor.voxel_size)
+        voxel = self.extractor_for(category).voxel_size
+        status, reason = assess(attempts[0].result, self.settings, voxel)
         attempts = [replace(a, result=to_caller_units(a.result, cat.scale)) for a in attempts]
         warnings = [extent_warning(query.xyz, cat)]
         if any(a.result.timed_out for a in attempts):

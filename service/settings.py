@@ -6,6 +6,20 @@ from pathlib import Path
 from pydantic import BaseModel, Field, PositiveFloat, PositiveInt, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+# The trained encoders that ship with corsair, one per category (`corsair export` writes them).
+# Beside service/ in a checkout and in site-packages alike (the wheel carries them as package data).
+ARTIFACTS = Path(__file__).resolve().parents[1] / "model" / "artifacts"
+
+
+def shipped_models(folder: Path | None = None) -> dict[str, Path]:
+    """Category -> folder/<category>.onnx (default folder: ARTIFACTS), for every .onnx with its
+    manifest beside it (service/features/learned.py manifest_path); one without is unfinished."""
+    folder = ARTIFACTS if folder is None else folder
+    if not folder.is_dir():
+        return {}
+    onnx = sorted(folder.glob("*.onnx"))
+    return {p.stem: p for p in onnx if p.with_name(p.stem + ".manifest.json").is_file()}
+
 
 class FeatureSettings(BaseModel):
     backend: str = "classical-fpfh"
@@ -14,6 +28,9 @@ class FeatureSettings(BaseModel):
     feature_radius_voxels: PositiveFloat = 5.0
     # backend "learned": the .onnx written by `corsair export` (its manifest sits beside it).
     model_path: Path | None = None
+    # Per category, the learned model that serves it (an .onnx of `corsair export`); categories
+    # not listed get `backend`. Default: the shipped ones. CORSAIR_FEATURES__MODELS='{}' = none.
+    models: dict[str, Path] = Field(default_factory=shipped_models)
     onnx_threads: PositiveInt = 2  # onnxruntime intra-op threads; the target has 2 cores
 
 
@@ -74,7 +91,8 @@ class Settings(BaseSettings):
     # Poll the index folder's manifest this often and reload on change (0 = never): replicas
     # sharing one folder see each other's writes. Seconds.
     reload_interval_s: float = Field(2.0, ge=0.0)
-    features: FeatureSettings = FeatureSettings()
+    # A factory, so the shipped models are looked up when settings are made, not at import.
+    features: FeatureSettings = Field(default_factory=FeatureSettings)
     retrieval: RetrievalSettings = RetrievalSettings()
     matching: MatchingSettings = MatchingSettings()
     ransac: RansacSettings = RansacSettings()

@@ -136,5 +136,12 @@ POINT_ROUTE_ERRORS: dict[int | str, dict[str, Any]] = {
 class Health(BaseModel):
     status: Literal["ok"] = Field(description="ok: the index and the extractor are loaded")
     version: str = Field(description="corsair service version")
-    extractor: str = Field(description="the feature extractor serving, e.g. classical-fpfh")
+    extractor: str = Field(
+        description="the default feature extractor, of every category without a learned model "
+        "of its own (features.models), e.g. classical-fpfh"
+    )
+    extractors: dict[str, str] = Field(
+        description="the feature extractor serving each indexed category",
+        examples=[{"chair": "learned-resunet", "table": "classical-fpfh"}],
+    )
     categories: dict[str, int] = Field(description="number of CAD models per category")

@@ -66,7 +66,7 @@ class Open3D:
         rot, trans, inliers = register_open3d(
             points,
             self.cad_points[category, cad_id],
-            voxel=self.pipeline.extractor.voxel_size * scale,
+            voxel=self.pipeline.extractor_for(category).voxel_size * scale,
             max_iterations=self.max_iterations,
             seed=self.seed,
         )
@@ -74,6 +74,15 @@ class Open3D:
         if inliers < 3:  # Open3D signals "nothing found" with an identity pose
             rot, trans = np.full((3, 3), np.nan), np.full(3, np.nan)
         return Pose(cad_id, inliers >= 3, rot, trans, ms)
+
+
+def features_label(pipeline: Pipeline, categories: list[str]) -> str:
+    """The extractor's name when every category has the same, else each category's:
+    "chair learned-resunet, table classical-fpfh"."""
+    names = {c: pipeline.extractor_for(c).name for c in sorted(categories)}
+    if len(set(names.values())) <= 1:
+        return next(iter(names.values()), pipeline.extractors.default.name)
+    return ", ".join(f"{c} {n}" for c, n in names.items())
 
 
 def build_methods(
@@ -85,11 +94,11 @@ def build_methods(
     seed: int,
 ) -> list:
     """The methods named by keys (a subset of METHODS), in METHODS order, labelled with the
-    extractor's name so the report stays true when the extractor changes."""
+    extractors' names so the report stays true when the extractors change."""
     unknown = sorted(set(keys) - set(METHODS))
     if unknown or not keys:
         raise ValueError(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
-    ours = f"ours ({with_sym.extractor.name})"
+    ours = f"ours ({features_label(with_sym, [c for c, _ in cad_points])})"
     table = {
         "open3d": lambda: Open3D(
             "open3d",

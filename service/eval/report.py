@@ -104,7 +104,7 @@ def table2_md(result: dict) -> list[str]:
 
 
 def table3_md(result: dict) -> list[str]:
-    cats, ext = _categories(result), result["config"]["extractor"]["name"]
+    cats, ext = _categories(result), result["config"]["features"]
     rows = {(r["category"], r["kind"]): r for r in result["table3"]}
     head = [x for c in cats for x in (f"{c} P@M %", f"{c} top-1 CD", f"{c} top-1 = GT %")]
     lines = [_cells(["method", "query", *head]), "|---|---" + "|---:" * len(head) + "|"]
@@ -168,15 +168,17 @@ def timing_md(result: dict) -> list[str]:
 
 def markdown(result: dict, pictures: list[str]) -> str:
     c, m = result["config"], result["machine"]
-    ext = c["extractor"]
+    features = "; ".join(
+        f"{cat} {e['name']} v{e['version']} (voxel {e['voxel_size']})"
+        for cat, e in c["extractors"].items()
+    )
     lines = [
         "# corsair eval",
         "",
         f"Data: {c['data']}; per category {c['database']} database models and {c['queries']} "
         f"held-out queries, {c['draws']} random pose(s) and view(s) each; seed {c['seed']}; "
         f"{c['points']} query points; view noise "
-        f"{c['noise']:g} x diagonal. Features: {ext['name']} v{ext['version']} (voxel "
-        f"{ext['voxel_size']}). Symmetry for the RRE: "
+        f"{c['noise']:g} x diagonal. Features: {features}. Symmetry for the RRE: "
         + ", ".join(f"{k}: {v}" for k, v in c["symmetry"].items())
         + ".",
         f"Machine: {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, Open3D "

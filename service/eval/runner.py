@@ -16,7 +16,7 @@ from index.store import CadIndex, write_category
 from service.catalog import _encode_all
 from service.eval import metrics, report
 from service.eval.data import CategorySplit, load_folder, load_generated
-from service.eval.methods import METHODS, build_methods
+from service.eval.methods import METHODS, build_methods, features_label
 from service.eval.tables import (
     FULL,
     PARTIAL,
@@ -27,7 +27,7 @@ from service.eval.tables import (
     summarise_registration,
     summarise_retrieval,
 )
-from service.factories import get_engine, get_extractor
+from service.factories import Extractors, get_engine, get_extractors
 from service.features.base import Features
 from service.pipeline import Pipeline
 from service.settings import Settings
@@ -42,37 +42,41 @@ def load(data: Path | None, n_database: int, n_queries: int, seed: int) -> list[
     return load_folder(data, n_database, n_queries)
 
 
-def build_index(splits, settings: Settings, index_dir: Path) -> CadIndex:
-    """Encode every database shape with the configured extractor into index_dir."""
-    extractor, m = get_extractor(settings), settings.matching
+def build_index(splits, extractors: Extractors, settings: Settings, index_dir: Path) -> CadIndex:
+    """Encode every database shape with its category's extractor into index_dir."""
+    m = settings.matching
     for split in splits:
         items = [(s.shape_id, s.source, s.xyz) for s in split.database]
         g = m.symmetry_classes.get(split.category, m.default_symmetry_classes)
+        extractor = extractors.for_category(split.category)
         write_category(index_dir, _encode_all(split.category, items, extractor, g))
     return CadIndex.load(index_dir)
 
 
-def cached_index(splits, settings: Settings, folder: Path) -> CadIndex:
+def cached_index(splits, extractors: Extractors, settings: Settings, folder: Path) -> CadIndex:
     """Reuse folder's index when it was built from the same shapes with the same features."""
     key = {
         "features": settings.features.model_dump(mode="json"),
+        "extractors": {s.category: extractors.for_category(s.category).describe() for s in splits},
         "database": {s.category: [x.shape_id for x in s.database] for s in splits},
     }
     stamp = folder / "eval-key.json"
     if stamp.is_file() and json.loads(stamp.read_text()) == key:
         log.info("reusing the cached index %s", folder)
         return CadIndex.load(folder)
-    index = build_index(splits, settings, folder)
+    index = build_index(splits, extractors, settings, folder)
     stamp.write_text(json.dumps(key))
     return index
 
 
-def pipelines(index: CadIndex, settings: Settings) -> tuple[Pipeline, Pipeline]:
-    """Ours with and without symmetry-aided matching, sharing one index."""
+def pipelines(
+    index: CadIndex, extractors: Extractors, settings: Settings
+) -> tuple[Pipeline, Pipeline]:
+    """Ours with and without symmetry-aided matching, sharing one index and its extractors."""
     matching = settings.matching.model_copy(update={"use_symmetry": False})
     plain = settings.model_copy(update={"matching": matching})
-    with_sym = Pipeline(index, get_extractor(settings), get_engine(settings), settings)
-    return with_sym, Pipeline(index, get_extractor(plain), get_engine(plain), plain)
+    with_sym = Pipeline(index, extractors, get_engine(settings), settings)
+    return with_sym, Pipeline(index, extractors, get_engine(plain), plain)
 
 
 def machine() -> dict:
@@ -111,7 +115,9 @@ def run(
     started, info = time.perf_counter(), machine()
     splits = load(data, database, queries, seed)
     out.mkdir(parents=True, exist_ok=True)
-    with_sym, without_sym = pipelines(fresh_or_cached_index(splits, settings, out, cache), settings)
+    extractors = get_extractors(settings)
+    index = fresh_or_cached_index(splits, extractors, settings, out, cache)
+    with_sym, without_sym = pipelines(index, extractors, settings)
     warm_cad_splits(with_sym)
     shapes = {(s.category, x.shape_id): x for s in splits for x in s.database}
     cad_points = {key: x.xyz for key, x in shapes.items()}
@@ -152,19 +158,22 @@ def describe(data, options: dict, methods, pipeline: Pipeline, splits, settings:
         **options,
         "methods": [m.key for m in methods],
         "labels": {m.key: m.label for m in methods},
-        "extractor": pipeline.extractor.describe(),
+        "features": features_label(pipeline, [s.category for s in splits]),
+        "extractors": {s.category: pipeline.extractor_for(s.category).describe() for s in splits},
         "symmetry": {s.category: s.database[0].symmetry_source for s in splits},
         "settings": settings.model_dump(mode="json", exclude={"api_key"}),
     }
 
 
-def fresh_or_cached_index(splits, settings: Settings, out: Path, cache: bool) -> CadIndex:
+def fresh_or_cached_index(
+    splits, extractors: Extractors, settings: Settings, out: Path, cache: bool
+) -> CadIndex:
     """A fresh index in a temporary folder (read into memory, so the folder goes at once), or
     with cache the one in out/index when it matches."""
     if cache:
-        return cached_index(splits, settings, out / "index")
+        return cached_index(splits, extractors, settings, out / "index")
     with tempfile.TemporaryDirectory(prefix="corsair-eval-") as tmp:
-        return build_index(splits, settings, Path(tmp))
+        return build_index(splits, extractors, settings, Path(tmp))
 
 
 def warm_cad_splits(pipeline: Pipeline) -> None:

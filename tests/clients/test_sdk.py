@@ -75,6 +75,8 @@ def test_health_ready_and_version_are_typed(connect, server):
     assert c.ready().status == "ready"
     v = c.version()
     assert v.extractor.name == health.extractor and v.index["chair"].models == 8
+    assert health.extractors == {"chair": "classical-fpfh", "table": "classical-fpfh"}
+    assert v.extractors["table"].name == health.extractors["table"]
 
 
 @pytest.mark.parametrize("form", ["array", "list", "open3d", "npy", "ply"])

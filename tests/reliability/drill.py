@@ -97,6 +97,7 @@ def start_server(index_dir: Path, log: Path, **settings) -> Server:
     env = {k: v for k, v in os.environ.items() if not k.startswith("CORSAIR_")}
     env |= {"CORSAIR_RELOAD_INTERVAL_S": "0", "CORSAIR_LIMITS__MAX_CONCURRENT": str(MAX_CONCURRENT),
             "CORSAIR_LIMITS__MAX_QUEUED": str(MAX_QUEUED)}  # fmt: skip
+    env["CORSAIR_FEATURES__MODELS"] = "{}"  # build_index's classical features for every category
     env |= {f"CORSAIR_{key.upper()}": str(value) for key, value in settings.items()}
     port = free_port()
     argv = [str(CORSAIR), "serve", "--index", str(index_dir), "--host", "127.0.0.1"]

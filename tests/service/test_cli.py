@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 from typer.testing import CliRunner
 
@@ -79,3 +81,17 @@ def test_a_folder_without_readable_models_is_an_error(tmp_path):
     ]
     r = runner.invoke(app, args)
     assert r.exit_code == 1 and "no readable model files" in r.output
+
+
+def test_index_build_encodes_a_category_with_its_model(tmp_path, chair_model):
+    source, out = _cad_folder(tmp_path / "cad"), tmp_path / "index"
+    env = {"CORSAIR_FEATURES__MODELS": json.dumps({"chair": str(chair_model)})}
+    args = ["index", "build", "--source", str(source), "--out", str(out), "--category"]
+    r = runner.invoke(app, [*args, "chair"], env=env)
+    assert r.exit_code == 0, r.output
+    assert "features learned-resunet-small" in r.output
+    r = runner.invoke(app, [*args, "table"], env=env)
+    assert r.exit_code == 0 and "features classical-fpfh" in r.output
+    info = runner.invoke(app, ["index", "info", str(out)]).output
+    assert "chair: 4 models, G=2, learned-resunet-small vuntrained-" in info
+    assert "table: 4 models, G=4, classical-fpfh v1" in info

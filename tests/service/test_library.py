@@ -87,3 +87,22 @@ def test_concurrent_writers_lose_nothing(library):
     assert ids <= set(library.pipeline.index.categories["chair"].cad_ids)
     on_disk = CadIndex.load(library.pipeline.settings.index_dir).categories["chair"]
     assert ids <= set(on_disk.cad_ids) and len(on_disk) == 12
+
+
+def test_a_model_is_encoded_and_recorded_with_its_categorys_extractor(
+    per_category_settings, tmp_path
+):
+    index_dir = shutil.copytree(per_category_settings.index_dir, tmp_path / "index")
+    settings = per_category_settings.model_copy(update={"index_dir": index_dir})
+    library = CadLibrary(Pipeline.from_settings(settings))
+    pipeline = library.pipeline
+    chair = library.add("my-chair", "chair", _points("chair")).model
+    assert chair.local.shape[1] == 16  # the chair model's features
+    sofa = library.add("my-sofa", "sofa", _points("chair", seed=101))
+    assert sofa.category_created and sofa.model.local.shape[1] == 33  # the default: FPFH
+    on_disk = CadIndex.load(index_dir).categories
+    assert on_disk["chair"].extractor == pipeline.extractor_for("chair").describe()
+    assert on_disk["sofa"].extractor["name"] == "classical-fpfh"
+    # The new category is served: a query is encoded by its extractor and retrieves the model.
+    hits = pipeline.retrieve(_points("chair", seed=101), "sofa", k=1).hits
+    assert hits[0].cad_id == "my-sofa"

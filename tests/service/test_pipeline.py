@@ -6,9 +6,12 @@ import sys
 import numpy as np
 import pytest
 
+from index.store import CadIndex
 from model.shapes import generate
-from service.errors import InvalidRequest
+from service.errors import IndexMismatch, InvalidRequest
+from service.features.learned import LearnedExtractor
 from service.pipeline import Pipeline, unit_up
+from service.settings import Settings
 
 SCRIPT = """
 import json, sys
@@ -61,3 +64,42 @@ def test_top_k_out_of_range(settings, top_k):
 
 def test_up_is_normalised():
     np.testing.assert_allclose(unit_up([0, 0, 2]), [0, 0, 1])
+
+
+def test_each_category_is_encoded_by_its_own_extractor(per_category_settings, chair_model):
+    pipeline = Pipeline.from_settings(per_category_settings)
+    points = generate("chair", 2).sample(2000, seed=9)
+    chair = pipeline.encode(points, "chair")
+    np.testing.assert_allclose(chair.local, LearnedExtractor(chair_model).extract(points).local)
+    assert chair.local.shape[1] == 16  # the exported model's local features
+    table = pipeline.encode(generate("table", 2).sample(2000, seed=9), "table")
+    assert table.local.shape[1] == 33  # FPFH
+    assert pipeline.extractor_for("chair").name == "learned-resunet-small"
+    assert pipeline.extractor_for("table").name == "classical-fpfh"
+
+
+def test_an_index_built_per_category_is_served(per_category_settings):
+    pipeline = Pipeline.from_settings(per_category_settings)
+    index = pipeline.index.categories
+    assert index["chair"].extractor == pipeline.extractor_for("chair").describe()
+    assert index["table"].extractor["name"] == "classical-fpfh"
+    table = generate("table", 2).sample(3000, seed=9)
+    assert pipeline.retrieve(table, "table", k=1).hits[0].cad_id == "demo-table-0002"
+    chair = generate("chair", 1).sample(3000, seed=9)
+    assert len(pipeline.retrieve(chair, "chair", k=3).hits) == 3
+    out = pipeline.register(chair, "chair", "demo-chair-0001", seed=0)  # untrained: any pose
+    assert out.category == "chair" and out.status in ("ok", "low_confidence", "failed")
+
+
+def test_a_classical_chair_index_is_refused_when_chairs_have_a_model(small_index, chair_model):
+    settings = Settings(index_dir=small_index, features={"models": {"chair": chair_model}})
+    with pytest.raises(IndexMismatch, match="category 'chair' was indexed with name='classical"):
+        Pipeline.from_settings(settings)
+
+
+def test_a_reload_of_a_mismatched_category_is_refused(per_category_settings, small_index):
+    pipeline = Pipeline.from_settings(per_category_settings)
+    served = pipeline.index
+    with pytest.raises(IndexMismatch, match="category 'chair'.*learned-resunet-small"):
+        pipeline.swap_index(CadIndex.load(small_index))
+    assert pipeline.index is served

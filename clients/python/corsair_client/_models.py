@@ -125,7 +125,8 @@ class ModelWritten(ModelInfo):
 class Health(_Model):
     status: str
     version: str
-    extractor: str
+    extractor: str  # the default one, of categories without a model of their own
+    extractors: dict[str, str] = {}  # the one serving each indexed category
     categories: dict[str, int]  # CAD models per category
 
 
@@ -146,7 +147,8 @@ class IndexCategory(_Model):
 
 class Version(_Model):
     service: str
-    extractor: ExtractorVersion
+    extractor: ExtractorVersion  # the default one
+    extractors: dict[str, ExtractorVersion] = {}  # the one serving each indexed category
     index: dict[str, IndexCategory]
     libraries: dict[str, str]
 

@@ -10,7 +10,11 @@ router = APIRouter(tags=["health"])
 @router.get("/health", response_model=Health)
 def health(pipeline: PipelineDep) -> Health:
     """200 once the index and the feature extractor are loaded (503 before)."""
-    cats = {name: len(cat) for name, cat in pipeline.index.categories.items()}
+    categories = pipeline.index.categories  # one snapshot
     return Health(
-        status="ok", version=__version__, extractor=pipeline.extractor.name, categories=cats
+        status="ok",
+        version=__version__,
+        extractor=pipeline.extractors.default.name,
+        extractors={name: pipeline.extractor_for(name).name for name in categories},
+        categories={name: len(cat) for name, cat in categories.items()},
     )

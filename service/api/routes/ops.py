@@ -10,6 +10,7 @@ from service import __version__
 from service.api.deps import PipelineDep
 from service.api.metrics import CONTENT_TYPE
 from service.api.schemas import ErrorBody
+from service.features.base import FeatureExtractor
 
 router = APIRouter(tags=["operations"])
 NOT_READY: dict[int | str, dict[str, Any]] = {
@@ -44,7 +45,12 @@ class IndexCategory(BaseModel):
 
 class Version(BaseModel):
     service: str = Field(description="corsair service version", examples=[__version__])
-    extractor: ExtractorVersion = Field(description="the feature extractor the service runs")
+    extractor: ExtractorVersion = Field(
+        description="the default feature extractor, of every category without its own model"
+    )
+    extractors: dict[str, ExtractorVersion] = Field(
+        description="the feature extractor serving each indexed category"
+    )
     index: dict[str, IndexCategory] = Field(description="per category")
     libraries: dict[str, str] = Field(description="installed versions; absent when not installed")
 
@@ -59,14 +65,15 @@ def ready(pipeline: PipelineDep) -> Ready:
 @router.get("/version", response_model=Version, responses=NOT_READY)
 def version(pipeline: PipelineDep) -> Version:
     """Service, feature extractor, index and library versions."""
-    ex = pipeline.extractor
+    categories = pipeline.index.categories  # one snapshot
     index = {
         name: IndexCategory(models=len(cat), extractor=cat.extractor)
-        for name, cat in pipeline.index.categories.items()
+        for name, cat in categories.items()
     }
     return Version(
         service=__version__,
-        extractor=ExtractorVersion(name=ex.name, version=ex.version),
+        extractor=_version(pipeline.extractors.default),
+        extractors={name: _version(pipeline.extractor_for(name)) for name in categories},
         index=index,
         libraries=library_versions(),
     )
@@ -80,6 +87,10 @@ def version(pipeline: PipelineDep) -> Version:
 async def metrics(request: Request) -> Response:
     """Request counts and latencies by route, stage latencies, requests in flight, refusals."""
     return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE)
+
+
+def _version(extractor: FeatureExtractor) -> ExtractorVersion:
+    return ExtractorVersion(name=extractor.name, version=extractor.version)
 
 
 def library_versions() -> dict[str, str]:

@@ -36,6 +36,15 @@ def test_health_reports_the_loaded_catalog(client):
     assert r.status_code == 200
     assert r.json()["categories"] == {"chair": 8, "table": 8}
     assert r.json()["extractor"] == "classical-fpfh"
+    assert r.json()["extractors"] == {"chair": "classical-fpfh", "table": "classical-fpfh"}
+
+
+def test_health_names_each_categorys_extractor(per_category_settings):
+    with TestClient(create_app(per_category_settings)) as c:
+        body = c.get("/health").json()
+    assert body["extractors"] == {"chair": "learned-resunet-small", "table": "classical-fpfh"}
+    assert body["extractor"] == "classical-fpfh"  # the default, of categories without a model
+    assert body["categories"] == {"chair": 4, "table": 4}
 
 
 @pytest.mark.parametrize("category,seed", [("chair", 3), ("table", 6)])

@@ -214,6 +214,7 @@ def test_version_names_service_extractor_index_and_libraries(client):
     body = client.get("/version").json()
     assert body["service"] == __version__
     assert body["extractor"] == {"name": "classical-fpfh", "version": "1"}
+    assert body["extractors"]["chair"] == {"name": "classical-fpfh", "version": "1"}
     assert body["index"]["chair"]["models"] == 8
     assert body["index"]["table"]["extractor"]["name"] == "classical-fpfh"
     assert body["libraries"]["numpy"] == np.__version__
@@ -269,3 +270,19 @@ def test_config_prints_the_effective_settings_with_secrets_masked(monkeypatch):
     settings = json.loads(result.output)
     assert settings["api_key"] == "**********"
     assert settings["limits"]["max_concurrent"] == 7
+
+
+def test_version_names_each_categorys_extractor(per_category_settings, chair_model):
+    with TestClient(create_app(per_category_settings)) as c:
+        body = c.get("/version").json()
+    chair = body["extractors"]["chair"]
+    assert chair["name"] == "learned-resunet-small" and chair["version"].startswith("untrained-")
+    assert body["index"]["chair"]["extractor"]["version"] == chair["version"]
+    assert (
+        body["extractors"]["table"]
+        == body["extractor"]
+        == {
+            "name": "classical-fpfh",
+            "version": "1",
+        }
+    )

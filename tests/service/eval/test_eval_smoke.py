@@ -2,6 +2,7 @@
 every number is in range. Not an accuracy test."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -10,6 +11,9 @@ from typer.testing import CliRunner
 from service.cli import app
 from service.eval import run
 from service.eval.data import load_folder
+from service.eval.methods import features_label
+from service.eval.runner import build_index, load, pipelines
+from service.factories import get_extractors
 from service.settings import Settings
 
 TINY = Settings(ransac={"max_iterations": 400, "screen_iterations": 100})
@@ -39,11 +43,9 @@ def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
     _, result = report
     labels = result["config"]["labels"]
     assert list(labels) == ["open3d", "nosym", "sym", "sym-icp"]
-    assert all(
-        f"ours ({result['config']['extractor']['name']})" in labels[k]
-        for k in labels
-        if k != "open3d"
-    )
+    assert result["config"]["features"] == "classical-fpfh"  # every category's extractor
+    assert all("ours (classical-fpfh)" in labels[k] for k in labels if k != "open3d")
+    assert set(result["config"]["extractors"]) == {"chair", "table"}
     # 2 categories x 1 query: 1 Table I case + 2 Table II cases each, 4 methods each.
     assert len(result["records"]) == 2 * 3 * 4
     for r in result["records"]:
@@ -81,3 +83,28 @@ def test_the_cli_runs_one_method_and_rejects_unknown_ones(tmp_path, monkeypatch)
     r = CliRunner().invoke(app, [*base, "--methods", "magic", "--out", str(tmp_path / "x")])
     assert r.exit_code == 1
     assert "unknown methods ['magic']" in r.output
+
+
+def test_the_label_names_each_categorys_extractor_when_they_differ():
+    names = {"chair": "learned-resunet", "table": "classical-fpfh"}
+    pipeline = SimpleNamespace(
+        extractor_for=lambda c: SimpleNamespace(name=names.get(c, "classical-fpfh")),
+        extractors=SimpleNamespace(default=SimpleNamespace(name="classical-fpfh")),
+    )
+    assert features_label(pipeline, ["table", "chair"]) == (
+        "chair learned-resunet, table classical-fpfh"
+    )
+    assert features_label(pipeline, ["table"]) == "classical-fpfh"
+
+
+def test_each_split_is_indexed_and_served_by_its_categorys_extractor(chair_model, tmp_path):
+    settings = Settings(features={"models": {"chair": chair_model}})
+    extractors = get_extractors(settings)
+    index = build_index(load(None, 2, 1, seed=0), extractors, settings, tmp_path)
+    assert index.categories["chair"].extractor["name"] == "learned-resunet-small"
+    assert index.categories["table"].extractor["name"] == "classical-fpfh"
+    with_sym, without_sym = pipelines(index, extractors, settings)  # checks every category
+    assert with_sym.extractor_for("chair") is without_sym.extractor_for("chair")
+    assert features_label(with_sym, ["chair", "table"]) == (
+        "chair learned-resunet-small, table classical-fpfh"
+    )

@@ -8,7 +8,17 @@ import numpy as np
 
 from service.eval import paper
 from service.eval.figures import plot_alignment, plot_rre_cdf
-from service.eval.tables import FULL, GT_SIMILAR, PARTIAL, RANDOM_POSITIVE, RRE_DEG, RTE, TOP1
+from service.eval.tables import (
+    D2,
+    FULL,
+    GT_SIMILAR,
+    OURS,
+    PARTIAL,
+    RANDOM_POSITIVE,
+    RRE_DEG,
+    RTE,
+    TOP1,
+)
 
 
 def write(out: Path, result: dict, renders, cad_points: dict) -> None:
@@ -103,28 +113,41 @@ def table2_md(result: dict) -> list[str]:
     return lines
 
 
+def _retrieval_labels(result: dict) -> dict[str, str]:
+    """Table III's retrieval methods and their row labels, ours first; an older results.json
+    has ours only, without a method key."""
+    c = result["config"]
+    labels = {OURS: f"ours ({c['features']}), every variant"}
+    if any(r.get("method") == D2 for r in result["table3"]):
+        d2 = c.get("d2", {})
+        params = f", {d2['pairs'] // 1000}k pairs, {d2['bins']} bins" if d2 else ""
+        labels[D2] = c.get("retrieval_labels", {}).get(D2, "D2 shape distribution") + params
+    return labels
+
+
 def table3_md(result: dict) -> list[str]:
-    cats, ext = _categories(result), result["config"]["features"]
-    rows = {(r["category"], r["kind"]): r for r in result["table3"]}
+    cats = _categories(result)
+    rows = {(r["category"], r["kind"], r.get("method", OURS)): r for r in result["table3"]}
     head = [x for c in cats for x in (f"{c} P@M %", f"{c} top-1 CD", f"{c} top-1 = GT %")]
     lines = [_cells(["method", "query", *head]), "|---|---" + "|---:" * len(head) + "|"]
-    for kind in (FULL, PARTIAL):
-        cells = []
-        for c in cats:
-            r = rows.get((c, kind))
-            cells += (
-                ["-"] * 3
-                if r is None
-                else [
-                    f"{r['precision_at_m_pct']:.1f}",
-                    f"{r['top1_cd']:.4f}",
-                    f"{r['top1_is_gt_pct']:.0f}",
-                ]
-            )
-        lines.append(_cells([f"ours ({ext}), every variant", kind, *cells]))
+    for method, label in _retrieval_labels(result).items():
+        for kind in (FULL, PARTIAL):
+            cells = []
+            for c in cats:
+                r = rows.get((c, kind, method))
+                cells += (
+                    ["-"] * 3
+                    if r is None
+                    else [
+                        f"{r['precision_at_m_pct']:.1f}",
+                        f"{r['top1_cd']:.4f}",
+                        f"{r['top1_is_gt_pct']:.0f}",
+                    ]
+                )
+            lines.append(_cells([label, kind, *cells]))
     chance = []
     for c in cats:
-        r = rows.get((c, FULL))
+        r = rows.get((c, FULL, OURS))
         chance += (
             ["-"] * 3
             if r is None
@@ -157,11 +180,18 @@ def timing_md(result: dict) -> list[str]:
             ]
             cells.append(f"{np.median(ms):.0f}" if ms else "-")
         lines.append(_cells([label, *cells]))
-    retrieval = [r["ms"] for r in result["retrievals"]]
+    retrieval = [r["ms"] for r in result["retrievals"] if r.get("method", OURS) == OURS]
+    d2 = [r["ms"] for r in result["retrievals"] if r.get("method") == D2]
     if retrieval:
         lines += [
             "",
             f"Retrieval alone (encode + search, k = M): median {np.median(retrieval):.0f} ms.",
+        ]
+    if d2:
+        lines += [
+            "",
+            f"D2 retrieval (the query's histogram + L1 to every database model's, precomputed): "
+            f"median {np.median(d2):.1f} ms.",
         ]
     return lines
 
@@ -198,6 +228,9 @@ def markdown(result: dict, pictures: list[str]) -> str:
         "",
         *table2_md(result),
         "## Table III: retrieval (Precision@M, M = 10% of the database; top-1 Chamfer distance)",
+        "",
+        "Ours (the served global feature) and the classical D2 shape distribution (histogram of "
+        "random point-pair distances, L1), on the same queries and database.",
         "",
         *table3_md(result),
         "",

@@ -15,10 +15,13 @@ from tqdm import tqdm
 from index.store import CadIndex, write_category
 from service.catalog import _encode_all
 from service.eval import metrics, report
+from service.eval.d2 import D2_LABEL, D2Retrieval
 from service.eval.data import CategorySplit, load_folder, load_generated
 from service.eval.methods import METHODS, build_methods, features_label
 from service.eval.tables import (
+    D2,
     FULL,
+    OURS,
     PARTIAL,
     TOP1,
     make_cases,
@@ -132,13 +135,14 @@ def run(
         for c in make_cases(s, cds[s.category][0], seed, i, n_points, noise, draws)
     ]
     log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
-    retrievals = retrieve_all(with_sym, splits, cases, cds)
+    d2 = D2Retrieval.build(splits)
+    retrievals = retrieve_all(with_sym, d2, splits, cases, cds)
     orders = {key: x.rotation_order for key, x in shapes.items()}
     records, renders = register_all(chosen, cases, cad_points, orders, alignments, progress)
     options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
                    noise=noise, open3d_iterations=open3d_iterations)  # fmt: skip
     result = {
-        "config": describe(data, options, chosen, with_sym, splits, settings),
+        "config": describe(data, options, chosen, with_sym, splits, settings, d2),
         "machine": {**info, "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
         "table1": summarise_registration(records, "I"),
         "table2": summarise_registration(records, "II"),
@@ -151,14 +155,19 @@ def run(
     return result
 
 
-def describe(data, options: dict, methods, pipeline: Pipeline, splits, settings: Settings) -> dict:
+def describe(
+    data, options: dict, methods, pipeline: Pipeline, splits, settings: Settings, d2: D2Retrieval
+) -> dict:
     """The run's configuration, as recorded in results.json and the report."""
+    features = features_label(pipeline, [s.category for s in splits])
     return {
         "data": str(data) if data else "generated (model/shapes)",
         **options,
         "methods": [m.key for m in methods],
         "labels": {m.key: m.label for m in methods},
-        "features": features_label(pipeline, [s.category for s in splits]),
+        "features": features,
+        "retrieval_labels": {OURS: f"ours ({features})", D2: D2_LABEL},  # Table III's methods
+        "d2": d2.describe(),
         "extractors": {s.category: pipeline.extractor_for(s.category).describe() for s in splits},
         "symmetry": {s.category: s.database[0].symmetry_source for s in splits},
         "settings": settings.model_dump(mode="json", exclude={"api_key"}),
@@ -197,8 +206,9 @@ def chamfer_matrices(split: CategorySplit) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def retrieve_all(pipeline: Pipeline, splits, cases, cds) -> list[dict]:
-    """Table III: the top-M of the full posed shape (Table I's query) and of the partial view."""
+def retrieve_all(pipeline: Pipeline, d2: D2Retrieval, splits, cases, cds) -> list[dict]:
+    """Table III: the top-M of the full posed shape (Table I's query) and of the partial view,
+    by ours (the served retrieval) and by D2, on the same points and the same database."""
     by_split = {s.category: s for s in splits}
     records = []
     for case in cases:
@@ -210,9 +220,11 @@ def retrieve_all(pipeline: Pipeline, splits, cases, cds) -> list[dict]:
         start = time.perf_counter()
         hits = pipeline.retrieve(case.points, case.category, k=m).hits
         ms = 1000 * (time.perf_counter() - start)
-        kind = FULL if case.table == "I" else PARTIAL
-        ids, (cd, cd_db) = [h.cad_id for h in hits], cds[case.category]
-        records.append(retrieval_record(split, q, kind, ids, cd, cd_db, ms))
+        kind, (cd, cd_db) = FULL if case.table == "I" else PARTIAL, cds[case.category]
+        ids = [h.cad_id for h in hits]
+        records.append(retrieval_record(split, q, kind, ids, cd, cd_db, ms, OURS))
+        d2_ids, d2_ms = d2.retrieve(case.points, case.category, k=m)
+        records.append(retrieval_record(split, q, kind, d2_ids, cd, cd_db, d2_ms, D2))
     return records
 
 

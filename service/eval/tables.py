@@ -4,7 +4,8 @@ Table I (paper Table I): a held-out full shape under a random SO(3) pose, regist
 one of its P_G (the 10% of the database nearest by Chamfer distance). Table II (paper Table II):
 a partial noisy view under a random SO(3) pose, registered with the ground-truth most similar
 model (lowest Chamfer distance) and with the top-1 retrieved one. Table III (paper Table III):
-retrieval of the full posed shape and of the partial view: Precision@M and top-1 Chamfer distance.
+retrieval of the full posed shape and of the partial view: Precision@M and top-1 Chamfer distance,
+by our global feature and by the classical D2 shape distribution (service/eval/d2.py).
 """
 
 from collections import defaultdict
@@ -20,6 +21,7 @@ RRE_DEG = (5.0, 15.0, 45.0)
 RTE = {"I": (0.03, 0.05, 0.10), "II": (0.05, 0.10, 0.15)}  # the paper's, data units
 RANDOM_POSITIVE, GT_SIMILAR, TOP1 = "random of P_G", "GT most similar", "top-1 retrieved"
 FULL, PARTIAL = "full shape, random pose", "partial noisy view, random pose"
+OURS, D2 = "ours", "d2"  # the retrieval methods of Table III: our global feature, D2
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,9 +142,17 @@ def summarise_registration(records: list[dict], table: str) -> list[dict]:
 
 
 def retrieval_record(
-    split: CategorySplit, q: int, kind: str, hits, cd: np.ndarray, cd_db: np.ndarray, ms: float
+    split: CategorySplit,
+    q: int,
+    kind: str,
+    hits,
+    cd: np.ndarray,
+    cd_db: np.ndarray,
+    ms: float,
+    method: str = OURS,
 ) -> dict:
-    """Precision@M and top-1 CD of one retrieval; hits are cad_ids, nearest first."""
+    """Precision@M and top-1 CD of one retrieval by `method` (OURS or D2); hits are cad_ids,
+    nearest first."""
     ids = [s.shape_id for s in split.database]
     ranked = [ids.index(h) for h in hits]
     m = metrics.m_of(len(ids))
@@ -150,6 +160,7 @@ def retrieval_record(
         "category": split.category,
         "query": split.queries[q].shape_id,
         "kind": kind,
+        "method": method,
         "retrieved": list(hits),
         "gt_most_similar": ids[int(np.argmin(cd[q]))],
         "precision_at_m": metrics.precision_at_m(ranked, cd[q], m),
@@ -159,19 +170,21 @@ def retrieval_record(
 
 
 def summarise_retrieval(records: list[dict], cds: dict[str, tuple]) -> list[dict]:
-    """One row per (category, query kind), plus the chance level of random retrieval:
-    Precision@M = M/|Y| x 100 and the mean CD of a random database model to the GT one."""
+    """One row per (category, query kind, retrieval method), each with the chance level of
+    random retrieval: Precision@M = M/|Y| x 100 and the mean CD of a random database model to
+    the GT one. Records without a method (older results.json) are ours."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
-        groups[r["category"], r["kind"]].append(r)
+        groups[r["category"], r["kind"], r.get("method", OURS)].append(r)
     rows = []
-    for (category, kind), rs in groups.items():
+    for (category, kind, method), rs in groups.items():
         cd, cd_db = cds[category]
         chance_cd = float(np.mean([cd_db[:, int(np.argmin(row))].mean() for row in cd]))
         rows.append(
             {
                 "category": category,
                 "kind": kind,
+                "method": method,
                 "n": len(rs),
                 "m": metrics.m_of(len(cd_db)),
                 "precision_at_m_pct": 100 * float(np.mean([r["precision_at_m"] for r in rs])),

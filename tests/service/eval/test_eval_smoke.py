@@ -12,7 +12,9 @@ from service.cli import app
 from service.eval import run
 from service.eval.data import load_folder
 from service.eval.methods import features_label
+from service.eval.report import table3_md, timing_md
 from service.eval.runner import build_index, load, pipelines
+from service.eval.tables import FULL
 from service.factories import get_extractors
 from service.settings import Settings
 
@@ -37,6 +39,7 @@ def test_the_report_json_and_pictures_are_written(report):
     text = (out / "report.md").read_text()
     for heading in ("Table I", "Table II", "Table III", "paper (their data, learned features"):
         assert heading in text
+    assert "| D2 shape distribution (Osada et al. 2002), 20k pairs, 64 bins |" in text
 
 
 def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
@@ -58,6 +61,34 @@ def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
         assert row["median_ms"] > 0
     for row in result["table3"]:
         assert 0 <= row["precision_at_m_pct"] <= 100 and row["top1_cd"] >= 0
+
+
+def test_table3_has_ours_and_d2_on_the_same_queries(report):
+    _, result = report
+    rows = {(r["category"], r["kind"], r["method"]): r for r in result["table3"]}
+    # 2 categories x (full shape, partial view) x (ours, D2)
+    assert len(rows) == len(result["table3"]) == 2 * 2 * 2
+    assert {method for _, _, method in rows} == {"ours", "d2"}
+    for row in rows.values():
+        assert 0 <= row["precision_at_m_pct"] <= 100 and row["top1_cd"] >= 0
+        assert row["chance_precision_at_m_pct"] == 50.0  # M = 1 of 2
+    for method in ("ours", "d2"):
+        queries = {(r["category"], r["query"], r["kind"]) for r in result["retrievals"]
+                   if r["method"] == method}  # fmt: skip
+        assert len(queries) == 4
+    assert result["config"]["d2"]["pairs"] == 20_000 and result["config"]["d2"]["bins"] == 64
+
+
+def test_the_report_reads_a_results_json_from_before_d2():
+    row = {"category": "chair", "kind": FULL, "n": 1, "m": 1, "precision_at_m_pct": 100.0,
+           "top1_cd": 0.0, "top1_is_gt_pct": 100.0, "chance_precision_at_m_pct": 50.0,
+           "chance_top1_cd": 0.1, "median_ms": 1.0}  # fmt: skip
+    old = {"config": {"features": "classical-fpfh", "labels": {}}, "records": [],
+           "table1": [{"category": "chair"}], "table3": [row],
+           "retrievals": [{"ms": 3.0}]}  # fmt: skip
+    text = "\n".join(table3_md(old) + timing_md(old))
+    assert "| ours (classical-fpfh), every variant | full shape, random pose | 100.0 |" in text
+    assert "D2" not in text and "median 3 ms" in text
 
 
 def test_queries_are_never_in_the_database(tmp_path):

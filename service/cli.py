@@ -103,6 +103,9 @@ def export(
     architecture: Annotated[str, typer.Option(help="with --random-init")] = "resunet",
     voxel_size: Annotated[float, typer.Option(help="with --random-init, input units")] = 0.03,
     seed: Annotated[int, typer.Option(help="with --random-init")] = 0,
+    global_feature: Annotated[
+        str, typer.Option(help="embedding (the head's g^X) or shape-distribution (classical)")
+    ] = "embedding",
 ) -> None:
     """Export the encoder to ONNX for the learned feature backend (needs the train extra).
 
@@ -119,7 +122,7 @@ def export(
         ) from None
 
     if checkpoint is not None:
-        manifest = exporter.export_checkpoint(checkpoint, out)
+        manifest = exporter.export_checkpoint(checkpoint, out, global_feature)
     else:
         manifest = exporter.export_random_init(out, architecture, voxel_size, seed=seed)
     arch, trained = manifest["architecture"], "trained" if manifest["trained"] else "UNTRAINED"

@@ -21,9 +21,11 @@ from torch import nn
 from model.encoder.checkpoint import EncoderConfig, load_checkpoint
 from model.encoder.resunet import ResUNet
 from model.encoder.sparse import fold_batchnorm
+from service.features.classical import SHAPE_DIM
 from service.features.invariants import input_features
 from service.features.kernel_maps import MAP_NAMES, build_kernel_maps, voxelise
 from service.features.learned import (
+    GLOBAL_FEATURES,
     INPUT_NAMES,
     KERNEL,
     MANIFEST_FORMAT,
@@ -64,8 +66,17 @@ def _dynamic_axes() -> dict[str, dict[int, str]]:
     return {"feats": {0: "n_s1"}, **axes, "local": {0: "n_s1"}}
 
 
-def export_onnx(model: ResUNet, config: EncoderConfig, out: str | Path, weights: dict) -> dict:
-    """Write out (.onnx) and its manifest; weights says where the weights came from."""
+def export_onnx(
+    model: ResUNet,
+    config: EncoderConfig,
+    out: str | Path,
+    weights: dict,
+    global_feature: str = "embedding",
+) -> dict:
+    """Write out (.onnx) and its manifest; weights says where the weights came from;
+    global_feature is what the service returns as the global feature (learned.py)."""
+    if global_feature not in GLOBAL_FEATURES:
+        raise ValueError(f"global_feature must be one of {GLOBAL_FEATURES}; got {global_feature!r}")
     from model.shapes import generate
 
     out = Path(out)
@@ -95,7 +106,8 @@ def export_onnx(model: ResUNet, config: EncoderConfig, out: str | Path, weights:
         "architecture": model.describe(),
         "voxel_size": config.voxel_size,
         "local_dim": model.out_channels,
-        "global_dim": model.global_dim,
+        "global_dim": model.global_dim if global_feature == "embedding" else SHAPE_DIM,
+        "global_feature": global_feature,
         "input_features": config.input_features,
         "kernel": KERNEL,
         "opset": OPSET,
@@ -112,11 +124,14 @@ def export_onnx(model: ResUNet, config: EncoderConfig, out: str | Path, weights:
     return manifest
 
 
-def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict:
+def export_checkpoint(
+    checkpoint: str | Path, out: str | Path, global_feature: str = "embedding"
+) -> dict:
     """Export a trained checkpoint (model/encoder/checkpoint.py)."""
     model, config, _ = load_checkpoint(checkpoint)
     weights = {"source": "checkpoint", "file": Path(checkpoint).name}
-    return export_onnx(model, config, out, weights | {"sha256": file_sha256(checkpoint)})
+    weights |= {"sha256": file_sha256(checkpoint)}
+    return export_onnx(model, config, out, weights, global_feature)
 
 
 def export_random_init(

@@ -40,12 +40,12 @@ def _histogram(values: np.ndarray, bins: np.ndarray) -> np.ndarray:
     return hist / max(hist.sum(), 1)
 
 
-def shape_descriptor(xyz: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """Rotation- and translation-invariant descriptor of one cloud (float32).
+def shape_distribution(xyz: np.ndarray) -> np.ndarray:
+    """Rotation- and translation-invariant distributions of one cloud (float32, SHAPE_DIM).
 
     D2 shape distribution (distances between random point pairs), the distribution of distances to
-    the centroid, the principal extents (sqrt of PCA eigenvalues), and the mean local feature
-    (a bag of FPFH words). Deterministic: the point pairs come from a fixed seed.
+    the centroid, and the principal extents (sqrt of PCA eigenvalues). Deterministic: the point
+    pairs come from a fixed seed.
     """
     rng = np.random.default_rng(0)
     i, j = rng.integers(0, len(xyz), size=(2, _D2_PAIRS))
@@ -53,8 +53,16 @@ def shape_descriptor(xyz: np.ndarray, local: np.ndarray) -> np.ndarray:
     centred = xyz - xyz.mean(0)
     radial = _histogram(np.linalg.norm(centred, axis=1), _RADIAL_BINS)
     extents = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(centred.T))[::-1], 0.0))
+    return np.concatenate([2.0 * d2, radial, extents]).astype(np.float32)
+
+
+SHAPE_DIM = len(_D2_BINS) - 1 + len(_RADIAL_BINS) - 1 + 3
+
+
+def shape_descriptor(xyz: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """`shape_distribution` and the mean local feature (a bag of FPFH words), float32."""
     bag = local.mean(0) / max(float(local.mean(0).sum()), 1e-9)
-    return np.concatenate([2.0 * d2, radial, extents, bag]).astype(np.float32)
+    return np.concatenate([shape_distribution(xyz), bag]).astype(np.float32)
 
 
 class ClassicalExtractor:
@@ -90,5 +98,5 @@ class ClassicalExtractor:
             "normal_radius_voxels": self.normal_radius,
             "feature_radius_voxels": self.feature_radius,
             "local_dim": 33,
-            "global_dim": len(_D2_BINS) - 1 + len(_RADIAL_BINS) - 1 + 3 + 33,
+            "global_dim": SHAPE_DIM + 33,
         }

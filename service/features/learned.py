@@ -16,6 +16,7 @@ import numpy as np
 
 from service.errors import InvalidPointCloud
 from service.features.base import MIN_VOXELS, Features
+from service.features.classical import shape_distribution
 from service.features.invariants import KINDS as INPUT_KINDS
 from service.features.invariants import input_features
 from service.features.kernel_maps import (
@@ -31,6 +32,10 @@ log = logging.getLogger(__name__)
 MANIFEST_FORMAT = "corsair-encoder-onnx/1"
 INPUT_NAMES = ("feats", *MAP_NAMES)
 OUTPUT_NAMES = ("local", "global")
+# Where Features.global_ comes from: the graph's embedding head (the paper's g^X), or the
+# classical rotation-invariant shape distribution of the voxel means (classical.py), for
+# models whose embedding head does not retrieve better than it yet (model/README.md).
+GLOBAL_FEATURES = ("embedding", "shape-distribution")
 # What this module's kernel maps provide; a model that needs other maps cannot be served.
 KERNEL = {"size": 3, "levels": LEVELS}
 
@@ -73,6 +78,11 @@ def read_manifest(onnx_path: str | Path) -> dict:
         raise ValueError(
             f"{path}: input_features is {manifest.get('input_features')!r}, but this service "
             f"computes only {', '.join(INPUT_KINDS)}; re-export the model with this corsair"
+        )
+    if manifest.setdefault("global_feature", "embedding") not in GLOBAL_FEATURES:
+        raise ValueError(
+            f"{path}: global_feature is {manifest['global_feature']!r}; this service computes "
+            f"{', '.join(GLOBAL_FEATURES)}"
         )
     for key in ("voxel_size", "local_dim", "global_dim"):
         if not isinstance(manifest.get(key), (int, float)) or manifest[key] <= 0:
@@ -124,6 +134,9 @@ class LearnedExtractor:
         self.version = ("" if m["trained"] else "untrained-") + m["onnx_sha256"][:12]
         self.voxel_size = float(m["voxel_size"])
         self.input_features = m["input_features"]
+        self.global_feature = m["global_feature"]
+        if self.global_feature != "embedding":  # another global feature: another index
+            self.version += "+" + self.global_feature
         if not m["trained"]:
             log.warning("%s holds an UNTRAINED encoder: its features are meaningless", model_path)
 
@@ -140,6 +153,8 @@ class LearnedExtractor:
         maps = build_kernel_maps(voxels.coords)
         feats = input_features(self.input_features, voxels.means, self.voxel_size)
         local, global_ = self._session.run(OUTPUT_NAMES, {"feats": feats, **maps.maps})
+        if self.global_feature == "shape-distribution":
+            return Features(voxels.means, local, shape_distribution(voxels.means))
         return Features(voxels.means, local, global_[0])
 
     def describe(self) -> dict:
@@ -150,6 +165,8 @@ class LearnedExtractor:
             "voxel_size": self.voxel_size,
             "local_dim": m["local_dim"],
             "global_dim": m["global_dim"],
+            "global_feature": self.global_feature,
+            "input_features": self.input_features,
             "architecture": m["architecture"],
             "trained": m["trained"],
             "training": m["training"],

@@ -103,6 +103,7 @@ def _fake_model(tmp_path, **changes):
         ({"inputs": ["feats"]}, "inputs is"),
         ({"kernel": {"size": 5, "levels": 4}}, "kernel is"),
         ({"input_features": "normals"}, "input_features is"),
+        ({"global_feature": "pca"}, "global_feature is"),
         ({"voxel_size": 0}, "voxel_size must be"),
         ({"trained": "yes"}, "needs 'trained'"),
         ({"onnx_sha256": "0" * 64}, "does not match the sha256"),
@@ -140,3 +141,25 @@ def test_a_model_with_invariant_inputs_is_served_with_them(tmp_path):
     assert extractor.input_features == "invariant"
     f = extractor.extract(generate("table", 1).sample(3000))
     assert f.local.shape == (len(f.xyz), 16) and np.isfinite(f.local).all()
+
+
+def test_a_model_exported_with_the_shape_distribution_returns_it_as_global(tmp_path):
+    pytest.importorskip("torch")
+    from model.encoder.checkpoint import EncoderConfig, save_checkpoint
+    from model.encoder.export import export_checkpoint
+    from service.features.classical import SHAPE_DIM, shape_distribution
+
+    config = EncoderConfig("resunet-small", 16, VOXEL, {"t": 1}, "invariant")
+    save_checkpoint(tmp_path / "c.pt", config.build().eval(), config)
+    manifest = export_checkpoint(tmp_path / "c.pt", tmp_path / "m.onnx", "shape-distribution")
+    assert (manifest["global_feature"], manifest["global_dim"]) == ("shape-distribution", SHAPE_DIM)
+    embedding = export_checkpoint(tmp_path / "c.pt", tmp_path / "e.onnx")
+    sd, emb = LearnedExtractor(tmp_path / "m.onnx"), LearnedExtractor(tmp_path / "e.onnx")
+    xyz = generate("chair", 3).sample(4000)
+    f, g = sd.extract(xyz), emb.extract(xyz)
+    np.testing.assert_array_equal(f.global_, shape_distribution(f.xyz))
+    np.testing.assert_array_equal(f.local, g.local)  # the same graph; only the global differs
+    assert g.global_.shape == (embedding["global_dim"],)
+    # An index of one cannot be served by the other: their versions differ.
+    assert sd.version == emb.version + "+shape-distribution"
+    assert sd.describe()["global_feature"] == "shape-distribution"

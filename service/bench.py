@@ -1,11 +1,15 @@
-"""A short benchmark for the README: HTTP latency of a real `corsair serve`, and our registration
-engine against the Open3D FPFH + RANSAC baseline, side by side on the same query pairs.
+"""A short benchmark for the README: HTTP latency of a real `corsair serve` (sequential, and
+under a bounded load of concurrent clients), our registration engine against the Open3D FPFH +
+RANSAC baseline on the same query pairs, the encoder time per object at several query sizes, and
+the resident memory of the service per 1,000 indexed CAD models.
 
     python -m service.bench --index .cache/demo-index --pairs 10 --repeats 3 --json bench.json
 
 Queries come from the demo catalog's generated shapes (model `demo-<category>-<i:04d>` is
 `model.shapes.generate(category, i)`), resampled and put under a random rigid pose. All times are
-wall-clock milliseconds; rotation errors are degrees, up to the shape's symmetries.
+wall-clock milliseconds; rotation errors are degrees, up to the shape's symmetries. Memory is the
+RSS of a fresh `corsair serve` subprocess after /ready, on indexes of synthetic copies of the
+catalog's own models (same array sizes), at several catalog sizes; reported as the slope.
 """
 
 import argparse
@@ -13,18 +17,23 @@ import json
 import logging
 import os
 import platform
+import re
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from index import store
 from model.shapes import Shape, generate
 from service.baselines.open3d_fpfh import register_open3d
 from service.pipeline import Pipeline
@@ -38,6 +47,16 @@ QUERY_SEED = 10_000  # the query is sample seed 10_000 + i, the catalog's CAD mo
 CAD_POINTS = 5_000  # points per model in the demo catalog (service.catalog.build_generated)
 SUCCESS_DEG = 5.0
 STAGES = ("encode", "retrieve", "match", "ransac", "refine")  # server timing_ms keys
+ENCODE_SIZES = (2_000, 5_000, 20_000)  # query points, encoder time per object
+ENCODE_SHAPES = 5  # encoder queries cycle over generate(category, 0..4)
+LOAD_CLIENTS = (1, 2, 4)  # concurrent clients of the bounded load
+LOAD_REQUESTS = 8  # requests per client and endpoint
+LOAD_ENDPOINTS = ("POST /retrieve (k=5)", "POST /register (default top_k=3)")  # of _bodies
+MEMORY_MODELS = (0, 1_000, 2_000)  # catalog sizes of the memory measurement
+MEMORY_METHOD = (
+    "RSS of a fresh `corsair serve` subprocess after /ready answers 200 (VmRSS and VmHWM of "
+    "/proc/<pid>/status), no request served, index of synthetic copies of the catalog's models"
+)
 
 
 @dataclass(frozen=True)
@@ -88,9 +107,20 @@ def rotation_error(pair: Pair, rot_est: np.ndarray) -> float:
     return rotation_error_up_to_symmetry(rot_est, pair.rot, pair.shape.rotations_about_up())
 
 
-def percentile_ms(values: list[float], q: float) -> float:
+def percentile_ms(values: Sequence[float], q: float) -> float:
     """The q-th percentile (0-100) of values in ms, rounded to 0.1 ms."""
-    return round(float(np.percentile(values, q)), 1) if values else float("nan")
+    return round(float(np.percentile(values, q)), 1) if len(values) else float("nan")
+
+
+def latency_summary(values_ms: Sequence[float]) -> dict:
+    """n, median, p90 and p99 of latencies in ms (NaN when there are none). With few values the
+    upper percentiles interpolate between the largest ones: p99 of 8 is nearly the maximum."""
+    return {
+        "n": len(values_ms),
+        "median_ms": percentile_ms(values_ms, 50),
+        "p90_ms": percentile_ms(values_ms, 90),
+        "p99_ms": percentile_ms(values_ms, 99),
+    }
 
 
 # ------------------------------------------------------------------------------------------------
@@ -111,6 +141,13 @@ def served(index: Path) -> Iterator[str]:
 
     The server is always killed on exit, also when start-up or the benchmark fails.
     """
+    with serving(index) as (url, _pid):
+        yield url
+
+
+@contextmanager
+def serving(index: Path) -> Iterator[tuple[str, int]]:
+    """As served, and yields (URL, the server's process id) once GET /ready answers 200."""
     import httpx
 
     corsair = Path(sys.executable).parent / "corsair"
@@ -123,7 +160,7 @@ def served(index: Path) -> Iterator[str]:
         try:
             url = f"http://127.0.0.1:{port}"
             _wait_healthy(httpx, url, proc, server_log)
-            yield url
+            yield url, proc.pid
         finally:
             proc.terminate()
             try:
@@ -134,7 +171,8 @@ def served(index: Path) -> Iterator[str]:
 
 
 def _wait_healthy(httpx, url: str, proc: subprocess.Popen, server_log) -> None:
-    """Poll GET /health until 200; raise (with the server's output) if it dies or times out."""
+    """Poll GET /ready until 200 (the index and the extractors are loaded); raise (with the
+    server's output) if it dies or times out."""
     deadline = time.monotonic() + HEALTH_TIMEOUT_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -142,7 +180,7 @@ def _wait_healthy(httpx, url: str, proc: subprocess.Popen, server_log) -> None:
             output = server_log.read().decode(errors="replace")[-2000:]
             raise RuntimeError(f"corsair serve exited with {proc.returncode}:\n{output}")
         try:
-            if httpx.get(f"{url}/health", timeout=2.0).status_code == 200:
+            if httpx.get(f"{url}/ready", timeout=2.0).status_code == 200:
                 return
         except httpx.TransportError:
             pass  # not listening yet
@@ -208,6 +246,93 @@ def _latency(wall_ms: list[float], timings: list[dict]) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class Outcome:
+    """One request of the load: its HTTP status (None: no answer) and client-side wall time."""
+
+    status: int | None
+    ms: float
+    retry_after: bool = False  # the answer carried a Retry-After header
+
+
+def run_clients(
+    url: str, requests: Sequence[tuple[str, bytes]], clients: int, per_client: int
+) -> tuple[list[Outcome], float]:
+    """`clients` threads, each with its own connection, send `per_client` POSTs one after the
+    other (client c's r-th is requests[(c + r) % len(requests)], as (path, JSON body)), all
+    starting together. Nothing is retried: a 503 is an outcome. Returns the outcomes and the
+    wall seconds from the common start to the last answer."""
+    import httpx
+
+    if clients < 1 or per_client < 1 or not requests:
+        raise ValueError("run_clients needs at least one client, request and body")
+    start_line = threading.Barrier(clients)
+    headers = {"content-type": "application/json"}
+
+    def client(c: int) -> tuple[float, float, list[Outcome]]:
+        outcomes = []
+        with httpx.Client(base_url=url, timeout=REQUEST_TIMEOUT_S, headers=headers) as http:
+            try:
+                http.get("/health")  # connect before the start, outside the timings
+            except BaseException:
+                start_line.abort()  # the others stop waiting (BrokenBarrierError)
+                raise
+            start_line.wait()
+            began = time.perf_counter()
+            for r in range(per_client):
+                path, body = requests[(c + r) % len(requests)]
+                sent = time.perf_counter()
+                try:
+                    resp = http.post(path, content=body)
+                    status, retry = resp.status_code, "retry-after" in resp.headers
+                except httpx.HTTPError:
+                    status, retry = None, False
+                outcomes.append(Outcome(status, 1000 * (time.perf_counter() - sent), retry))
+            return began, time.perf_counter(), outcomes
+
+    with ThreadPoolExecutor(max_workers=clients) as pool:
+        runs = list(pool.map(client, range(clients)))
+    wall_s = max(end for _, end, _ in runs) - min(began for began, _, _ in runs)
+    return [o for _, _, outcomes in runs for o in outcomes], wall_s
+
+
+def summarise_load(clients: int, outcomes: Sequence[Outcome], wall_s: float) -> dict:
+    """Per load level: the latency of the answered (2xx) requests, their throughput over the
+    wall time, the 503s (the service's admission limit; those with Retry-After counted apart)
+    and every other failure (another status, or no answer)."""
+    ok = [o.ms for o in outcomes if o.status is not None and 200 <= o.status < 300]
+    refused = [o for o in outcomes if o.status == 503]
+    lat = latency_summary(ok)
+    return {
+        "clients": clients,
+        "requests": len(outcomes),
+        "ok": len(ok),
+        "status_503": len(refused),
+        "status_503_retry_after": sum(o.retry_after for o in refused),
+        "errors": len(outcomes) - len(ok) - len(refused),
+        "p50_ms": lat["median_ms"],
+        "p99_ms": lat["p99_ms"],
+        "throughput_rps": round(len(ok) / wall_s, 2) if wall_s > 0 else float("nan"),
+        "wall_s": round(wall_s, 2),
+    }
+
+
+def time_load(
+    url: str, pairs: list[Pair], clients: Sequence[int], per_client: int
+) -> dict[str, list[dict]]:
+    """For each endpoint of LOAD_ENDPOINTS and each client count, one bounded load run: clients
+    x per_client requests over the pairs' queries (the server is warm: time_http ran first)."""
+    bodies = [_bodies(p) for p in pairs]
+    out: dict[str, list[dict]] = {}
+    for name in LOAD_ENDPOINTS:
+        requests = [b[name] for b in bodies]
+        out[name] = []
+        for c in clients:
+            outcomes, wall_s = run_clients(url, requests, c, per_client)
+            out[name].append(summarise_load(c, outcomes, wall_s))
+    return out
+
+
 # ------------------------------------------------------------------------------------------------
 # In process: our engine and the Open3D baseline on the same pairs
 # ------------------------------------------------------------------------------------------------
@@ -251,6 +376,157 @@ def compare_in_process(pipeline: Pipeline, pairs: list[Pair], repeats: int) -> d
 
 
 # ------------------------------------------------------------------------------------------------
+# In process: encoder time per object, through the service's feature path
+# ------------------------------------------------------------------------------------------------
+
+
+def extractor_name(extractor) -> dict:
+    """What identifies the extractor that serves a category (a subset of its describe())."""
+    keys = ("name", "version", "voxel_size", "architecture", "global_feature", "trained")
+    return {k: v for k, v in extractor.describe().items() if k in keys}
+
+
+def encoder_queries(category: str, n_points: int, count: int) -> list[np.ndarray]:
+    """count queries of n_points, generate(category, i % ENCODE_SHAPES) under random poses."""
+    queries = []
+    for j in range(count):
+        rng = np.random.default_rng([QUERY_SEED, n_points, j])
+        rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, size=3)
+        shape = generate(category, j % ENCODE_SHAPES)
+        queries.append(shape.sample(n_points, seed=QUERY_SEED + j) @ rot.T + trans)
+    return [q.astype(np.float32) for q in queries]
+
+
+def time_encoder(
+    pipeline: Pipeline, categories: Sequence[str], sizes: Sequence[int], repeats: int
+) -> dict[str, dict]:
+    """Per category, the extractor serving it (Pipeline.extractor_for: its learned model when
+    one is shipped, else the default) and, per query size, the median and p90 ms of
+    pipeline.encode(points, category, scale): validation, scaling, voxelising, features. One
+    untimed warm-up per category and size; `median_voxels`: points the features describe."""
+    out = {}
+    for category in categories:
+        scale = pipeline.category(category).scale
+        rows = []
+        for n in sizes:
+            queries = encoder_queries(category, n, repeats)
+            pipeline.encode(queries[0], category, scale)  # warm-up: first-call allocations
+            times, voxels = [], []
+            for q in queries:
+                start = time.perf_counter()
+                feats = pipeline.encode(q, category, scale)
+                times.append(1000 * (time.perf_counter() - start))
+                voxels.append(len(feats.xyz))
+            lat = latency_summary(times)
+            rows.append(
+                {
+                    "points": n,
+                    "n": lat["n"],
+                    "median_ms": lat["median_ms"],
+                    "p90_ms": lat["p90_ms"],
+                    "median_voxels": int(np.median(voxels)),
+                }
+            )
+        out[category] = {
+            "extractor": extractor_name(pipeline.extractor_for(category)),
+            "sizes": rows,
+        }
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Memory per 1k CAD models: a fresh server per catalog size
+# ------------------------------------------------------------------------------------------------
+
+
+def synthetic_index(template: Path, out: Path, n_models: int, seed: int = 0) -> int:
+    """Write at `out` an index of n_models synthetic models, spread round-robin over the
+    categories of the index at `template`: model j of a category is a copy of the template's
+    model j % count with small perturbations (the same array shapes and dtypes, so the same
+    bytes, but no shared memory), with the template's extractor, G and scale, so a server with
+    the template's settings serves it. n_models 0: an index with no categories. Returns the
+    bytes of the models' arrays (xyz + local + global)."""
+    names = sorted(store.read_manifest(template)["categories"])
+    if not names:
+        raise ValueError(f"{template} has no categories to copy")
+    out.mkdir(parents=True, exist_ok=True)
+    if n_models == 0:
+        manifest = {"format": store.FORMAT, "categories": {}}
+        (out / store.MANIFEST).write_text(json.dumps(manifest, indent=2))
+        return 0
+    rng = np.random.default_rng(seed)
+    nbytes = 0
+    for c, name in enumerate(names):
+        count = len(range(c, n_models, len(names)))
+        if count == 0:
+            continue
+        data = store.read_category(template, name)
+        models = []
+        for j in range(count):
+            src = data.models[j % len(data.models)]
+            xyz = src.xyz + rng.normal(0.0, 1e-4, src.xyz.shape)
+            local = src.local * (1.0 + rng.normal(0.0, 1e-3, src.local.shape))
+            glob = src.global_ + rng.normal(0.0, 1e-4, src.global_.shape)
+            model = store.CadModel(
+                f"synthetic-{name}-{j:06d}", name, f"synthetic:{src.cad_id}",
+                xyz.astype(np.float32), local.astype(np.float32), glob.astype(np.float32),
+                src.symmetry_classes,
+            )  # fmt: skip
+            nbytes += model.xyz.nbytes + model.local.nbytes + model.global_.nbytes
+            models.append(model)
+        cat = store.CategoryData(
+            name, data.symmetry_classes, data.extractor, tuple(models), data.scale
+        )
+        store.write_category(out, cat)
+    return nbytes
+
+
+def process_memory_kib(pid: int) -> dict[str, int]:
+    """VmRSS (resident now) and VmHWM (peak resident) of a process, KiB, from /proc (Linux)."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    found = dict(re.findall(r"^(VmRSS|VmHWM):\s+(\d+) kB", status, flags=re.M))
+    return {"rss_kib": int(found["VmRSS"]), "hwm_kib": int(found["VmHWM"])}
+
+
+def slope_per_1k(models: Sequence[float], values: Sequence[float]) -> float:
+    """The least-squares slope of values against models, per 1,000 models (two sizes: the
+    difference quotient). Needs at least two distinct sizes."""
+    if len(models) != len(values) or len(set(models)) < 2:
+        raise ValueError("the slope needs values at two or more distinct catalog sizes")
+    x = np.asarray(models, dtype=np.float64) / 1000.0
+    return float(np.polyfit(x, np.asarray(values, dtype=np.float64), 1)[0])
+
+
+def measure_memory(template: Path, sizes: Sequence[int]) -> dict:
+    """For each catalog size, a synthetic index (synthetic_index) served by a fresh `corsair
+    serve`, its memory read once /ready answers; and the MiB per 1,000 models, as slopes of
+    resident (VmRSS), peak resident (VmHWM) and of the models' arrays alone."""
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="corsair-bench-memory-") as tmp:
+        for n in sizes:
+            folder = Path(tmp) / f"n{n}"
+            nbytes = synthetic_index(template, folder, n)
+            with serving(folder) as (_url, pid):
+                mem = process_memory_kib(pid)
+            shutil.rmtree(folder)
+            row = {"models": n, "rss_mib": mem["rss_kib"] / 1024, "hwm_mib": mem["hwm_kib"] / 1024}
+            rows.append({**row, "arrays_mib": nbytes / 2**20})
+    ns = [r["models"] for r in rows]
+
+    def per_1k(key: str) -> float:
+        return round(slope_per_1k(ns, [r[key] for r in rows]), 1)
+
+    return {
+        "method": MEMORY_METHOD,
+        "template": str(template),
+        "rows": [{k: v if k == "models" else round(v, 1) for k, v in r.items()} for r in rows],
+        "rss_mib_per_1k_models": per_1k("rss_mib"),
+        "hwm_mib_per_1k_models": per_1k("hwm_mib"),
+        "arrays_mib_per_1k_models": per_1k("arrays_mib"),
+    }
+
+
+# ------------------------------------------------------------------------------------------------
 # Report
 # ------------------------------------------------------------------------------------------------
 
@@ -260,15 +536,17 @@ def machine() -> dict:
         "cpu_count": os.cpu_count(),
         "processor": platform.processor() or platform.machine(),
         "python": platform.python_version(),
+        "load_average_1m": round(os.getloadavg()[0], 2),  # at the start: was the machine quiet?
     }
 
 
 def markdown(report: dict) -> str:
-    """The report as a few Markdown lines and two tables."""
+    """The report as a few Markdown lines and a table per measurement."""
     m, c = report["machine"], report["config"]
     lines = [
         f"{c['pairs']} query pairs (chairs and tables), {c['points']} points each, "
-        f"{c['repeats']} repeats; {m['cpu_count']} cores, {m['processor']}, Python {m['python']}",
+        f"{c['repeats']} repeats; {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, "
+        f"load average {m.get('load_average_1m', '-')} at the start",
         "",
         "| HTTP, sequential | median ms | p90 ms | "
         + " | ".join(f"server {k}" for k in STAGES)
@@ -301,25 +579,119 @@ def markdown(report: dict) -> str:
         "the query's FPFH; Open3D's also the CAD model's (corsair reads it from the index), and "
         "Open3D's pose is RANSAC only, corsair's is ICP-polished.",
     ]
+    lines += ["", *markdown_load(report), "", *markdown_encoder(report), ""]
+    lines += markdown_memory(report)
     return "\n".join(lines)
 
 
-def run(index: Path, n_pairs: int, repeats: int, n_points: int) -> dict:
-    """Every measurement of the benchmark, as a JSON-ready dict."""
+def markdown_load(report: dict) -> list[str]:
+    c, limits = report["config"], report["config"]["limits"]
+    lines = [
+        f"Bounded load: C concurrent clients, {c['load_requests_per_client']} requests each per "
+        f"endpoint, no retries; the service runs {limits['max_concurrent']} heavy requests at "
+        f"once and queues {limits['max_queued']} (more get 503 with Retry-After). Latency of the "
+        "answered requests; throughput = answered / wall time.",
+        "",
+        "| HTTP, concurrent | clients | p50 ms | p99 ms | req/s | 503 | other errors |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, rows in report["load"].items():
+        for r in rows:
+            cells = [r["clients"], r["p50_ms"], r["p99_ms"], r["throughput_rps"]]
+            cells += [f"{r['status_503']}/{r['requests']}", r["errors"]]
+            lines.append(f"| {name} | " + " | ".join(str(x) for x in cells) + " |")
+    return lines
+
+
+def markdown_encoder(report: dict) -> list[str]:
+    c = report["config"]
+    lines = [
+        f"Encoder time per object, in process (`Pipeline.encode`: validation, scaling, voxelising, "
+        f"features), {c['encode_repeats']} queries per size:",
+        "",
+        "| category | extractor | points | median ms | p90 ms | voxels (median) |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for category, entry in report["encoder"].items():
+        e = entry["extractor"]
+        name = " ".join(str(e[k]) for k in ("name", "version", "architecture") if k in e)
+        for r in entry["sizes"]:
+            cells = [category, name, f"{r['points']:,}", r["median_ms"], r["p90_ms"]]
+            lines.append("| " + " | ".join(str(x) for x in [*cells, r["median_voxels"]]) + " |")
+    return lines
+
+
+def markdown_memory(report: dict) -> list[str]:
+    m = report["memory"]
+    lines = [
+        f"Memory per 1,000 CAD models: {m['method']}.",
+        "",
+        "| models | RSS MiB | peak RSS MiB | models' arrays MiB |",
+        "|---:|---:|---:|---:|",
+    ]
+    for r in m["rows"]:
+        lines.append(f"| {r['models']:,} | {r['rss_mib']} | {r['hwm_mib']} | {r['arrays_mib']} |")
+    lines += [
+        "",
+        f"Per 1,000 models: {m['rss_mib_per_1k_models']} MiB resident, "
+        f"{m['hwm_mib_per_1k_models']} MiB peak, of which the models' arrays "
+        f"{m['arrays_mib_per_1k_models']} MiB (the slope over the catalog sizes).",
+    ]
+    return lines
+
+
+@dataclass(frozen=True)
+class Options:
+    """The sizes of the measurements beyond the pairs (main's defaults are the module's)."""
+
+    encode_sizes: tuple[int, ...] = ENCODE_SIZES
+    encode_repeats: int = 10
+    load_clients: tuple[int, ...] = LOAD_CLIENTS
+    load_requests: int = LOAD_REQUESTS
+    memory_models: tuple[int, ...] = MEMORY_MODELS
+
+
+def run(
+    index: Path, n_pairs: int, repeats: int, n_points: int, options: Options | None = None
+) -> dict:
+    """Every measurement of the benchmark, as a JSON-ready dict. One after the other, never
+    overlapping: HTTP (sequential, then under load), in process, encoder, memory."""
+    opts = options or Options()
+    the_machine = machine()
     pairs = make_pairs(n_pairs, n_points)
-    pipeline = Pipeline.from_settings(Settings(index_dir=index))
+    settings = Settings(index_dir=index)
+    pipeline = Pipeline.from_settings(settings)
     check_catalog(pipeline, pairs)
     with served(index) as url:
         http, hits = time_http(url, pairs, repeats)
+        load = time_load(url, pairs, opts.load_clients, opts.load_requests)
     in_process = compare_in_process(pipeline, pairs, repeats)
     ratio = in_process["corsair"]["median_ms"] / in_process["open3d"]["median_ms"]
+    categories = sorted(dict.fromkeys(p.category for p in pairs))
+    encoder = time_encoder(pipeline, categories, opts.encode_sizes, opts.encode_repeats)
+    memory = measure_memory(index, opts.memory_models)
+    limits = settings.limits
     return {
-        "machine": machine(),
-        "config": {"pairs": n_pairs, "repeats": repeats, "points": n_points, "index": str(index)},
+        "machine": the_machine,
+        "config": {
+            "pairs": n_pairs,
+            "repeats": repeats,
+            "points": n_points,
+            "index": str(index),
+            "encode_sizes": list(opts.encode_sizes),
+            "encode_repeats": opts.encode_repeats,
+            "load_clients": list(opts.load_clients),
+            "load_requests_per_client": opts.load_requests,
+            "memory_models": list(opts.memory_models),
+            "limits": {"max_concurrent": limits.max_concurrent, "max_queued": limits.max_queued},
+        },
         "http": http,
         "retrieval": hits,
         "in_process": in_process,
         "ratio_ours_over_open3d": round(ratio, 3),
+        "load": load,
+        "encoder": encoder,
+        "memory": memory,
     }
 
 
@@ -330,13 +702,56 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed passes over the pairs")
     parser.add_argument("--points", type=int, default=5000, help="points per query")
     parser.add_argument("--json", type=Path, help="also write the numbers here")
+    parser.add_argument(
+        "--encode-sizes",
+        type=int,
+        nargs="+",
+        default=list(ENCODE_SIZES),
+        metavar="N",
+        help="query sizes (points) of the encoder timing",
+    )
+    parser.add_argument(
+        "--encode-repeats", type=int, default=10, help="timed encodings per category and size"
+    )
+    parser.add_argument(
+        "--load-clients",
+        type=int,
+        nargs="+",
+        default=list(LOAD_CLIENTS),
+        metavar="C",
+        help="concurrent clients of each bounded-load run",
+    )
+    parser.add_argument(
+        "--load-requests",
+        type=int,
+        default=LOAD_REQUESTS,
+        help="requests per client, endpoint and load run",
+    )
+    parser.add_argument(
+        "--memory-models",
+        type=int,
+        nargs="+",
+        default=list(MEMORY_MODELS),
+        metavar="N",
+        help="catalog sizes of the memory slope (two or more)",
+    )
     args = parser.parse_args(argv)
     if args.pairs < 1 or args.repeats < 1:
         parser.error("--pairs and --repeats must be at least 1")
+    if args.encode_repeats < 1 or args.load_requests < 1:
+        parser.error("--encode-repeats and --load-requests must be at least 1")
+    if min(args.encode_sizes) < 1 or min(args.load_clients) < 1:
+        parser.error("--encode-sizes and --load-clients must be at least 1")
+    if min(args.memory_models) < 0 or len(set(args.memory_models)) < 2:
+        parser.error("--memory-models needs two or more distinct sizes, none negative")
+    options = Options(
+        tuple(args.encode_sizes), args.encode_repeats, tuple(args.load_clients),
+        args.load_requests, tuple(args.memory_models),
+    )  # fmt: skip
     logging.basicConfig(level="INFO", format="%(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one INFO line per request otherwise
     log.info("benchmarking %d pairs x %d repeats on %s ...", args.pairs, args.repeats, args.index)
-    report = run(args.index, args.pairs, args.repeats, args.points)
+    report = run(args.index, args.pairs, args.repeats, args.points, options)
     print(markdown(report))
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + "\n")

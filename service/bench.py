@@ -576,8 +576,9 @@ def markdown(report: dict) -> str:
     lines += [
         "",
         f"Time ratio corsair / Open3D: {report['ratio_ours_over_open3d']:.2f}. Both times include "
-        "the query's FPFH; Open3D's also the CAD model's (corsair reads it from the index), and "
-        "Open3D's pose is RANSAC only, corsair's is ICP-polished.",
+        "the query's features (corsair: its category's extractor; Open3D: FPFH); Open3D's also "
+        "the CAD model's (corsair reads them from the index), and Open3D's pose is RANSAC only, "
+        "corsair's is ICP-polished.",
     ]
     lines += ["", *markdown_load(report), "", *markdown_encoder(report), ""]
     lines += markdown_memory(report)
@@ -614,7 +615,7 @@ def markdown_encoder(report: dict) -> list[str]:
     ]
     for category, entry in report["encoder"].items():
         e = entry["extractor"]
-        name = " ".join(str(e[k]) for k in ("name", "version", "architecture") if k in e)
+        name = " ".join(str(e[k]) for k in ("name", "version") if k in e)
         for r in entry["sizes"]:
             cells = [category, name, f"{r['points']:,}", r["median_ms"], r["p90_ms"]]
             lines.append("| " + " | ".join(str(x) for x in [*cells, r["median_voxels"]]) + " |")

@@ -56,3 +56,36 @@ def test_the_manifests_are_plain_json_with_the_weights_hash():
     for category in CATEGORIES:
         manifest = json.loads((ARTIFACTS / f"{category}.manifest.json").read_text())
         assert len(manifest["weights"]["sha256"]) == 64
+
+
+def test_the_service_with_its_defaults_registers_a_chair_with_the_shipped_model(
+    tmp_path, monkeypatch
+):
+    """A newcomer's path: default settings, an index built by them, POST /register over HTTP."""
+    from fastapi.testclient import TestClient
+
+    from index.store import write_category
+    from service.api.main import create_app
+    from service.catalog import build_generated
+
+    monkeypatch.delenv("CORSAIR_FEATURES__MODELS", raising=False)
+    settings = Settings(index_dir=tmp_path)
+    extractors = get_extractors(settings)
+    for category in CATEGORIES:
+        data = build_generated(
+            category, 6, extractors.for_category(category), G[category], progress=False
+        )
+        write_category(tmp_path, data)
+    shape = generate("chair", 4)
+    rng = np.random.default_rng(7)
+    rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, 3)
+    points = shape.sample(5000, seed=99) @ rot.T + trans
+    with TestClient(create_app(settings)) as client:
+        health = client.get("/health").json()
+        body = client.post("/register", json={"category": "chair", "points": points.tolist()})
+    assert health["extractors"] == {c: "learned-resunet-small" for c in CATEGORIES}
+    assert body.status_code == 200, body.text
+    result = body.json()
+    assert result["status"] == "ok" and result["cad_id"] == "demo-chair-0004"
+    err = rotation_error_up_to_symmetry(np.array(result["R"]), rot, shape.rotations_about_up())
+    assert err < 5.0 and np.linalg.norm(np.array(result["p"]) - trans) < 0.05

@@ -23,6 +23,7 @@ training with random rotations does the rest. The same function runs in training
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 RADII_VOXELS = (2.5, 5.0)
@@ -49,20 +50,30 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     """(M, KINDS['invariant'] - 1) float32 rotation- and translation-invariant features."""
     xyz = np.asarray(means, np.float64)
     m = len(xyz)
-    tree = cKDTree(xyz)
+    # One neighbour search at the largest radius; each radius keeps its share of the pairs.
+    pairs = cKDTree(xyz).query_pairs(max(RADII_VOXELS) * voxel_size, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    gap = xyz[i] - xyz[j]
+    gap2 = np.einsum("ka,ka->k", gap, gap)
+    # Per voxel, the sums over its neighbours of 1, x and the 6 distinct entries of x x^T, by
+    # sparse products (x centred on the cloud's centroid, so the raw moments lose no precision
+    # in float64: coordinates are O(1), covariances O(r^2)).
+    centred = xyz - xyz.mean(axis=0)
+    rows, cols = np.triu_indices(3)
+    moments = np.column_stack([centred, centred[:, rows] * centred[:, cols], np.ones(m)])
     columns, normals = [], None
     for radius in RADII_VOXELS:
         r = radius * voxel_size
-        pairs = tree.query_pairs(r, output_type="ndarray")
-        # Both directions plus each voxel itself.
-        i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(m)])
-        j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(m)])
-        count = np.bincount(i, minlength=m).astype(np.float64)
-        d = xyz[j] - xyz[i]  # displacements from the voxel: translation-free sums
-        mean = np.stack([np.bincount(i, d[:, a], m) for a in range(3)], 1) / count[:, None]
-        outer = np.einsum("ka,kb->kab", d, d).reshape(-1, 9)
-        second = np.stack([np.bincount(i, outer[:, a], m) for a in range(9)], 1)
-        cov = second.reshape(m, 3, 3) / count[:, None, None] - np.einsum("ka,kb->kab", mean, mean)
+        keep = gap2 <= r * r
+        upper = sparse.coo_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(m, m))
+        upper = upper.tocsr()
+        sums = upper @ moments + upper.T @ moments + moments  # each voxel is its own neighbour
+        count = sums[:, -1]
+        mean = sums[:, :3] / count[:, None]
+        second = np.empty((m, 3, 3))
+        second[:, rows, cols] = sums[:, 3:9] / count[:, None]
+        second[:, cols, rows] = second[:, rows, cols]
+        cov = second - mean[:, :, None] * mean[:, None, :]
         eigval, eigvec = np.linalg.eigh(cov)  # ascending
         eigval = np.maximum(eigval, 0.0)
         l1 = np.maximum(eigval[:, 2], 1e-12)
@@ -70,12 +81,11 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
             (eigval[:, 2] - eigval[:, 1]) / l1,
             (eigval[:, 1] - eigval[:, 0]) / l1,
             eigval[:, 0] / l1,
-            np.linalg.norm(mean, axis=1) / r,
+            np.linalg.norm(mean - centred, axis=1) / r,
             count / (np.pi * radius**2),
         ]
         if normals is None:
             normals = eigvec[:, :, 0]
-    centred = xyz - xyz.mean(axis=0)
     dist = np.linalg.norm(centred, axis=1)
     rms = max(float(np.sqrt(np.mean(dist**2))), 1e-12)
     radial = centred / np.maximum(dist, 1e-12)[:, None]

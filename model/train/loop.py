@@ -219,12 +219,10 @@ def _initialise(model, config: TrainConfig) -> None:
     """Start from init_from's weights; its architecture and inputs must be this run's."""
     source, encoder, _ = load_checkpoint(config.init_from)
     ours = (config.architecture, config.out_channels, config.voxel_size, config.input_features)
-    theirs = (encoder.architecture, encoder.out_channels, encoder.voxel_size)
-    if ours != (*theirs, encoder.input_features):
-        raise ValueError(
-            f"init_from {config.init_from} is {theirs + (encoder.input_features,)}, "
-            f"but this run is {ours}"
-        )
+    e = encoder
+    theirs = (e.architecture, e.out_channels, e.voxel_size, e.input_features)
+    if ours != theirs:
+        raise ValueError(f"init_from {config.init_from} is {theirs}, but this run is {ours}")
     model.load_state_dict(source.state_dict())
     log.info("initialised from %s", config.init_from)
 

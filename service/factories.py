@@ -83,7 +83,11 @@ def get_engine(settings: Settings) -> RegistrationEngine:
         max_iterations=r.max_iterations,
         confidence=r.confidence,
         edge_similarity=r.edge_similarity,
+        guided_tries=r.guided_tries,
+        keep=r.keep_hypotheses,
+        rescore_per_batch=r.rescore_per_batch,
     )
+    v = settings.verify
     return RegistrationEngine(
         EngineParams(
             k=m.k,
@@ -95,5 +99,9 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             finalists=r.finalists,
             icp_iterations=settings.refine.icp_iterations,
             icp_distance=settings.refine.icp_distance_voxels * voxel,
+            verify_poses=v.poses,
+            verify_points=v.points,
+            verify_icp_iterations=v.icp_iterations,
+            field_cell=v.field_cell_voxels * voxel,
         )
     )

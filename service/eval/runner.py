@@ -122,6 +122,7 @@ def run(
     index = fresh_or_cached_index(splits, extractors, settings, out, cache)
     with_sym, without_sym = pipelines(index, extractors, settings)
     warm_cad_splits(with_sym)
+    warm_cad_splits(without_sym)
     shapes = {(s.category, x.shape_id): x for s in splits for x in s.database}
     cad_points = {key: x.xyz for key, x in shapes.items()}
     chosen = build_methods(
@@ -186,16 +187,15 @@ def fresh_or_cached_index(
 
 
 def warm_cad_splits(pipeline: Pipeline) -> None:
-    """Segment every CAD model now, as a running service has them cached after its first
-    requests, so that no method's timing includes a one-off CAD split."""
-    if not pipeline.settings.matching.use_symmetry:
-        return
+    """Prepare every CAD model now (its symmetry split, KD-tree and distance field), as a
+    running service has them cached after its first requests, so that no method's timing
+    includes a one-off per-model cost."""
     for cat in pipeline.index.categories.values():
         for cad_id in cat.cad_ids:
             m = cat.get(cad_id)
             g = m.symmetry_classes or cat.symmetry_classes
-            if g >= 2:  # the engine's cache is keyed by the model's own feature array
-                pipeline.engine._cad_segment(Features(m.xyz, m.local, m.global_), g)
+            # The engine's caches are keyed by the model's own arrays.
+            pipeline.engine.prepare(Features(m.xyz, m.local, m.global_), g)
 
 
 def chamfer_matrices(split: CategorySplit) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,5 @@
-"""The registration engine: symmetry-aided feature matching, RANSAC, and SCD selection.
+"""The registration engine: symmetry-aided feature matching, RANSAC, geometric verification,
+and SCD selection.
 
 Feature-agnostic: it sees only points and their local features, so FPFH and the learned
 encoder plug into the same code.
@@ -28,10 +29,14 @@ class EngineParams:
     symmetry_seeds: int = 32  # Algorithm 1's n
     symmetry_neighbours: int = 16  # feature-space neighbours clustered per seed
     ransac: RansacParams = field(default_factory=lambda: RansacParams(distance=0.045))
-    screen_iterations: int = 2_000  # RANSAC budget per set in the screening round
+    screen_iterations: int = 500  # RANSAC budget per set in the screening round
     finalists: int = 3  # sets that go on to the full RANSAC budget
     icp_iterations: int = 20  # 0 turns the ICP polish off
     icp_distance: float = 0.06  # input units
+    verify_poses: int = 8  # RANSAC hypotheses (over all sets and models) checked on the geometry
+    verify_points: int = 256  # query points of the coarse geometric score and the short ICP
+    verify_icp_iterations: int = 10  # the short ICP of each verified pose (when refining)
+    field_cell: float = 0.03  # distance-field grid step, input units (about one voxel)
 
 
 @dataclass(frozen=True)
@@ -81,19 +86,20 @@ class RegistrationResult:
         return self.n_inliers / max(self.n_correspondences, 1)
 
 
-class SegmentationCache:
-    """Segmentations of CAD models, computed once per (model, G) and reused across requests.
+class ModelCache:
+    """What the engine derives from one CAD model (its segmentation per G, its KD-tree and
+    distance field), computed once and reused across requests.
 
-    Keyed by the identity of the model's feature array, held by a weak reference: when an index
+    Keyed by the identity of one of the model's arrays, held by a weak reference: when an index
     swap drops a model, its entry goes too. A CAD model's split uses a fixed seed, not the
     request's, so the cache cannot change an answer.
     """
 
     def __init__(self):
-        self._entries: dict[tuple[int, int], tuple[weakref.ref, Segmentation]] = {}
+        self._entries: dict[tuple[int, int], tuple[weakref.ref, object]] = {}
         self._lock = threading.Lock()
 
-    def get(self, feats: np.ndarray, g: int, compute) -> Segmentation:
+    def get(self, feats: np.ndarray, g: int, compute):
         key = (id(feats), g)
         with self._lock:
             hit = self._entries.get(key)
@@ -113,7 +119,8 @@ class SegmentationCache:
 class RegistrationEngine:
     def __init__(self, params: EngineParams):
         self.params = params
-        self._cad_segments = SegmentationCache()
+        self._cad_segments = ModelCache()
+        self._cad_scorers = ModelCache()
 
     def _segment(self, feats: Features, g: int, rng) -> Segmentation:
         p = self.params
@@ -122,6 +129,19 @@ class RegistrationEngine:
     def _cad_segment(self, cad: Features, g: int) -> Segmentation:
         compute = partial(self._segment, cad, g, np.random.default_rng([g, len(cad.xyz)]))
         return self._cad_segments.get(cad.local, g, compute)
+
+    def _scorer(self, cad: Features) -> ChamferScorer:
+        return self._cad_scorers.get(cad.xyz, 0, partial(ChamferScorer, cad.xyz))
+
+    def _truncate(self) -> float:
+        return 2.0 * self.params.icp_distance  # beyond ICP's reach, a point is simply unmatched
+
+    def prepare(self, cad: Features, g: int) -> None:
+        """Compute what registering against this model derives from it (its split into g parts,
+        its KD-tree and distance field) now, instead of in its first request."""
+        if self.params.use_symmetry and g >= 2:
+            self._cad_segment(cad, g)
+        self._scorer(cad).field(self.params.field_cell, self._truncate())
 
     def correspondence_sets(
         self, query: Features, cad: Features, g: int, rng, query_segmentation=None
@@ -155,7 +175,8 @@ class RegistrationEngine:
     def _solve(self, query, cad, mapping, pairs, scorer, seed, params, opts, fit):
         rng = np.random.default_rng(seed)
         if len(pairs) < 3:
-            return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0), False
+            none = Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
+            return none, None, False
         src, dst = cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
         fit_result = ransac(src, dst, params, rng, fit=fit, deadline=opts.deadline)
         r, t = fit_result.rotation, fit_result.translation
@@ -163,6 +184,7 @@ class RegistrationEngine:
         n_inliers = fit_result.n_inliers
         return (
             Candidate(mapping, fit_result.found, r, t, scd, len(pairs), n_inliers),
+            fit_result.hypotheses if fit_result.found else None,
             fit_result.timed_out,
         )
 
@@ -170,27 +192,78 @@ class RegistrationEngine:
         """RANSAC on every (model, set) job: a short screening run each, then the full budget
         for the `finalists` jobs whose screening pose has the lowest SCD, whichever model they
         belong to. A job keeps its RNG stream across both rounds, so its full run repeats the
-        screening samples and can only do better."""
+        screening samples and can only do better. Returns each job's best pose, its kept
+        hypotheses (None when it found none) and whether the deadline cut RANSAC short."""
         p, full = self.params, self.params.ransac
         timed_out = False
+        pools: list = [None] * len(jobs)
 
         def solve(i, params):
             nonlocal timed_out
             m, s, mapping, pairs = jobs[i]
             seed = [opts.seed, m, 1 + s]
-            cand, late = self._solve(
+            cand, pools[i], late = self._solve(
                 query, cads[m][0], mapping, pairs, scorers[m], seed, params, opts, fit
             )
             timed_out |= late
             return cand
 
         if len(jobs) <= p.finalists or p.screen_iterations >= full.max_iterations:
-            return [solve(i, full) for i in range(len(jobs))], timed_out
+            return [solve(i, full) for i in range(len(jobs))], pools, timed_out
         quick = replace(full, max_iterations=p.screen_iterations)
         results = [solve(i, quick) for i in range(len(jobs))]
         for i in sorted(range(len(jobs)), key=lambda i: results[i].scd)[: p.finalists]:
             results[i] = solve(i, full)
-        return results, timed_out
+        return results, pools, timed_out
+
+    def _verify(self, query, cads, jobs, pools, scorers, opts, fit) -> list[Candidate | None]:
+        """Geometric verification of the RANSAC hypotheses, one extra candidate per pick.
+
+        RANSAC ranks poses by feature inliers. Between different instances that often favours a
+        wrong pose (a chair half-turned, back in front) while a right one is among the
+        runners-up, and after ICP the right one scores the lower SCD. So every kept hypothesis
+        of every set is scored by the truncated SCD of a query
+        subsample, looked up in its model's distance field; the `verify_poses` best, one per
+        rotation (nearer than 10 degrees to a better one of the same model: the same pose), get
+        a short ICP on the subsample when refining, and are scored by the exact SCD like the
+        sets' own poses. Returns one entry per job (None: nothing of that job was picked);
+        the job's best pick."""
+        p = self.params
+        picks: list[Candidate | None] = [None] * len(jobs)
+        if p.verify_poses <= 0:
+            return picks
+        rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
+        sub = query.xyz[rng.choice(len(query.xyz), min(p.verify_points, len(query.xyz)), False)]
+        truncate = self._truncate()
+        scored = []  # (coarse SCD, job, hypothesis)
+        for j, pool in enumerate(pools):
+            if pool is None or not len(pool[0]):
+                continue
+            field = scorers[jobs[j][0]].field(p.field_cell, truncate)
+            coarse = field.mean_distance(sub, pool[0], pool[1])
+            scored += [(float(c), j, h) for h, c in enumerate(coarse)]
+        scored.sort(key=lambda x: x[:2])
+        kept: list[tuple[int, np.ndarray]] = []  # (model, rotation) of the picks so far
+        refine = opts.refine and p.icp_iterations > 0 and p.verify_icp_iterations > 0
+        for _, j, h in scored:
+            if len(kept) >= p.verify_poses:
+                break
+            m, _, mapping, pairs = jobs[j]
+            rot, trans, count = pools[j][0][h], pools[j][1][h], int(pools[j][2][h])
+            if any(km == m and _angle_deg(kr, rot) < 10.0 for km, kr in kept):
+                continue
+            kept.append((m, rot))
+            cad, scorer = cads[m][0], scorers[m]
+            if refine:
+                rot, trans = icp_refine(
+                    sub, cad.xyz, scorer, rot, trans, p.icp_distance, p.verify_icp_iterations, fit
+                )
+            cand = Candidate(
+                mapping, True, rot, trans, scorer.scd(query.xyz, rot, trans), len(pairs), count
+            )
+            if picks[j] is None or cand.scd < picks[j].scd:
+                picks[j] = cand
+        return picks
 
     def register(
         self, query: Features, cad: Features, g: int, seed: int = 0, **options
@@ -223,12 +296,16 @@ class RegistrationEngine:
             jobs += [(m, s, mapping, pairs) for s, (mapping, pairs) in enumerate(sets)]
         clock.lap("match")
         # RANSAC on every set; score each pose by the single-direction Chamfer distance.
-        scorers = [ChamferScorer(cad.xyz) for cad, _ in cads]
-        candidates, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit)
+        scorers = [self._scorer(cad) for cad, _ in cads]
+        candidates, pools, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit)
         clock.lap("ransac")
+        # Check the runners-up of every set on the geometry too; the lowest SCD still wins.
+        picks = self._verify(query, cads, jobs, pools, scorers, opts, fit)
+        clock.lap("verify")
         results = [
             _best_of(
                 tuple(c for (jm, *_), c in zip(jobs, candidates, strict=True) if jm == m),
+                tuple(c for (jm, *_), c in zip(jobs, picks, strict=True) if jm == m and c),
                 g, timed_out,
             )
             for m, (_, g) in enumerate(cads)
@@ -253,9 +330,17 @@ class RegistrationEngine:
         return replace(result, rotation=r2, translation=t2, scd=scd2, refined=True)
 
 
-def _best_of(candidates: tuple[Candidate, ...], g: int, timed_out: bool) -> RegistrationResult:
-    """The lowest-SCD pose among one model's correspondence sets (before any ICP)."""
-    found = [c for c in candidates if c.found]
+def _angle_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
+    cos = (np.trace(rot_a.T @ rot_b) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _best_of(
+    candidates: tuple[Candidate, ...], verified: tuple[Candidate, ...], g: int, timed_out: bool
+) -> RegistrationResult:
+    """The lowest-SCD pose among one model's correspondence sets and its verified hypotheses
+    (before the final ICP polish). `candidates` (one per set) stay the reported diagnostics."""
+    found = [c for c in candidates + verified if c.found]
     if not found:
         reason = "RANSAC found no consistent 3-point hypothesis"
         return _failed(candidates, g, reason, timed_out, {})

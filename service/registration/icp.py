@@ -23,7 +23,7 @@ def icp_refine(
     solver RANSAC used (e.g. yaw-only), so a constraint holds after the polish too.
     """
     for _ in range(iterations):
-        dist, nearest = scorer.nearest(query_xyz, rot, trans)
+        dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)
         close = dist < max_distance
         if close.sum() < 3:
             break

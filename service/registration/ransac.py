@@ -2,8 +2,14 @@
 
 Why our own: Open3D's correspondence RANSAC is multi-threaded and gives different answers from
 run to run; this one is bit-identical for a seed whatever the thread count, and batched so that
-numpy does the inner loops. Hypotheses are pruned with Open3D's edge-length check, pre-scored on a
-fixed subset of correspondences, and only the most promising are scored on all of them.
+numpy does the inner loops. Hypotheses are pre-scored on a fixed subset of correspondences, and
+only the most promising are scored on all of them.
+
+Sampling is guided by Open3D's edge-length check. Between different instances of a category
+only a few percent of feature matches are right. So almost every uniformly drawn triple fails
+the check: 0.01-1% of them passed on real chairs. Drawing the second and third correspondence
+among those whose distances to the ones already drawn agree on both sides makes every
+hypothesis a candidate, for the same number of fits.
 """
 
 import time
@@ -18,13 +24,17 @@ from service.registration.geometry import kabsch, transform
 @dataclass(frozen=True)
 class RansacParams:
     distance: float  # inlier threshold on |R src + p - dst|, in input units
-    max_iterations: int = 20_000
+    max_iterations: int = 2_000
     confidence: float = 0.999
     edge_similarity: float = 0.9  # each edge of a sampled triangle agrees to this ratio
     batch: int = 1_000
     prescore_size: int = 256  # correspondences used to rank hypotheses cheaply
     rescore_per_batch: int = 8  # hypotheses per batch scored on all correspondences
     refine_rounds: int = 3
+    guided_tries: int = 16  # draws per sampled edge to find a length-compatible one; 0 = uniform
+    min_edge: float = 2.0  # shortest sampled edge, in multiples of `distance` (a well-posed fit)
+    keep: int = 16  # most-inlier distinct hypotheses returned besides the best, to verify
+    distinct_deg: float = 10.0  # kept hypotheses differ in rotation by at least this
 
 
 @dataclass(frozen=True)
@@ -37,6 +47,10 @@ class RansacResult:
     inliers: np.ndarray  # (M,) bool
     iterations: int
     timed_out: bool = False  # stopped at the deadline, before the confidence or iteration cap
+    # The `keep` most-inlier distinct hypotheses, most first, unrefined: (K, 3, 3), (K, 3), (K,).
+    hypotheses: tuple[np.ndarray, np.ndarray, np.ndarray] = (
+        np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0, np.int64),
+    )  # fmt: skip
 
     @property
     def n_inliers(self) -> int:
@@ -60,6 +74,42 @@ def _valid_samples(src_tri: np.ndarray, dst_tri: np.ndarray, idx: np.ndarray, p:
         np.cross(src_tri[:, 1] - src_tri[:, 0], src_tri[:, 2] - src_tri[:, 0]), axis=-1
     )
     return distinct & similar.all(axis=1) & (area > 0.01 * p.distance**2)
+
+
+def _compatible(src, dst, i, j, p: RansacParams):
+    """Whether correspondences i and j (broadcastable index arrays) can both be right: the
+    edge between them has the same length on both sides (to edge_similarity) and is not short.
+    Squared lengths, so no square roots in the inner loop."""
+    ds, dd = src[i] - src[j], dst[i] - dst[j]
+    src_sq, dst_sq = np.einsum("...k,...k->...", ds, ds), np.einsum("...k,...k->...", dd, dd)
+    similar = np.minimum(src_sq, dst_sq) >= p.edge_similarity**2 * np.maximum(src_sq, dst_sq)
+    return similar & (dst_sq >= (p.min_edge * p.distance) ** 2)
+
+
+def _first_compatible(src, dst, fixed, n, m, rng, p):
+    """For each row of `fixed` (n, f) drawn indices, the first of `guided_tries` uniform draws
+    compatible with all of them, and whether one was found."""
+    draws = rng.integers(0, m, size=(n, p.guided_tries))
+    ok = np.ones(draws.shape, bool)
+    for col in fixed.T:
+        ok &= _compatible(src, dst, col[:, None], draws, p)
+    first = ok.argmax(axis=1)
+    rows = np.arange(n)
+    return draws[rows, first], ok[rows, first]
+
+
+def _draw(src, dst, n, m, rng, p: RansacParams) -> np.ndarray:
+    """n index triples (n, 3): uniform, or guided (the failed ones repeat their first index and
+    are dropped by _valid_samples)."""
+    if p.guided_tries <= 0:
+        return rng.integers(0, m, size=(n, 3))
+    first = rng.integers(0, m, size=(n, 1))
+    second, found2 = _first_compatible(src, dst, first, n, m, rng, p)
+    pair = np.concatenate([first, second[:, None]], axis=1)
+    third, found3 = _first_compatible(src, dst, pair, n, m, rng, p)
+    idx = np.concatenate([pair, third[:, None]], axis=1)
+    idx[~(found2 & found3), 1:] = idx[~(found2 & found3), :1]
+    return idx
 
 
 def _count_inliers(src, dst, rot, trans, threshold_sq):
@@ -108,13 +158,14 @@ def ransac(
     src32, dst32 = src.astype(np.float32), dst.astype(np.float32)
     subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
     best = (-1, np.eye(3), np.zeros(3))
+    pool = _Pool(params.keep, params.distinct_deg)
     done, needed, timed_out = 0, float(params.max_iterations), False
     while done < min(needed, params.max_iterations):
         if deadline is not None and done > 0 and time.perf_counter() > deadline:
             timed_out = True
             break
         n = min(params.batch, params.max_iterations - done)
-        idx = rng.integers(0, m, size=(n, 3))
+        idx = _draw(src32, dst32, n, m, rng, params)
         done += n
         ok = _valid_samples(src[idx], dst[idx], idx, params)
         if not ok.any():
@@ -122,8 +173,10 @@ def ransac(
         rot, trans = fit(src[idx[ok]], dst[idx[ok]])
         rot32, trans32 = rot.astype(np.float32), trans.astype(np.float32)
         pre = _count_inliers(src32[subset], dst32[subset], rot32, trans32, thr_sq)
-        top = np.argsort(-pre, kind="stable")[: params.rescore_per_batch]
+        # The best distinct poses of the batch: copies of a strong pose would crowd out the rest.
+        top = _distinct_top(rot, pre, params.rescore_per_batch, pool.cos_min, params.batch // 8)
         full = _count_inliers(src32, dst32, rot32[top], trans32[top], thr_sq)
+        pool.add(rot[top], trans[top], full)
         k = int(np.argmax(full))
         if full[k] > best[0]:
             best = (int(full[k]), rot[top[k]], trans[top[k]])
@@ -131,7 +184,7 @@ def ransac(
     if best[0] < 3:
         return RansacResult(False, np.eye(3), np.zeros(3), np.zeros(m, bool), done, timed_out)
     rot, trans, inliers = _refine(src, dst, best[1], best[2], thr_sq, params.refine_rounds, fit)
-    return RansacResult(True, rot, trans, inliers, done, timed_out)
+    return RansacResult(True, rot, trans, inliers, done, timed_out, pool.best())
 
 
 def _refine(src, dst, rot, trans, thr_sq, rounds, fit):
@@ -144,3 +197,39 @@ def _refine(src, dst, rot, trans, thr_sq, rounds, fit):
             break
         rot, trans, inliers = new_rot, new_trans, new_inliers
     return rot, trans, inliers
+
+
+def _distinct_top(rot, score, k: int, cos_min: float, look: int) -> np.ndarray:
+    """Indices of up to k highest-scoring rotations, each farther than arccos(cos_min) from
+    every higher-scoring one kept (greedy; among the `look` best only)."""
+    kept: list[int] = []
+    for i in np.argsort(-score, kind="stable")[:look]:
+        # cos of the angle between two rotations: (trace(Ra^T Rb) - 1) / 2
+        cos = (np.einsum("kij,ij->k", rot[kept], rot[i]) - 1.0) / 2.0
+        if not (cos > cos_min).any():
+            kept.append(int(i))
+            if len(kept) == k:
+                break
+    return np.array(kept, dtype=np.int64)
+
+
+class _Pool:
+    """The `size` most-inlier hypotheses seen so far, one per rotation: a hypothesis within
+    `distinct_deg` of one with more inliers is the same pose found again and is left out, so
+    the runners-up of a strong wrong pose are other poses, not copies of it."""
+
+    def __init__(self, size: int, distinct_deg: float):
+        self.size, self.cos_min = size, np.cos(np.radians(distinct_deg))
+        self.rot, self.trans = np.zeros((0, 3, 3)), np.zeros((0, 3))
+        self.count = np.zeros(0, np.int64)
+
+    def add(self, rot, trans, count) -> None:
+        if self.size <= 0:
+            return
+        rot, trans = np.concatenate([self.rot, rot]), np.concatenate([self.trans, trans])
+        count = np.concatenate([self.count, count])
+        kept = _distinct_top(rot, count, self.size, self.cos_min, len(count))
+        self.rot, self.trans, self.count = rot[kept], trans[kept], count[kept]
+
+    def best(self):
+        return self.rot, self.trans, self.count

@@ -15,12 +15,59 @@ class ChamferScorer:
 
     def __init__(self, cad_xyz: np.ndarray):
         self._tree = cKDTree(cad_xyz)
+        self._xyz = cad_xyz
 
-    def nearest(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray):
-        """Distances (N,) and CAD indices (N,) of each query point's nearest posed CAD point."""
+    def nearest(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray, bound=np.inf):
+        """Distances (N,) and CAD indices (N,) of each query point's nearest posed CAD point.
+        Points with none within `bound` get distance inf (and index N): the search stops early,
+        which is what makes ICP from a poor pose cheap."""
         in_cad_frame = (query_xyz - trans) @ rot
-        return self._tree.query(in_cad_frame, k=1)
+        return self._tree.query(in_cad_frame, k=1, distance_upper_bound=bound)
 
     def scd(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> float:
         dist, _ = self.nearest(query_xyz, rot, trans)
         return float(np.mean(dist))
+
+    def field(self, cell: float, truncate: float) -> "DistanceField":
+        """This model's distance field (built on first use, then kept with the scorer)."""
+        key = (cell, truncate)
+        cached = getattr(self, "_field", None)
+        if cached is None or cached[0] != key:
+            self._field = (key, DistanceField(self._xyz, self._tree, cell, truncate))
+        return self._field[1]
+
+
+class DistanceField:
+    """The distance to the nearest CAD point, truncated, sampled on a regular grid around the
+    model: the SCD of hundreds of poses at once by lookup, instead of a KD-tree search per point.
+
+    A lookup reads the nearest grid node, so it is off by at most half a cell diagonal per point
+    (the distance is 1-Lipschitz); that is enough to rank poses, and the exact SCD decides.
+    Points beyond the grid, which covers the model plus `truncate`, count as `truncate`.
+    """
+
+    def __init__(self, cad_xyz: np.ndarray, tree: cKDTree, cell: float, truncate: float):
+        if cell <= 0 or truncate <= 0:
+            raise ValueError(f"cell and truncate must be positive; got {cell}, {truncate}")
+        self.cell, self.truncate = float(cell), float(truncate)
+        self.origin = cad_xyz.min(axis=0) - truncate
+        shape = np.ceil((cad_xyz.max(axis=0) + truncate - self.origin) / cell).astype(int) + 1
+        axes = [self.origin[i] + cell * np.arange(shape[i]) for i in range(3)]
+        nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        dist, _ = tree.query(nodes, k=1, distance_upper_bound=truncate)
+        self.grid = np.minimum(dist, truncate).astype(np.float32).reshape(*shape)
+
+    def mean_distance(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray):
+        """Truncated SCD (H,) of H poses rot (H, 3, 3), trans (H, 3) for query points (S, 3)."""
+        # x' = R^T (x - p) for every pose: (H, S, 3)
+        in_cad_frame = np.einsum("hji,hsj->hsi", rot, query_xyz[None] - trans[:, None])
+        ijk = np.rint((in_cad_frame - self.origin) / self.cell).astype(np.int64)
+        shape = np.array(self.grid.shape)
+        inside = ((ijk >= 0) & (ijk < shape)).all(axis=-1)
+        ijk = np.clip(ijk, 0, shape - 1)
+        dist = self.grid[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
+        return np.where(inside, dist, self.truncate).mean(axis=1)
+
+    @property
+    def nbytes(self) -> int:
+        return self.grid.nbytes

@@ -18,7 +18,7 @@ from service.registration.geometry import (
     rotation_error_up_to_symmetry,
 )
 
-STAGES = {"encode", "retrieve", "match", "ransac", "refine", "total"}
+STAGES = {"encode", "retrieve", "match", "ransac", "verify", "refine", "total"}
 
 
 @pytest.fixture(scope="module")

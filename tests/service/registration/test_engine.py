@@ -1,5 +1,8 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from model.shapes import generate
 from service.features.base import Features
@@ -59,7 +62,48 @@ def test_same_seed_same_pose_and_every_candidate_is_reported():
     assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
     # One unconstrained set plus the 8 cyclic part mappings of G = 4.
     assert len(a.candidates) == 9 and a.candidates[0].mapping is None
-    assert a.scd_before_refine == min(c.scd for c in a.candidates if c.found)
+    # The verified runners-up compete with the sets' own poses: never worse than the best set.
+    assert a.scd_before_refine <= min(c.scd for c in a.candidates if c.found)
+
+
+def _half_turn_ambiguous_chair():
+    """A posed chair whose feature matches favour the wrong pose: the chair half-turned about
+    its up axis, back in front.
+
+    Features are random codes. The query points whose half-turned image lies on the chair too
+    (the seat, the legs) carry the code of that image: the wrong pose's inliers. Of the rest, a
+    quarter carry their own code (the right pose's inliers, fewer) and the others a random one.
+    """
+    rng = np.random.default_rng(3)
+    cad_xyz = generate("chair", 4).sample(2500, seed=0)
+    codes = rng.normal(size=(len(cad_xyz), 8)).astype(np.float32)
+    keep = rng.choice(len(cad_xyz), 1500, replace=False)
+    half_turn = np.diag([-1.0, 1.0, -1.0])
+    dist, image = cKDTree(cad_xyz).query(cad_xyz[keep] @ half_turn.T)
+    on_chair = dist < 0.01
+    own = ~on_chair & (rng.random(len(keep)) < 0.25)
+    feats = rng.normal(size=(len(keep), 8)).astype(np.float32)
+    feats[on_chair], feats[own] = codes[image[on_chair]], codes[keep[own]]
+    assert on_chair.sum() > own.sum() > 100
+    rot, trans = _pose(7)
+    query = Features((cad_xyz[keep] @ rot.T + trans).astype(np.float32), feats, feats[0])
+    return query, Features(cad_xyz, codes, codes[0]), rot
+
+
+def test_geometric_verification_picks_the_pose_that_fits_the_shape():
+    query, cad, rot = _half_turn_ambiguous_chair()
+    params = EngineParams(ransac=RansacParams(distance=0.045), use_symmetry=False)
+    errors = {}
+    for verify in (8, 0):
+        engine = RegistrationEngine(replace(params, verify_poses=verify))
+        errors[verify] = [
+            rotation_error_up_to_symmetry(
+                engine.register(query, cad, g=1, seed=s).rotation, rot, [np.eye(3)]
+            )
+            for s in range(6)
+        ]
+    assert max(errors[8]) < 1.0  # every seed: the half-turned chair has its back in front
+    assert min(errors[0]) > 170.0  # by feature inliers alone, the half turn wins
 
 
 def test_without_symmetry_only_the_unconstrained_set_is_tried():

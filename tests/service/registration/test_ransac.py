@@ -63,6 +63,37 @@ def test_early_stop_with_clean_correspondences():
     assert fit.iterations <= 1_000  # one batch: an all-inlier sample is certain at once
 
 
+def test_guided_sampling_finds_a_pose_that_uniform_sampling_misses_at_the_same_budget():
+    # 3% right matches, as between different instances of a category: a uniform triple is all
+    # right with probability 3e-5, so 2,000 draws rarely hold one; guided draws do.
+    rng = np.random.default_rng(11)
+    src, dst, rot, trans, _ = _pairs(rng, 3000, 0.97)
+    guided = RansacParams(distance=0.01, max_iterations=2000)
+    uniform = RansacParams(distance=0.01, max_iterations=2000, guided_tries=0)
+    hits = {
+        name: [
+            rotation_error_deg(ransac(src, dst, p, np.random.default_rng(s)).rotation, rot) < 1.0
+            for s in range(5)
+        ]
+        for name, p in (("guided", guided), ("uniform", uniform))
+    }
+    assert all(hits["guided"]) and not any(hits["uniform"])
+
+
+def test_the_most_inlier_distinct_hypotheses_are_kept_best_first():
+    rng = np.random.default_rng(12)
+    src, dst, rot, *_ = _pairs(rng, 1000, 0.9)
+    params = RansacParams(distance=0.01, keep=5, max_iterations=3000)
+    fit = ransac(src, dst, params, np.random.default_rng(1))
+    rots, trans, counts = fit.hypotheses
+    assert rots.shape == (5, 3, 3) and trans.shape == (5, 3) and counts.shape == (5,)
+    assert (np.diff(counts) <= 0).all()
+    assert rotation_error_deg(rots[0], rot) < 2.0  # the true pose first, then wrong ones
+    # One per pose: no two kept rotations are within distinct_deg of each other.
+    gaps = [rotation_error_deg(a, b) for i, a in enumerate(rots) for b in rots[i + 1 :]]
+    assert min(gaps) >= params.distinct_deg
+
+
 def test_too_few_correspondences_is_an_error():
     with pytest.raises(ValueError, match=">= 3 paired points"):
         ransac(

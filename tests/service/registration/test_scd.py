@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+
+from model.shapes import generate
+from service.registration.geometry import random_rotation
+from service.registration.scd import ChamferScorer
+
+
+def _poses(rng, n):
+    rots = np.stack([random_rotation(rng) for _ in range(n)])
+    return rots, rng.uniform(-0.05, 0.05, size=(n, 3))
+
+
+def test_distance_field_ranks_poses_like_the_exact_truncated_scd():
+    cad = generate("chair", 0).sample(2000, seed=0)
+    scorer = ChamferScorer(cad)
+    rng = np.random.default_rng(0)
+    rots, trans = _poses(rng, 40)
+    rots[0], trans[0] = np.eye(3), np.zeros(3)  # the right pose among random ones
+    query = cad[rng.choice(len(cad), 256, replace=False)]
+    cell, truncate = 0.03, 0.12
+    coarse = scorer.field(cell, truncate).mean_distance(query, rots, trans)
+    exact = np.array(
+        [
+            np.minimum(scorer.nearest(query, r, t)[0], truncate).mean()
+            for r, t in zip(rots, trans, strict=True)
+        ]
+    )
+    # A lookup is off by at most half a cell diagonal per point, so is the mean.
+    assert np.abs(coarse - exact).max() <= 0.5 * np.sqrt(3) * cell + 1e-6
+    assert np.argmin(coarse) == 0
+    assert np.corrcoef(coarse, exact)[0, 1] > 0.95
+
+
+def test_points_off_the_grid_count_as_the_truncation_distance():
+    cad = generate("table", 1).sample(1000, seed=0)
+    field = ChamferScorer(cad).field(0.03, 0.1)
+    far = np.full((10, 3), 50.0)
+    got = field.mean_distance(far, np.eye(3)[None], np.zeros((1, 3)))
+    np.testing.assert_allclose(got, [0.1])
+
+
+def test_the_field_is_built_once_per_setting():
+    scorer = ChamferScorer(generate("chair", 2).sample(500, seed=0))
+    a = scorer.field(0.03, 0.1)
+    assert scorer.field(0.03, 0.1) is a and scorer.field(0.05, 0.1) is not a
+
+
+def test_field_parameters_must_be_positive():
+    scorer = ChamferScorer(np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="cell and truncate must be positive"):
+        scorer.field(0.0, 0.1)

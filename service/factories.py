@@ -85,6 +85,7 @@ def get_engine(settings: Settings) -> RegistrationEngine:
         edge_similarity=r.edge_similarity,
         guided_tries=r.guided_tries,
         keep=r.keep_hypotheses,
+        prescore_size=r.prescore_size,
         rescore_per_batch=r.rescore_per_batch,
     )
     v = settings.verify

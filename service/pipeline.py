@@ -203,7 +203,10 @@ class Pipeline:
         attempts = [replace(a, result=to_caller_units(a.result, cat.scale)) for a in attempts]
         warnings = [extent_warning(query.xyz, cat)]
         if any(a.result.timed_out for a in attempts):
-            warnings.append("the time budget ran out: RANSAC stopped early (results may vary)")
+            warnings.append(
+                "the time budget ran out: RANSAC or the verification stopped early "
+                "(results may vary)"
+            )
         best, others = attempts[0], tuple(attempts[1:])
         return Registration(
             category, status, reason, best, others, margin, tuple(w for w in warnings if w),

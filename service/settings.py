@@ -54,14 +54,15 @@ class MatchingSettings(BaseModel):
 
 class RansacSettings(BaseModel):
     distance_voxels: PositiveFloat = 1.5  # inlier threshold
-    max_iterations: PositiveInt = 2_000  # per correspondence set that reaches the final round
-    screen_iterations: PositiveInt = 500  # every set's budget in the screening round
+    max_iterations: PositiveInt = 1_000  # per correspondence set that reaches the final round
+    screen_iterations: PositiveInt = 250  # every set's budget in the screening round
     finalists: PositiveInt = 3  # sets (over all top_k models) that get the full budget
     confidence: float = Field(0.999, gt=0.0, lt=1.0)
     edge_similarity: float = Field(0.9, gt=0.0, lt=1.0)
     # Draws per sampled edge to find one of the same length on both sides; 0 = uniform triples.
     guided_tries: int = Field(16, ge=0, le=256)
     keep_hypotheses: int = Field(16, ge=0, le=1024)  # distinct runners-up per set, to verify
+    prescore_size: PositiveInt = 256  # correspondences that rank each batch's hypotheses first
     rescore_per_batch: PositiveInt = 8  # hypotheses per 1,000 scored on every correspondence
     seed: int = 0  # default seed; a request may pass its own
 
@@ -69,7 +70,7 @@ class RansacSettings(BaseModel):
 class VerifySettings(BaseModel):
     """Geometric verification: RANSAC's runners-up scored on the shapes themselves."""
 
-    poses: int = Field(8, ge=0, le=64)  # hypotheses that get the short ICP and the exact SCD
+    poses: int = Field(4, ge=0, le=64)  # hypotheses that get the short ICP and the exact SCD
     points: PositiveInt = 256  # query points of the coarse score and the short ICP
     icp_iterations: int = Field(10, ge=0)
     field_cell_voxels: PositiveFloat = 1.0  # distance-field grid step

@@ -104,7 +104,7 @@ class RegisterResponse(BaseModel):
         description="e.g. a query size implausible for the category, a time budget run out"
     )
     timing_ms: dict[str, float] = Field(
-        description="encode, retrieve, match, ransac, refine, total (milliseconds)"
+        description="encode, retrieve, match, ransac, verify, refine, total (milliseconds)"
     )
 
 

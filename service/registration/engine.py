@@ -6,6 +6,7 @@ encoder plug into the same code.
 """
 
 import threading
+import time
 import weakref
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -29,11 +30,11 @@ class EngineParams:
     symmetry_seeds: int = 32  # Algorithm 1's n
     symmetry_neighbours: int = 16  # feature-space neighbours clustered per seed
     ransac: RansacParams = field(default_factory=lambda: RansacParams(distance=0.045))
-    screen_iterations: int = 500  # RANSAC budget per set in the screening round
+    screen_iterations: int = 250  # RANSAC budget per set in the screening round
     finalists: int = 3  # sets that go on to the full RANSAC budget
     icp_iterations: int = 20  # 0 turns the ICP polish off
     icp_distance: float = 0.06  # input units
-    verify_poses: int = 8  # RANSAC hypotheses (over all sets and models) checked on the geometry
+    verify_poses: int = 4  # RANSAC hypotheses (over all sets and models) checked on the geometry
     verify_points: int = 256  # query points of the coarse geometric score and the short ICP
     verify_icp_iterations: int = 10  # the short ICP of each verified pose (when refining)
     field_cell: float = 0.03  # distance-field grid step, input units (about one voxel)
@@ -78,8 +79,8 @@ class RegistrationResult:
     n_inliers: int
     candidates: tuple[Candidate, ...]
     refined: bool = False  # the ICP polish was run and kept
-    timed_out: bool = False  # RANSAC stopped at the deadline in at least one set
-    timing_ms: dict[str, float] = field(default_factory=dict)  # match, ransac, refine
+    timed_out: bool = False  # the deadline stopped RANSAC in a set, or skipped verification
+    timing_ms: dict[str, float] = field(default_factory=dict)  # match, ransac, verify, refine
 
     @property
     def inlier_ratio(self) -> float:
@@ -216,7 +217,7 @@ class RegistrationEngine:
             results[i] = solve(i, full)
         return results, pools, timed_out
 
-    def _verify(self, query, cads, jobs, pools, scorers, opts, fit) -> list[Candidate | None]:
+    def _verify(self, query, cads, jobs, pools, scorers, opts, fit):
         """Geometric verification of the RANSAC hypotheses, one extra candidate per pick.
 
         RANSAC ranks poses by feature inliers. Between different instances that often favours a
@@ -226,12 +227,14 @@ class RegistrationEngine:
         subsample, looked up in its model's distance field; the `verify_poses` best, one per
         rotation (nearer than 10 degrees to a better one of the same model: the same pose), get
         a short ICP on the subsample when refining, and are scored by the exact SCD like the
-        sets' own poses. Returns one entry per job (None: nothing of that job was picked);
-        the job's best pick."""
+        sets' own poses. Returns one entry per job (its best pick; None when none was), and
+        whether it was skipped because the request's deadline had passed."""
         p = self.params
         picks: list[Candidate | None] = [None] * len(jobs)
         if p.verify_poses <= 0:
-            return picks
+            return picks, False
+        if opts.deadline is not None and time.perf_counter() > opts.deadline:
+            return picks, True  # out of time: RANSAC's own poses only
         rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
         sub = query.xyz[rng.choice(len(query.xyz), min(p.verify_points, len(query.xyz)), False)]
         truncate = self._truncate()
@@ -263,7 +266,7 @@ class RegistrationEngine:
             )
             if picks[j] is None or cand.scd < picks[j].scd:
                 picks[j] = cand
-        return picks
+        return picks, False
 
     def register(
         self, query: Features, cad: Features, g: int, seed: int = 0, **options
@@ -300,7 +303,8 @@ class RegistrationEngine:
         candidates, pools, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit)
         clock.lap("ransac")
         # Check the runners-up of every set on the geometry too; the lowest SCD still wins.
-        picks = self._verify(query, cads, jobs, pools, scorers, opts, fit)
+        picks, late = self._verify(query, cads, jobs, pools, scorers, opts, fit)
+        timed_out |= late
         clock.lap("verify")
         results = [
             _best_of(

@@ -24,7 +24,7 @@ from service.registration.geometry import kabsch, transform
 @dataclass(frozen=True)
 class RansacParams:
     distance: float  # inlier threshold on |R src + p - dst|, in input units
-    max_iterations: int = 2_000
+    max_iterations: int = 1_000
     confidence: float = 0.999
     edge_similarity: float = 0.9  # each edge of a sampled triangle agrees to this ratio
     batch: int = 1_000

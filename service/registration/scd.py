@@ -55,7 +55,8 @@ class DistanceField:
         axes = [self.origin[i] + cell * np.arange(shape[i]) for i in range(3)]
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         dist, _ = tree.query(nodes, k=1, distance_upper_bound=truncate)
-        self.grid = np.minimum(dist, truncate).astype(np.float32).reshape(*shape)
+        # float16: distances under `truncate` (a few voxels) keep 3 significant digits.
+        self.grid = np.minimum(dist, truncate).astype(np.float16).reshape(*shape)
 
     def mean_distance(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray):
         """Truncated SCD (H,) of H poses rot (H, 3, 3), trans (H, 3) for query points (S, 3)."""
@@ -65,7 +66,7 @@ class DistanceField:
         shape = np.array(self.grid.shape)
         inside = ((ijk >= 0) & (ijk < shape)).all(axis=-1)
         ijk = np.clip(ijk, 0, shape - 1)
-        dist = self.grid[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
+        dist = self.grid[ijk[..., 0], ijk[..., 1], ijk[..., 2]].astype(np.float64)
         return np.where(inside, dist, self.truncate).mean(axis=1)
 
     @property

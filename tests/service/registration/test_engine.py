@@ -1,3 +1,4 @@
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -114,3 +115,15 @@ def test_without_symmetry_only_the_unconstrained_set_is_tried():
     query = extractor.extract(shape.sample(3000, seed=1))
     result = engine.register(query, cad, g=2, seed=0)
     assert len(result.candidates) == 1 and not result.used_symmetry
+
+
+def test_past_the_deadline_verification_is_skipped_and_the_result_says_so():
+    query, cad, _ = _half_turn_ambiguous_chair()
+    engine = RegistrationEngine(
+        EngineParams(ransac=RansacParams(distance=0.045), use_symmetry=False)
+    )
+    late = engine.register(query, cad, g=1, seed=0, deadline=time.perf_counter() - 1.0)
+    on_time = engine.register(query, cad, g=1, seed=0)
+    assert late.timed_out and not on_time.timed_out
+    # Without verification, the pose with the most feature inliers stands: the half turn.
+    assert rotation_error_up_to_symmetry(late.rotation, _pose(7)[0], [np.eye(3)]) > 170.0

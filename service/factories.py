@@ -104,5 +104,6 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             verify_points=v.points,
             verify_icp_iterations=v.icp_iterations,
             field_cell=v.field_cell_voxels * voxel,
+            principal_axes=v.principal_axes,
         )
     )

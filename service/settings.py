@@ -74,6 +74,8 @@ class VerifySettings(BaseModel):
     points: PositiveInt = 256  # query points of the coarse score and the short ICP
     icp_iterations: int = Field(10, ge=0)
     field_cell_voxels: PositiveFloat = 1.0  # distance-field grid step
+    # Also verify the 24 poses that align the principal axes (feature-free; not with `up`).
+    principal_axes: bool = True
 
 
 class RefineSettings(BaseModel):

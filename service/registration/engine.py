@@ -14,7 +14,12 @@ from functools import partial
 import numpy as np
 
 from service.features.base import Features
-from service.registration.geometry import kabsch, kabsch_about_axis
+from service.registration.geometry import (
+    kabsch,
+    kabsch_about_axis,
+    principal_axes_poses,
+    transform,
+)
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams, ransac
@@ -38,6 +43,7 @@ class EngineParams:
     verify_points: int = 256  # query points of the coarse geometric score and the short ICP
     verify_icp_iterations: int = 10  # the short ICP of each verified pose (when refining)
     field_cell: float = 0.03  # distance-field grid step, input units (about one voxel)
+    principal_axes: bool = True  # verify the 24 principal-axes poses too (not with `up`)
 
 
 @dataclass(frozen=True)
@@ -217,6 +223,24 @@ class RegistrationEngine:
             results[i] = solve(i, full)
         return results, pools, timed_out
 
+    def _with_principal_axes(self, query, cads, jobs, pools) -> list:
+        """Each model's unconstrained set also proposes the 24 principal-axes poses (feature-free
+        hypotheses, geometry.principal_axes_poses), so that verification weighs them like
+        RANSAC's. Their inlier count is -1 until one is picked (counting all 24 on every pair
+        costs more than the rest of verification). Not with `up`: they tilt the model."""
+        pools = list(pools)
+        for j, (m, _, mapping, pairs) in enumerate(jobs):
+            if mapping is not None or len(pairs) < 3:
+                continue
+            rot, trans = principal_axes_poses(query.xyz, cads[m][0].xyz)
+            count = np.full(len(rot), -1, np.int64)
+            if pools[j] is not None:
+                rot = np.concatenate([pools[j][0], rot])
+                trans = np.concatenate([pools[j][1], trans])
+                count = np.concatenate([pools[j][2], count])
+            pools[j] = (rot, trans, count)
+        return pools
+
     def _verify(self, query, cads, jobs, pools, scorers, opts, fit):
         """Geometric verification of the RANSAC hypotheses, one extra candidate per pick.
 
@@ -237,7 +261,7 @@ class RegistrationEngine:
             return picks, True  # out of time: RANSAC's own poses only
         rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
         sub = query.xyz[rng.choice(len(query.xyz), min(p.verify_points, len(query.xyz)), False)]
-        truncate = self._truncate()
+        truncate, thr_sq = self._truncate(), p.ransac.distance**2
         scored = []  # (coarse SCD, job, hypothesis)
         for j, pool in enumerate(pools):
             if pool is None or not len(pool[0]):
@@ -257,6 +281,9 @@ class RegistrationEngine:
                 continue
             kept.append((m, rot))
             cad, scorer = cads[m][0], scorers[m]
+            if count < 0:  # a principal-axes pose: its feature inliers, for the report
+                residual = transform(cad.xyz[pairs[:, 1]], rot, trans) - query.xyz[pairs[:, 0]]
+                count = int((np.einsum("si,si->s", residual, residual) < thr_sq).sum())
             if refine:
                 rot, trans = icp_refine(
                     sub, cad.xyz, scorer, rot, trans, p.icp_distance, p.verify_icp_iterations, fit
@@ -302,6 +329,8 @@ class RegistrationEngine:
         scorers = [self._scorer(cad) for cad, _ in cads]
         candidates, pools, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit)
         clock.lap("ransac")
+        if self.params.principal_axes and opts.up is None:
+            pools = self._with_principal_axes(query, cads, jobs, pools)
         # Check the runners-up of every set on the geometry too; the lowest SCD still wins.
         picks, late = self._verify(query, cads, jobs, pools, scorers, opts, fit)
         timed_out |= late

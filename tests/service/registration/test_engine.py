@@ -127,3 +127,25 @@ def test_past_the_deadline_verification_is_skipped_and_the_result_says_so():
     assert late.timed_out and not on_time.timed_out
     # Without verification, the pose with the most feature inliers stands: the half turn.
     assert rotation_error_up_to_symmetry(late.rotation, _pose(7)[0], [np.eye(3)]) > 170.0
+
+
+def test_principal_axes_poses_register_a_full_view_that_the_features_cannot():
+    # Features that are pure noise: no correspondence is right, and RANSAC's few samples
+    # (200) find no pose near the truth. No ICP (refine=False), which from a rough pose on
+    # a clean full view would converge anyway.
+    cad_xyz = generate("chair", 6).sample(2500, seed=0)
+    rng = np.random.default_rng(4)
+    rot, trans = _pose(9)
+    # The same points, shuffled and posed: their principal axes are the CAD model's, exactly.
+    query_xyz = (rng.permutation(cad_xyz) @ rot.T + trans).astype(np.float32)
+    cad = Features(cad_xyz, rng.normal(size=(2500, 8)).astype(np.float32), np.zeros(8))
+    query = Features(query_xyz, rng.normal(size=(2500, 8)).astype(np.float32), np.zeros(8))
+    ransac = RansacParams(distance=0.045, max_iterations=200)
+    params = EngineParams(ransac=ransac, use_symmetry=False)
+    errors = {}
+    for on in (True, False):
+        result = RegistrationEngine(replace(params, principal_axes=on)).register(
+            query, cad, g=1, seed=0, refine=False
+        )
+        errors[on] = rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)])
+    assert errors[True] < 0.1 and errors[False] > 15.0

@@ -1,7 +1,12 @@
 import numpy as np
 import pytest
 
-from service.registration.geometry import kabsch, random_rotation, rotation_error_deg
+from service.registration.geometry import (
+    kabsch,
+    principal_axes_poses,
+    random_rotation,
+    rotation_error_deg,
+)
 from service.registration.ransac import RansacParams, ransac
 
 
@@ -131,3 +136,16 @@ def test_rotation_between_opposite_vectors_is_a_half_turn():
     rot = rotation_between(UP, -UP)
     np.testing.assert_allclose(rot @ UP, -UP, atol=1e-12)
     assert np.isclose(np.linalg.det(rot), 1.0)
+
+
+def test_principal_axes_poses_are_24_distinct_rotations_one_of_them_the_truth():
+    rng = np.random.default_rng(13)
+    cad = rng.normal(size=(3000, 3)) * [0.5, 0.3, 0.1]  # three distinct principal variances
+    rot, trans = random_rotation(rng), rng.normal(size=3)
+    rots, ts = principal_axes_poses(cad @ rot.T + trans, cad)
+    assert rots.shape == (24, 3, 3) and np.allclose(np.linalg.det(rots), 1.0)
+    errors = [rotation_error_deg(r, rot) for r in rots]
+    best = int(np.argmin(errors))
+    assert errors[best] < 1e-6 and np.linalg.norm(ts[best] - trans) < 1e-9
+    gaps = [rotation_error_deg(a, b) for i, a in enumerate(rots) for b in rots[i + 1 :]]
+    assert min(gaps) > 89.0  # the 24 rotations of the cube's group, applied to the frames

@@ -18,6 +18,7 @@ from service.registration.geometry import (
     kabsch,
     kabsch_about_axis,
     principal_axes_poses,
+    rotation_error_deg,
     transform,
 )
 from service.registration.icp import icp_refine
@@ -98,7 +99,7 @@ class ModelCache:
     distance field), computed once and reused across requests.
 
     Keyed by the identity of one of the model's arrays, held by a weak reference: when an index
-    swap drops a model, its entry goes too. A CAD model's split uses a fixed seed, not the
+    swap drops a model, its entry goes too (so a cached value must not hold its key array). A CAD model's split uses a fixed seed, not the
     request's, so the cache cannot change an answer.
     """
 
@@ -138,7 +139,9 @@ class RegistrationEngine:
         return self._cad_segments.get(cad.local, g, compute)
 
     def _scorer(self, cad: Features) -> ChamferScorer:
-        return self._cad_scorers.get(cad.xyz, 0, partial(ChamferScorer, cad.xyz))
+        # Keyed by the feature array, which the scorer does not hold (it holds the points):
+        # a value that held its own key would keep it alive, and the entry would never go.
+        return self._cad_scorers.get(cad.local, 0, partial(ChamferScorer, cad.xyz))
 
     def _truncate(self) -> float:
         return 2.0 * self.params.icp_distance  # beyond ICP's reach, a point is simply unmatched
@@ -277,7 +280,7 @@ class RegistrationEngine:
                 break
             m, _, mapping, pairs = jobs[j]
             rot, trans, count = pools[j][0][h], pools[j][1][h], int(pools[j][2][h])
-            if any(km == m and _angle_deg(kr, rot) < 10.0 for km, kr in kept):
+            if any(km == m and rotation_error_deg(kr, rot) < 10.0 for km, kr in kept):
                 continue
             kept.append((m, rot))
             cad, scorer = cads[m][0], scorers[m]
@@ -361,11 +364,6 @@ class RegistrationEngine:
         if scd2 >= result.scd:
             return result
         return replace(result, rotation=r2, translation=t2, scd=scd2, refined=True)
-
-
-def _angle_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
-    cos = (np.trace(rot_a.T @ rot_b) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def _best_of(

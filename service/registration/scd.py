@@ -16,6 +16,7 @@ class ChamferScorer:
     def __init__(self, cad_xyz: np.ndarray):
         self._tree = cKDTree(cad_xyz)
         self._xyz = cad_xyz
+        self._field: tuple[tuple[float, float], DistanceField] | None = None
 
     def nearest(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray, bound=np.inf):
         """Distances (N,) and CAD indices (N,) of each query point's nearest posed CAD point.
@@ -31,8 +32,7 @@ class ChamferScorer:
     def field(self, cell: float, truncate: float) -> "DistanceField":
         """This model's distance field (built on first use, then kept with the scorer)."""
         key = (cell, truncate)
-        cached = getattr(self, "_field", None)
-        if cached is None or cached[0] != key:
+        if self._field is None or self._field[0] != key:
             self._field = (key, DistanceField(self._xyz, self._tree, cell, truncate))
         return self._field[1]
 

@@ -1,3 +1,4 @@
+import gc
 import time
 from dataclasses import replace
 
@@ -149,3 +150,15 @@ def test_principal_axes_poses_register_a_full_view_that_the_features_cannot():
         )
         errors[on] = rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)])
     assert errors[True] < 0.1 and errors[False] > 15.0
+
+
+def test_a_dropped_model_leaves_the_engine_caches():
+    engine = RegistrationEngine(EngineParams(ransac=RansacParams(distance=0.045)))
+    xyz = generate("chair", 7).sample(1500, seed=0)
+    feats = ClassicalExtractor().extract(xyz)
+    cad = Features(feats.xyz.copy(), feats.local.copy(), feats.global_.copy())
+    engine.prepare(cad, g=2)
+    assert len(engine._cad_segments._entries) == 1 and len(engine._cad_scorers._entries) == 1
+    del cad, feats  # an index swap drops the model's arrays
+    gc.collect()
+    assert not engine._cad_segments._entries and not engine._cad_scorers._entries

@@ -99,8 +99,8 @@ class ModelCache:
     distance field), computed once and reused across requests.
 
     Keyed by the identity of one of the model's arrays, held by a weak reference: when an index
-    swap drops a model, its entry goes too (so a cached value must not hold its key array). A CAD model's split uses a fixed seed, not the
-    request's, so the cache cannot change an answer.
+    swap drops a model, its entry goes too (so a cached value must not hold its key array). A
+    CAD model's split uses a fixed seed, not the request's, so the cache cannot change an answer.
     """
 
     def __init__(self):

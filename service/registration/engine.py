@@ -19,11 +19,10 @@ from service.registration.geometry import (
     kabsch_about_axis,
     principal_axes_poses,
     rotation_error_deg,
-    transform,
 )
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
-from service.registration.ransac import RansacParams, ransac
+from service.registration.ransac import RansacParams, inlier_mask, ransac
 from service.registration.scd import ChamferScorer
 from service.registration.symmetry import Segmentation, part_mappings, segment
 from service.timing import Stopwatch
@@ -250,11 +249,11 @@ class RegistrationEngine:
         RANSAC ranks poses by feature inliers. Between different instances that often favours a
         wrong pose (a chair half-turned, back in front) while a right one is among the
         runners-up, and after ICP the right one scores the lower SCD. So every kept hypothesis
-        of every set is scored by the truncated SCD of a query
-        subsample, looked up in its model's distance field; the `verify_poses` best, one per
-        rotation (nearer than 10 degrees to a better one of the same model: the same pose), get
-        a short ICP on the subsample when refining, and are scored by the exact SCD like the
-        sets' own poses. Returns one entry per job (its best pick; None when none was), and
+        of every set is scored by the truncated SCD of a query subsample, looked up in its
+        model's distance field; the `verify_poses` best, one per rotation (within
+        `ransac.distinct_deg` of a better one of the same model: the same pose), get a short ICP
+        on the subsample when refining, and are scored by the exact SCD like the sets' own
+        poses. Returns one entry per job (its best pick; None when none was), and
         whether it was skipped because the request's deadline had passed."""
         p = self.params
         picks: list[Candidate | None] = [None] * len(jobs)
@@ -265,6 +264,7 @@ class RegistrationEngine:
         rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
         sub = query.xyz[rng.choice(len(query.xyz), min(p.verify_points, len(query.xyz)), False)]
         truncate, thr_sq = self._truncate(), p.ransac.distance**2
+        same = p.ransac.distinct_deg  # nearer rotations of one model are one pose
         scored = []  # (coarse SCD, job, hypothesis)
         for j, pool in enumerate(pools):
             if pool is None or not len(pool[0]):
@@ -280,13 +280,13 @@ class RegistrationEngine:
                 break
             m, _, mapping, pairs = jobs[j]
             rot, trans, count = pools[j][0][h], pools[j][1][h], int(pools[j][2][h])
-            if any(km == m and rotation_error_deg(kr, rot) < 10.0 for km, kr in kept):
+            if any(km == m and rotation_error_deg(kr, rot) < same for km, kr in kept):
                 continue
             kept.append((m, rot))
             cad, scorer = cads[m][0], scorers[m]
             if count < 0:  # a principal-axes pose: its feature inliers, for the report
-                residual = transform(cad.xyz[pairs[:, 1]], rot, trans) - query.xyz[pairs[:, 0]]
-                count = int((np.einsum("si,si->s", residual, residual) < thr_sq).sum())
+                src, dst = cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
+                count = int(inlier_mask(src, dst, rot, trans, thr_sq).sum())
             if refine:
                 rot, trans = icp_refine(
                     sub, cad.xyz, scorer, rot, trans, p.icp_distance, p.verify_icp_iterations, fit

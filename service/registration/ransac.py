@@ -128,7 +128,8 @@ def _iterations_needed(inlier_ratio: float, confidence: float) -> float:
     return np.log(1.0 - confidence) / np.log(1.0 - w3)
 
 
-def _inlier_mask(src, dst, rot, trans, threshold_sq):
+def inlier_mask(src, dst, rot, trans, threshold_sq):
+    """Which pairs (S,) one pose rot (3, 3), trans (3,) maps within the threshold."""
     residual = transform(src, rot, trans) - dst
     return np.einsum("si,si->s", residual, residual) < threshold_sq
 
@@ -189,10 +190,10 @@ def ransac(
 
 def _refine(src, dst, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
-    inliers = _inlier_mask(src, dst, rot, trans, thr_sq)
+    inliers = inlier_mask(src, dst, rot, trans, thr_sq)
     for _ in range(rounds):
         new_rot, new_trans = fit(src[inliers], dst[inliers])
-        new_inliers = _inlier_mask(src, dst, new_rot, new_trans, thr_sq)
+        new_inliers = inlier_mask(src, dst, new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
             break
         rot, trans, inliers = new_rot, new_trans, new_inliers

@@ -14,6 +14,7 @@ from service.features.base import FeatureExtractor, Features
 from service.pointcloud import as_points
 from service.quality import assess, extent_warning
 from service.registration.engine import RegistrationEngine, RegistrationResult
+from service.rerank import RerankParams, ShapeReranker
 from service.settings import Settings
 from service.timing import Stopwatch
 
@@ -22,6 +23,7 @@ from service.timing import Stopwatch
 class Hit:
     cad_id: str
     distance: float  # L2 distance between global descriptors
+    chamfer: float | None = None  # aligned Chamfer distance of the re-ranking (rerank.py)
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,7 @@ class Registration:
     reason: str
     best: Attempt
     others: tuple[Attempt, ...]  # the other top_k candidates, best SCD first
-    retrieval_margin: float | None  # second-best minus best retrieval distance
+    retrieval_margin: float | None  # second-best minus best retrieval (Chamfer) distance
     warnings: tuple[str, ...] = ()
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -77,6 +79,11 @@ class Pipeline:
         self.extractors = extractors
         self.engine = engine
         self.settings = settings
+        r = settings.retrieval
+        self.reranker = ShapeReranker(
+            RerankParams(r.rerank_pool, r.rerank_points, r.rerank_descriptor_weight),
+            engine.distance_field,
+        )
         # Held by whoever writes the index folder and swaps the result in (the library) and by
         # the reload watcher while it swaps, so the two cannot interleave.
         self.write_lock = threading.RLock()
@@ -116,19 +123,40 @@ class Pipeline:
         return self.extractor_for(category).extract(xyz / np.float32(scale))
 
     def search(
-        self, cat: CategoryIndex, feats: Features, k: int, candidates: list[str] | None = None
+        self,
+        cat: CategoryIndex,
+        feats: Features,
+        k: int,
+        candidates: list[str] | None = None,
+        watch: Stopwatch | None = None,
     ) -> tuple[Hit, ...]:
-        """The k nearest models by global feature (Eq. 9), within `candidates` when given."""
+        """The k best models: the nearest by global feature (Eq. 9), within `candidates` when
+        given, then re-ranked by aligned Chamfer distance (rerank.py) when that is on. Laps
+        "retrieve" and "rerank" on `watch`."""
         max_k = self.settings.retrieval.max_k
         if not 1 <= k <= max_k:
             raise InvalidRequest(f"k must be between 1 and {max_k}; got {k}")
+        watch = watch or Stopwatch()
+        rerank = self.reranker.enabled
+        shortlist = max(k, self.reranker.params.pool) if rerank else k
         if candidates is None:
-            return tuple(Hit(i, d) for i, d in cat.search(feats.global_, k))
-        pool = self._pool(cat, candidates)
-        descriptors = np.stack([cat.get(i).global_ for i in pool])
-        dist = np.linalg.norm(descriptors - feats.global_, axis=1)
-        order = np.argsort(dist, kind="stable")[:k]
-        return tuple(Hit(pool[i], float(dist[i])) for i in order)
+            hits = [Hit(i, d) for i, d in cat.search(feats.global_, shortlist)]
+        else:
+            pool = self._pool(cat, candidates)
+            descriptors = np.stack([cat.get(i).global_ for i in pool])
+            dist = np.linalg.norm(descriptors - feats.global_, axis=1)
+            order = np.argsort(dist, kind="stable")[:shortlist]
+            hits = [Hit(pool[i], float(dist[i])) for i in order]
+        watch.lap("retrieve")
+        if not rerank:
+            return tuple(hits)
+        models = [cat.get(h.cad_id) for h in hits]
+        order, chamfer = self.reranker.rerank(
+            feats, [Features(m.xyz, m.local, m.global_) for m in models],
+            [h.distance for h in hits],
+        )  # fmt: skip
+        watch.lap("rerank")
+        return tuple(replace(hits[i], chamfer=float(chamfer[i]) * cat.scale) for i in order[:k])
 
     def _pool(self, cat: CategoryIndex, candidates: list[str]) -> list[str]:
         limit = self.settings.retrieval.max_candidates
@@ -148,8 +176,7 @@ class Pipeline:
         watch, cat = Stopwatch(), self.category(category)
         feats = self.encode(points, category, cat.scale)
         watch.lap("encode")
-        hits = self.search(cat, feats, k or self.settings.retrieval.default_k, candidates)
-        watch.lap("retrieve")
+        hits = self.search(cat, feats, k or self.settings.retrieval.default_k, candidates, watch)
         warnings = tuple(w for w in [extent_warning(feats.xyz, cat)] if w)
         return Retrieval(category, hits, warnings, watch.done())
 
@@ -181,8 +208,7 @@ class Pipeline:
         query = self.encode(points, category, cat.scale)
         watch.lap("encode")
         # Retrieve the top_k models in global-feature space, unless the caller named one.
-        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates)
-        watch.lap("retrieve")
+        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates, watch)
         # Register them: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
         models = [cat.get(cad) for cad, _ in hits]
         cads = [
@@ -223,16 +249,25 @@ class Pipeline:
             "deadline": time.perf_counter() + budget / 1000.0,
         }
 
-    def _shortlist(self, cat, query, cad_id, top_k, candidates):
-        """[(cad_id, retrieval distance or None)] to register, and the retrieval margin."""
+    def _shortlist(self, cat, query, cad_id, top_k, candidates, watch):
+        """[(cad_id, retrieval distance or None)] to register, and the retrieval margin: the
+        second's minus the best's aligned Chamfer distance when re-ranked (negative when the
+        descriptor outvoted it), else their descriptor distances'."""
         if cad_id is not None:
+            watch.lap("retrieve")
             return [(cad_id, None)], None
         r = self.settings.retrieval
         top_k = r.default_top_k if top_k is None else top_k
         if not 1 <= top_k <= r.max_top_k:
             raise InvalidRequest(f"top_k must be between 1 and {r.max_top_k}; got {top_k}")
-        hits = self.search(cat, query, max(top_k, 2), candidates)
-        margin = hits[1].distance - hits[0].distance if len(hits) > 1 else None
+        hits = self.search(cat, query, max(top_k, 2), candidates, watch)
+        margin = None
+        if len(hits) > 1:
+            first, second = hits[0], hits[1]
+            if first.chamfer is not None and second.chamfer is not None:
+                margin = second.chamfer - first.chamfer
+            else:
+                margin = second.distance - first.distance
         return [(h.cad_id, h.distance) for h in hits[:top_k]], margin
 
 

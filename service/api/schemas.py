@@ -28,13 +28,23 @@ class RetrieveRequest(BaseModel):
 class RetrieveHit(BaseModel):
     cad_id: str = Field(description="id of the CAD model in the index")
     distance: float = Field(description="L2 distance between global shape descriptors")
+    chamfer: float | None = Field(
+        None,
+        description="aligned Chamfer distance to the query (query units), by which the "
+        "descriptor's shortlist was re-ranked; null when re-ranking is off",
+    )
 
 
 class RetrieveResponse(BaseModel):
     category: str = Field(description="the category searched")
-    results: list[RetrieveHit] = Field(description="nearest first")
+    results: list[RetrieveHit] = Field(
+        description="best first: by aligned Chamfer distance fused with the descriptor distance "
+        "(re-ranked), or by descriptor distance"
+    )
     warnings: list[str] = Field(description="e.g. a query size implausible for the category")
-    timing_ms: dict[str, float] = Field(description="encode, retrieve, total (milliseconds)")
+    timing_ms: dict[str, float] = Field(
+        description="encode, retrieve, rerank, total (milliseconds)"
+    )
 
 
 class RegisterRequest(BaseModel):
@@ -94,7 +104,8 @@ class RegisterResponse(BaseModel):
     symmetry_classes: int = Field(description="G used (number of symmetric parts)")
     retrieval_distance: float | None = Field(description="null when cad_id was given")
     retrieval_margin: float | None = Field(
-        description="second-best minus best retrieval distance; null when cad_id was given"
+        description="second-best minus best retrieval distance (the aligned Chamfer distances "
+        "when re-ranked: negative when the descriptor outvoted them); null when cad_id was given"
     )
     n_correspondences: int = Field(description="putative nn_K pairs of the winning set")
     n_inliers: int = Field(description="pairs within the RANSAC threshold of the pose")
@@ -104,7 +115,7 @@ class RegisterResponse(BaseModel):
         description="e.g. a query size implausible for the category, a time budget run out"
     )
     timing_ms: dict[str, float] = Field(
-        description="encode, retrieve, match, ransac, verify, refine, total (milliseconds)"
+        description="encode, retrieve, rerank, match, ransac, verify, refine, total (milliseconds)"
     )
 
 

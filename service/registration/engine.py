@@ -23,7 +23,7 @@ from service.registration.geometry import (
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams, inlier_mask, ransac
-from service.registration.scd import ChamferScorer
+from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
 from service.timing import Stopwatch
 
@@ -150,7 +150,11 @@ class RegistrationEngine:
         its KD-tree and distance field) now, instead of in its first request."""
         if self.params.use_symmetry and g >= 2:
             self._cad_segment(cad, g)
-        self._scorer(cad).field(self.params.field_cell, self._truncate())
+        self.distance_field(cad)
+
+    def distance_field(self, cad: Features) -> DistanceField:
+        """The model's truncated distance field (verification, re-ranking), cached with it."""
+        return self._scorer(cad).field(self.params.field_cell, self._truncate())
 
     def correspondence_sets(
         self, query: Features, cad: Features, g: int, rng, query_segmentation=None
@@ -269,7 +273,7 @@ class RegistrationEngine:
         for j, pool in enumerate(pools):
             if pool is None or not len(pool[0]):
                 continue
-            field = scorers[jobs[j][0]].field(p.field_cell, truncate)
+            field = scorers[jobs[j][0]].field(p.field_cell, truncate)  # = distance_field
             coarse = field.mean_distance(sub, pool[0], pool[1])
             scored += [(float(c), j, h) for h, c in enumerate(coarse)]
         scored.sort(key=lambda x: x[:2])

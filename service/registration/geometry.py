@@ -112,31 +112,41 @@ def kabsch_about_axis(src: np.ndarray, dst: np.ndarray, up: np.ndarray):
     return rot, trans
 
 
-def _principal_frame(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def principal_frame(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroid (3,) and principal axes (3, 3), as columns, largest variance first."""
+    xyz = np.asarray(xyz, np.float64)
     centre = xyz.mean(axis=0)
     _, vecs = np.linalg.eigh(np.cov((xyz - centre).T))
     return centre, vecs[:, ::-1]
 
 
-def principal_axes_poses(query_xyz: np.ndarray, cad_xyz: np.ndarray):
+def _axis_maps() -> np.ndarray:
+    """(24, 3, 3) signed permutations S: CAD axis perm[i] -> query axis i, flipped by signs[i]
+    (two or none flipped, so that det S = det of the permutation)."""
+    maps = []
+    for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+        for signs in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+            maps.append(np.diag(signs) @ np.eye(3)[list(perm)])
+    return np.stack(maps)
+
+
+_AXIS_MAPS = _axis_maps()
+_FLIP_LAST = np.diag([1.0, 1.0, -1.0])
+
+
+def principal_axes_poses(query_xyz: np.ndarray, cad_xyz: np.ndarray, query_frame=None):
     """The 24 poses ``query ≈ R @ cad + p`` that map the CAD model's principal axes onto the
     query's (any order, any signs, det +1) and its centroid onto the query's.
 
     Feature-free pose hypotheses: instances of one category have similar principal axes, so for
     a full view one of these is often near the truth (to be verified and refined; for a partial
-    view the query's axes and centroid are biased). Returns R (24, 3, 3), p (24, 3).
+    view the query's axes and centroid are biased). query_frame: the query's
+    `principal_frame`, when the caller aligns it to many models. Returns R (24, 3, 3), p (24, 3).
     """
-    q_centre, q_axes = _principal_frame(np.asarray(query_xyz, np.float64))
-    c_centre, c_axes = _principal_frame(np.asarray(cad_xyz, np.float64))
-    rots = []
-    for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
-        for signs in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
-            # CAD axis perm[i] -> query axis i, flipped by signs[i]; flip the last axis too when
-            # the two frames differ in handedness, so that R stays a rotation.
-            r = (q_axes * np.array(signs)) @ c_axes[:, perm].T
-            if np.linalg.det(r) < 0:
-                r = (q_axes * (np.array(signs) * [1, 1, -1])) @ c_axes[:, perm].T
-            rots.append(r)
-    rots = np.stack(rots)
+    q_centre, q_axes = principal_frame(query_xyz) if query_frame is None else query_frame
+    c_centre, c_axes = principal_frame(cad_xyz)
+    rots = q_axes @ _AXIS_MAPS @ c_axes.T
+    # Where the two frames differ in handedness, flip the last query axis too: R stays a rotation.
+    flip = np.linalg.det(rots) < 0
+    rots[flip] = q_axes @ _FLIP_LAST @ _AXIS_MAPS[flip] @ c_axes.T
     return rots, q_centre - rots @ c_centre

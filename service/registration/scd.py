@@ -60,13 +60,13 @@ class DistanceField:
 
     def mean_distance(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray):
         """Truncated SCD (H,) of H poses rot (H, 3, 3), trans (H, 3) for query points (S, 3)."""
-        # x' = R^T (x - p) for every pose: (H, S, 3)
-        in_cad_frame = np.einsum("hji,hsj->hsi", rot, query_xyz[None] - trans[:, None])
-        ijk = np.rint((in_cad_frame - self.origin) / self.cell).astype(np.int64)
-        shape = np.array(self.grid.shape)
+        # x' = R^T (x - p) for every pose, as rows: (x - p) @ R, (H, S, 3)
+        in_cad_frame = np.matmul(query_xyz[None] - trans[:, None], rot)
+        ijk = np.rint((in_cad_frame - self.origin) * (1.0 / self.cell)).astype(np.intp)
+        shape = self.grid.shape
         inside = ((ijk >= 0) & (ijk < shape)).all(axis=-1)
-        ijk = np.clip(ijk, 0, shape - 1)
-        dist = self.grid[ijk[..., 0], ijk[..., 1], ijk[..., 2]].astype(np.float64)
+        flat = (ijk[..., 0] * shape[1] + ijk[..., 1]) * shape[2] + ijk[..., 2]
+        dist = self.grid.reshape(-1)[np.where(inside, flat, 0)].astype(np.float64)
         return np.where(inside, dist, self.truncate).mean(axis=1)
 
     @property

@@ -53,11 +53,12 @@ class RegistrationStatus(str, Enum):
 class RetrieveHit(_Model):
     cad_id: str
     distance: float  # L2 distance between global shape descriptors
+    chamfer: float | None = None  # aligned Chamfer distance of the re-ranking; None when off
 
 
 class RetrieveResponse(_Model):
     category: str
-    results: list[RetrieveHit]  # nearest first
+    results: list[RetrieveHit]  # best first
     warnings: list[str]
     timing_ms: dict[str, float]
 

@@ -30,7 +30,9 @@ async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
     observe_stages("/retrieve", out.timing_ms)
     return RetrieveResponse(
         category=out.category,
-        results=[RetrieveHit(cad_id=h.cad_id, distance=h.distance) for h in out.hits],
+        results=[
+            RetrieveHit(cad_id=h.cad_id, distance=h.distance, chamfer=h.chamfer) for h in out.hits
+        ],
         warnings=list(out.warnings),
         timing_ms=out.timing_ms,
     )

@@ -1,0 +1,116 @@
+"""Re-ranking retrieval by the shapes themselves: the aligned Chamfer distance.
+
+The global descriptor shortlists: it is a few dozen numbers per model and scales to millions of
+models in FAISS, but it cannot tell apart shapes that differ only in where their parts are. The
+ground truth of retrieval is the Chamfer distance between shapes in the category's canonical
+pose (paper Sec. IV-B), which needs the query in that pose. So each of the descriptor's `pool`
+nearest models is aligned to the query by the 24 principal-axes poses (the poses that map its
+principal axes and centroid onto the query's; `geometry.principal_axes_poses`), and scored by the
+lowest truncated Chamfer distance over them:
+
+    chamfer = min over poses of  SCD(query -> posed model) + SCD(posed model -> query)
+
+the first term looked up in the model's distance field (the one registration verifies with,
+cached per model), the second in a coarser field of the query, built once per request. Both are
+means over a fixed subsample. The final order fuses the two signals, each divided by its median
+over the pool so that neither needs units:
+
+    score = chamfer / median(chamfer) + descriptor_weight * distance / median(distance)
+
+A partial view makes the model -> query term large for every model alike (the model's hidden
+side has no query point near it; truncation bounds it), and the descriptor term keeps its vote.
+Measured on leave-one-out over the eval database: docs/evaluation.md, "Re-ranking".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from service.features.base import Features
+from service.registration.geometry import principal_axes_poses, principal_frame
+from service.registration.scd import DistanceField
+
+QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per request, so coarse
+# At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the
+# category's models (wrong units) gets a coarser field instead of an unbounded one.
+QUERY_FIELD_NODES = 100_000
+
+
+@dataclass(frozen=True)
+class RerankParams:
+    pool: int = 20  # descriptor neighbours that get aligned; 0 turns re-ranking off
+    points: int = 256  # subsample of each side in the two Chamfer terms
+    descriptor_weight: float = 0.5  # weight of the (median-normalised) descriptor distance
+
+
+def spread_subsample(xyz: np.ndarray, n: int) -> np.ndarray:
+    """n rows of xyz at even strides: deterministic, and spread over the shape, because voxel
+    means come in sorted-key order (x slowest)."""
+    if len(xyz) <= n:
+        return xyz
+    return xyz[np.linspace(0, len(xyz) - 1, n).astype(np.int64)]
+
+
+def aligned_chamfer(
+    query: np.ndarray,
+    query_field: DistanceField,
+    query_frame,
+    cad: np.ndarray,
+    cad_field: DistanceField,
+    points: int,
+) -> float:
+    """The lowest truncated bidirectional Chamfer distance over the 24 principal-axes poses."""
+    rot, trans = principal_axes_poses(query, cad, query_frame)
+    forward = cad_field.mean_distance(spread_subsample(query, points), rot, trans)
+    # The model's points in the query frame: x = R m + p, i.e. the inverse pose R^T, -R^T p.
+    inv_rot = np.transpose(rot, (0, 2, 1))
+    inv_trans = -np.einsum("hij,hj->hi", inv_rot, trans)
+    backward = query_field.mean_distance(spread_subsample(cad, points), inv_rot, inv_trans)
+    return float((forward + backward).min())
+
+
+class ShapeReranker:
+    """Orders a descriptor shortlist by aligned Chamfer distance fused with the descriptor."""
+
+    def __init__(self, params: RerankParams, field_of: Callable[[Features], DistanceField]):
+        if params.points < 8 or params.descriptor_weight < 0:
+            raise ValueError("re-ranking needs points >= 8 and a non-negative descriptor_weight")
+        self.params = params
+        self._field_of = field_of  # the model's distance field (the engine's cache)
+
+    @property
+    def enabled(self) -> bool:
+        return self.params.pool > 0
+
+    def rerank(
+        self, query: Features, models: Sequence[Features], distances
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The order of `models`, best first, and each one's aligned Chamfer distance (the
+        query's units). distances: each model's descriptor distance to the query."""
+        fields = [self._field_of(m) for m in models]
+        if not fields:
+            return np.arange(0), np.zeros(0)
+        # The query's field and frame, once for all models; the step and truncation follow the
+        # models' fields (the engine's), so the two terms are on one scale.
+        cell, truncate = fields[0].cell, fields[0].truncate
+        volume = np.prod(np.ptp(query.xyz, axis=0) + 2 * truncate)
+        cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
+        query_field = DistanceField(query.xyz, cKDTree(query.xyz), cell, truncate)
+        frame = principal_frame(query.xyz)
+        chamfer = np.array([
+            aligned_chamfer(query.xyz, query_field, frame, m.xyz, f, self.params.points)
+            for m, f in zip(models, fields, strict=True)
+        ])  # fmt: skip
+        weight = self.params.descriptor_weight
+        score = _over_median(chamfer) + weight * _over_median(np.asarray(distances, np.float64))
+        return np.argsort(score, kind="stable"), chamfer
+
+
+def _over_median(values: np.ndarray) -> np.ndarray:
+    """values / their median (unchanged when the median is 0: all equal, or one value)."""
+    median = float(np.median(values))
+    return values / median if median > 0 else values

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from model.shapes import generate
+from service.features.base import Features
+from service.pipeline import Pipeline
+from service.pointcloud import voxel_downsample
+from service.registration.geometry import principal_frame, random_rotation
+from service.registration.scd import DistanceField
+from service.rerank import RerankParams, ShapeReranker, aligned_chamfer
+
+VOXEL, TRUNCATE = 0.03, 0.12
+
+
+def _cloud(category, seed, n=4000, sample_seed=0):
+    return voxel_downsample(generate(category, seed).sample(n, seed=sample_seed), VOXEL)
+
+
+def _features(xyz):
+    return Features(xyz, np.zeros((len(xyz), 1), np.float32), np.zeros(4, np.float32))
+
+
+def _field(xyz):
+    return DistanceField(xyz, cKDTree(xyz), VOXEL, TRUNCATE)
+
+
+def _posed(xyz, seed):
+    rng = np.random.default_rng(seed)
+    return (xyz @ random_rotation(rng).T + rng.uniform(-0.5, 0.5, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_posed_resampled_copy_is_nearer_than_other_chairs(seed):
+    cad = _cloud("chair", 3)
+    query = _posed(_cloud("chair", 3, sample_seed=seed + 10), seed)
+    q_field = DistanceField(query, cKDTree(query), 2 * VOXEL, TRUNCATE)
+    frame = principal_frame(query)
+    same = aligned_chamfer(query, q_field, frame, cad, _field(cad), 256)
+    # Within the two lookups' rounding (half a cell diagonal each) of 0.
+    assert same < 0.5 * np.sqrt(3) * (VOXEL + 2 * VOXEL)
+    others = [aligned_chamfer(query, q_field, frame, c, _field(c), 256)
+              for c in (_cloud("chair", s) for s in (0, 1, 5, 6))]  # fmt: skip
+    assert same < min(others)
+
+
+def test_the_shapes_overrule_a_descriptor_that_ranks_the_right_model_last():
+    models = [_features(_cloud("table", s)) for s in range(5)]
+    query = _features(_posed(_cloud("table", 2, sample_seed=7), 3))
+    fields = {id(m.xyz): _field(m.xyz) for m in models}
+    distances = np.array([0.1, 0.1, 0.3, 0.1, 0.1])  # model 2, the query's, looks worst
+    shapes_only = ShapeReranker(RerankParams(5, 256, 0.0), lambda m: fields[id(m.xyz)])
+    order, chamfer = shapes_only.rerank(query, models, distances)
+    assert order[0] == 2 and chamfer.argmin() == 2
+    descriptor_only = ShapeReranker(RerankParams(5, 256, 1e6), lambda m: fields[id(m.xyz)])
+    assert descriptor_only.rerank(query, models, distances)[0][-1] == 2
+
+
+def test_a_query_in_the_wrong_units_gets_a_bounded_field():
+    model = _features(_cloud("chair", 0))
+    query = _features(_cloud("chair", 0) * 1000.0)  # millimetres against metres
+    reranker = ShapeReranker(RerankParams(2, 64, 0.5), lambda m: _field(m.xyz))
+    order, chamfer = reranker.rerank(query, [model, model], [0.1, 0.2])
+    assert chamfer == pytest.approx([2 * TRUNCATE] * 2, abs=1e-3)  # nothing near: truncated
+
+
+@pytest.mark.parametrize(("pool", "points", "weight"), [(5, 4, 0.5), (5, 64, -1.0)])
+def test_bad_parameters_are_refused(pool, points, weight):
+    with pytest.raises(ValueError, match="points >= 8 and a non-negative descriptor_weight"):
+        ShapeReranker(RerankParams(pool, points, weight), lambda m: None)
+
+
+def test_retrieval_reports_chamfer_in_caller_units_and_can_be_turned_off(settings):
+    points = generate("table", 2).sample(3000, seed=4)
+    on = Pipeline.from_settings(settings).retrieve(points, "table", k=3)
+    assert on.hits[0].cad_id == "demo-table-0002" and "rerank" in on.timing_ms
+    assert all(h.chamfer is not None and h.chamfer >= 0 for h in on.hits)
+    off_settings = settings.model_copy(
+        update={"retrieval": settings.retrieval.model_copy(update={"rerank_pool": 0})}
+    )
+    off = Pipeline.from_settings(off_settings).retrieve(points, "table", k=3)
+    assert all(h.chamfer is None for h in off.hits) and "rerank" not in off.timing_ms
+    distances = [h.distance for h in off.hits]
+    assert distances == sorted(distances)

@@ -4,7 +4,8 @@
 This study never touches them: each database shape in turn is the query (posed; and as a partial
 noisy view, posed), the other database shapes are the database (the request's `candidates`),
 and Precision@M is scored against the Chamfer distances between database shapes, M = 10% of
-the others. Every variant runs the served `Pipeline.retrieve` on the same points.
+the others. Every variant runs the served `Pipeline.retrieve` on the same points, and the D2
+baseline (d2.py) ranks them too, its histograms built on the database shapes.
 
     python -m service.eval.loo --variant rerank_pool=0 --variant rerank_descriptor_weight=0.5
 """
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from service.eval import metrics
+from service.eval.d2 import D2Retrieval
 from service.eval.data import default_data
 from service.eval.runner import build_index, load, warm_cad_splits
 from service.eval.views import diagonal, partial_view, posed, random_pose, subsample
@@ -72,7 +74,18 @@ def study(
         s.category: views(s, seed, cat_no, draws, n_points, noise)
         for cat_no, s in enumerate(splits)
     }
+    d2 = D2Retrieval.build(splits)
     rows = []
+    for split in splits:
+        ids, cd, scores = [x.shape_id for x in split.database], cds[split.category], {}
+        m = metrics.m_of(len(ids) - 1)
+        for i, kind, points in queries[split.category]:
+            ranked = [ids.index(j) for j in d2.categories[split.category].rank(points)]
+            ranked.remove(i)
+            scores.setdefault(kind, []).append(
+                metrics.precision_at_m(ranked, np.delete(cd[i], i), m)
+            )
+        rows += [_row("D2", split.category, kind, scores[kind], []) for kind in KINDS]
     for changes in variants:
         s = with_retrieval(settings, **changes)
         pipeline = Pipeline(index, extractors, get_engine(s), s)
@@ -89,15 +102,18 @@ def study(
                 row = np.delete(cd[i], i)
                 ranked = [others.index(h.cad_id) for h in out.hits]
                 scores[kind].append(metrics.precision_at_m(ranked, row, m))
-            for kind in KINDS:
-                rows.append({
-                    "variant": changes, "category": split.category, "query": kind,
-                    "precision_at_m_pct": round(100 * float(np.mean(scores[kind])), 1),
-                    "queries": len(scores[kind]), "median_ms": round(float(np.median(times)), 1),
-                })  # fmt: skip
+            rows += [_row(changes, split.category, kind, scores[kind], times) for kind in KINDS]
     return {
         "database": database, "draws": draws, "seed": seed, "points": n_points, "noise": noise,
         "data": str(data) if data else "generated (model/shapes)", "rows": rows,
+    }  # fmt: skip
+
+
+def _row(variant, category: str, kind: str, scores: list[float], times: list[float]) -> dict:
+    return {
+        "variant": variant, "category": category, "query": kind,
+        "precision_at_m_pct": round(100 * float(np.mean(scores)), 1), "queries": len(scores),
+        "median_ms": round(float(np.median(times)), 1) if times else None,
     }  # fmt: skip
 
 
@@ -107,10 +123,12 @@ def markdown(result: dict) -> str:
         "|---|---|---|---:|---:|",
     ]
     for r in result["rows"]:
-        variant = ", ".join(f"{k}={v}" for k, v in r["variant"].items()) or "defaults"
+        variant = r["variant"]
+        if isinstance(variant, dict):  # else the D2 baseline
+            variant = ", ".join(f"{k}={v}" for k, v in variant.items()) or "defaults"
+        ms = "-" if r["median_ms"] is None else r["median_ms"]
         lines.append(
-            f"| {variant} | {r['category']} | {r['query']} | {r['precision_at_m_pct']} | "
-            f"{r['median_ms']} |"
+            f"| {variant} | {r['category']} | {r['query']} | {r['precision_at_m_pct']} | {ms} |"
         )
     return "\n".join(lines)
 

@@ -117,7 +117,8 @@ def _retrieval_labels(result: dict) -> dict[str, str]:
     """Table III's retrieval methods and their row labels, ours first; an older results.json
     has ours only, without a method key."""
     c = result["config"]
-    labels = {OURS: f"ours ({c['features']}), every variant"}
+    ours = c.get("retrieval_labels", {}).get(OURS, f"ours ({c['features']})")
+    labels = {OURS: f"{ours}, every variant"}
     if any(r.get("method") == D2 for r in result["table3"]):
         d2 = c.get("d2", {})
         params = f", {d2['pairs'] // 1000}k pairs, {d2['bins']} bins" if d2 else ""
@@ -229,8 +230,10 @@ def markdown(result: dict, pictures: list[str]) -> str:
         *table2_md(result),
         "## Table III: retrieval (Precision@M, M = 10% of the database; top-1 Chamfer distance)",
         "",
-        "Ours (the served global feature) and the classical D2 shape distribution (histogram of "
-        "random point-pair distances, L1), on the same queries and database.",
+        "Ours (the served retrieval: the global descriptor's shortlist, re-ranked by aligned "
+        "Chamfer distance unless `retrieval.rerank_pool` is 0) and the classical D2 shape "
+        "distribution (histogram of random point-pair distances, L1), on the same queries and "
+        "database.",
         "",
         *table3_md(result),
         "",

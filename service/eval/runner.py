@@ -161,13 +161,15 @@ def describe(
 ) -> dict:
     """The run's configuration, as recorded in results.json and the report."""
     features = features_label(pipeline, [s.category for s in splits])
+    reranked = ", re-ranked" if pipeline.reranker.enabled else ""
     return {
         "data": str(data) if data else "generated (model/shapes)",
         **options,
         "methods": [m.key for m in methods],
         "labels": {m.key: m.label for m in methods},
         "features": features,
-        "retrieval_labels": {OURS: f"ours ({features})", D2: D2_LABEL},  # Table III's methods
+        # Table III's methods
+        "retrieval_labels": {OURS: f"ours ({features}{reranked})", D2: D2_LABEL},
         "d2": d2.describe(),
         "extractors": {s.category: pipeline.extractor_for(s.category).describe() for s in splits},
         "symmetry": {s.category: s.database[0].symmetry_source for s in splits},

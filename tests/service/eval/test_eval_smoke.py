@@ -77,6 +77,7 @@ def test_table3_has_ours_and_d2_on_the_same_queries(report):
                    if r["method"] == method}  # fmt: skip
         assert len(queries) == 4
     assert result["config"]["d2"]["pairs"] == 20_000 and result["config"]["d2"]["bins"] == 64
+    assert result["config"]["retrieval_labels"]["ours"] == "ours (classical-fpfh, re-ranked)"
 
 
 def test_the_report_reads_a_results_json_from_before_d2():

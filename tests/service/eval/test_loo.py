@@ -1,0 +1,26 @@
+import pytest
+
+from service.eval.loo import KINDS, _variant, markdown, study
+
+
+def test_leave_one_out_scores_every_variant_category_and_kind_without_the_query_itself():
+    # Generated shapes: each one in turn is the query against the 5 others (M = 1 of 5).
+    result = study(None, [{"rerank_pool": 0}, {}], database=6, draws=1)
+    rows = result["rows"]
+    assert len(rows) == 3 * 2 * 2  # (D2 + 2 variants) x categories x kinds
+    assert {r["query"] for r in rows} == set(KINDS)
+    assert all(r["queries"] == 6 and 0 <= r["precision_at_m_pct"] <= 100 for r in rows)
+    text = markdown(result)
+    assert "| rerank_pool=0 | chair | full shape, random pose |" in text
+    assert "| defaults | table | partial noisy view, random pose |" in text
+    assert "| D2 | chair | full shape, random pose |" in text
+
+
+def test_variants_parse_as_json_values():
+    assert _variant("rerank_pool=0,rerank_descriptor_weight=0.5") == {
+        "rerank_pool": 0,
+        "rerank_descriptor_weight": 0.5,
+    }
+    assert _variant("") == {}
+    with pytest.raises(ValueError):
+        _variant("rerank_pool=zero")

@@ -105,5 +105,6 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             verify_icp_iterations=v.icp_iterations,
             field_cell=v.field_cell_voxels * voxel,
             principal_axes=v.principal_axes,
+            principal_axes_sweep=v.principal_axes_sweep,
         )
     )

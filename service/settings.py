@@ -81,6 +81,8 @@ class VerifySettings(BaseModel):
     field_cell_voxels: PositiveFloat = 1.0  # distance-field grid step
     # Also verify the 24 poses that align the principal axes (feature-free; not with `up`).
     principal_axes: bool = True
+    # > 1: the principal-axes poses also turned about each axis in steps of 90/sweep degrees.
+    principal_axes_sweep: int = Field(1, ge=1, le=9)
 
 
 class RefineSettings(BaseModel):

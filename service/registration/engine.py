@@ -18,7 +18,9 @@ from service.registration.geometry import (
     kabsch,
     kabsch_about_axis,
     principal_axes_poses,
+    principal_frame,
     rotation_error_deg,
+    swept_about_axes,
 )
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
@@ -44,6 +46,7 @@ class EngineParams:
     verify_icp_iterations: int = 10  # the short ICP of each verified pose (when refining)
     field_cell: float = 0.03  # distance-field grid step, input units (about one voxel)
     principal_axes: bool = True  # verify the 24 principal-axes poses too (not with `up`)
+    principal_axes_sweep: int = 1  # > 1: also those poses turned by 90/sweep deg steps
 
 
 @dataclass(frozen=True)
@@ -234,11 +237,15 @@ class RegistrationEngine:
         hypotheses, geometry.principal_axes_poses), so that verification weighs them like
         RANSAC's. Their inlier count is -1 until one is picked (counting all 24 on every pair
         costs more than the rest of verification). Not with `up`: they tilt the model."""
-        pools = list(pools)
+        pools, p = list(pools), self.params
         for j, (m, _, mapping, pairs) in enumerate(jobs):
             if mapping is not None or len(pairs) < 3:
                 continue
-            rot, trans = principal_axes_poses(query.xyz, cads[m][0].xyz)
+            frame = principal_frame(query.xyz)
+            rot, trans = principal_axes_poses(query.xyz, cads[m][0].xyz, frame)
+            if p.principal_axes_sweep > 1:
+                more = swept_about_axes(rot, trans, *frame, p.principal_axes_sweep)
+                rot, trans = np.concatenate([rot, more[0]]), np.concatenate([trans, more[1]])
             count = np.full(len(rot), -1, np.int64)
             if pools[j] is not None:
                 rot = np.concatenate([pools[j][0], rot])

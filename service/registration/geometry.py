@@ -150,3 +150,20 @@ def principal_axes_poses(query_xyz: np.ndarray, cad_xyz: np.ndarray, query_frame
     flip = np.linalg.det(rots) < 0
     rots[flip] = q_axes @ _FLIP_LAST @ _AXIS_MAPS[flip] @ c_axes.T
     return rots, q_centre - rots @ c_centre
+
+
+def swept_about_axes(rot, trans, centre, axes, steps: int):
+    """The poses rot (H, 3, 3), trans (H, 3) turned about each axis (columns of axes, through
+    centre) by the angles between the principal-axes poses' quarter turns: k x 90 / steps deg,
+    k = +-1 .. steps - 1. For a shape whose principal axes are near-degenerate (a square or
+    round table top) the 24 poses fix its yaw arbitrarily; the sweep fills the gaps.
+    Returns (H x 3 x 2(steps - 1), 3, 3) and (.., 3); none when steps <= 1."""
+    ks = [k for k in range(1, steps) for k in (k, -k)]
+    angles = np.radians(90.0 / max(steps, 1) * np.array(ks, np.float64))
+    turns = np.concatenate([rotation_about(axes[:, i], angles) for i in range(3)])  # (T, 3, 3)
+    if not len(turns):
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    new_rot = np.einsum("tij,hjk->thik", turns, rot).reshape(-1, 3, 3)
+    # The centre stays put: p' = c + T (p - c).
+    new_trans = centre + np.einsum("tij,hj->thi", turns, trans - centre).reshape(-1, 3)
+    return new_rot, new_trans

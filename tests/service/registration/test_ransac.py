@@ -4,8 +4,11 @@ import pytest
 from service.registration.geometry import (
     kabsch,
     principal_axes_poses,
+    principal_frame,
     random_rotation,
+    rotation_about,
     rotation_error_deg,
+    swept_about_axes,
 )
 from service.registration.ransac import RansacParams, ransac
 
@@ -149,3 +152,23 @@ def test_principal_axes_poses_are_24_distinct_rotations_one_of_them_the_truth():
     assert errors[best] < 1e-6 and np.linalg.norm(ts[best] - trans) < 1e-9
     gaps = [rotation_error_deg(a, b) for i, a in enumerate(rots) for b in rots[i + 1 :]]
     assert min(gaps) > 89.0  # the 24 rotations of the cube's group, applied to the frames
+
+
+def test_the_sweep_turns_every_pose_about_the_query_axes_through_its_centre():
+    rng = np.random.default_rng(5)
+    cad = rng.normal(size=(3000, 3)) * [0.5, 0.3, 0.1]
+    truth = random_rotation(rng)
+    query = cad @ truth.T + [0.2, -0.1, 0.4]
+    frame = principal_frame(query)
+    rots, ts = principal_axes_poses(query, cad, frame)
+    # A 30 deg turn of the truth about the query's second axis: the 24 poses miss it by 30 deg,
+    # the sweep of 3 steps (+-30, +-60 deg) holds it.
+    turned = rotation_about(frame[1][:, 1], np.radians(30.0)) @ truth
+    more_rot, more_t = swept_about_axes(rots, ts, *frame, steps=3)
+    assert more_rot.shape == (24 * 3 * 4, 3, 3) and np.allclose(np.linalg.det(more_rot), 1.0)
+    assert min(rotation_error_deg(r, turned) for r in rots) > 29.0
+    assert min(rotation_error_deg(r, turned) for r in more_rot) < 1e-6
+    # Every swept pose still maps the model's centroid onto the query's.
+    centroids = np.einsum("hij,j->hi", more_rot, cad.mean(0)) + more_t
+    assert np.allclose(centroids, query.mean(0))
+    assert swept_about_axes(rots, ts, *frame, steps=1)[0].shape == (0, 3, 3)

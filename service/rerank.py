@@ -38,6 +38,7 @@ QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per requ
 # At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the
 # category's models (wrong units) gets a coarser field instead of an unbounded one.
 QUERY_FIELD_NODES = 100_000
+BACKWARD_POSES = 6  # of the 24 poses, those that get the model -> query term too
 
 
 @dataclass(frozen=True)
@@ -63,9 +64,14 @@ def aligned_chamfer(
     cad_field: DistanceField,
     points: int,
 ) -> float:
-    """The lowest truncated bidirectional Chamfer distance over the 24 principal-axes poses."""
+    """The lowest truncated bidirectional Chamfer distance over the 24 principal-axes poses (the
+    model -> query term for the BACKWARD_POSES best by the query -> model term)."""
     rot, trans = principal_axes_poses(query, cad, query_frame)
     forward = cad_field.mean_distance(spread_subsample(query, points), rot, trans)
+    # The model -> query term only for the poses that the query -> model term ranks best: a
+    # pose that puts the query far from the model is not the minimum anyway.
+    best = np.argsort(forward, kind="stable")[:BACKWARD_POSES]
+    rot, trans, forward = rot[best], trans[best], forward[best]
     # The model's points in the query frame: x = R m + p, i.e. the inverse pose R^T, -R^T p.
     inv_rot = np.transpose(rot, (0, 2, 1))
     inv_trans = -np.einsum("hij,hj->hi", inv_rot, trans)

@@ -450,6 +450,9 @@ def evaluate(
         str, typer.Option(help="comma-separated: open3d, nosym, sym, sym-icp")
     ] = "open3d,nosym,sym,sym-icp",
     cache: Annotated[bool, typer.Option(help="reuse OUT/index when it matches")] = False,
+    gravity: Annotated[
+        bool, typer.Option(help="give ours each query's true up direction (4-DoF search)")
+    ] = False,
 ) -> None:
     """Reproduce the paper's Tables I-III and Fig. 5 on held-out shapes: report.md, results.json
     and PNGs in OUT (docs/evaluation.md defines every number).
@@ -464,6 +467,6 @@ def evaluate(
     keys = tuple(m.strip() for m in methods.split(",") if m.strip())
     run(
         folder, out, queries=queries, database=database, draws=draws, seed=seed, methods=keys,
-        cache=cache,
+        cache=cache, gravity=gravity,
     )  # fmt: skip
     typer.echo(f"{out / 'report.md'}: data {folder or 'generated'}, methods {', '.join(keys)}")

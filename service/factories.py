@@ -106,5 +106,6 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             field_cell=v.field_cell_voxels * voxel,
             principal_axes=v.principal_axes,
             principal_axes_sweep=v.principal_axes_sweep,
+            up_yaws=v.up_yaws,
         )
     )

@@ -83,6 +83,8 @@ class VerifySettings(BaseModel):
     principal_axes: bool = True
     # > 1: the principal-axes poses also turned about each axis in steps of 90/sweep degrees.
     principal_axes_sweep: int = Field(1, ge=1, le=9)
+    # With `up`: this many evenly spaced yaws about it (upright) instead of those; 0 = none.
+    up_yaws: int = Field(12, ge=0, le=360)
 
 
 class RefineSettings(BaseModel):

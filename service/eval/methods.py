@@ -35,11 +35,12 @@ class Ours:
     refine: bool
     seed: int
 
-    def solve(self, points: np.ndarray, category: str, cad_id: str | None) -> Pose:
-        """Register against cad_id, or against the top-1 retrieved model when it is None."""
+    def solve(self, points: np.ndarray, category: str, cad_id: str | None, up=None) -> Pose:
+        """Register against cad_id, or against the top-1 retrieved model when it is None;
+        with `up` (the gravity direction in the query frame), a yaw-only search about it."""
         start = time.perf_counter()
         reg = self.pipeline.register(
-            points, category, cad_id, top_k=1, seed=self.seed, refine=self.refine
+            points, category, cad_id, top_k=1, seed=self.seed, refine=self.refine, up=up
         )
         ms = 1000 * (time.perf_counter() - start)
         r = reg.best.result
@@ -58,7 +59,8 @@ class Open3D:
     max_iterations: int
     seed: int
 
-    def solve(self, points: np.ndarray, category: str, cad_id: str | None) -> Pose:
+    def solve(self, points: np.ndarray, category: str, cad_id: str | None, up=None) -> Pose:
+        """`up` is ignored: Open3D's RANSAC searches every rotation."""
         start = time.perf_counter()
         if cad_id is None:
             cad_id = self.pipeline.retrieve(points, category, k=1).hits[0].cad_id

@@ -209,7 +209,14 @@ def markdown(result: dict, pictures: list[str]) -> str:
         f"Data: {c['data']}; per category {c['database']} database models and {c['queries']} "
         f"held-out queries, {c['draws']} random pose(s) and view(s) each; seed {c['seed']}; "
         f"{c['points']} query points; view noise "
-        f"{c['noise']:g} x diagonal. Features: {features}. Symmetry for the RRE: "
+        f"{c['noise']:g} x diagonal. Features: {features}. "
+        + (
+            "Gravity known: ours is given each query's true up direction and searches the "
+            "yaw about it only (Open3D is not). "
+            if c.get("gravity")
+            else ""
+        )
+        + "Symmetry for the RRE: "
         + ", ".join(f"{k}: {v}" for k, v in c["symmetry"].items())
         + ".",
         f"Machine: {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, Open3D "

@@ -33,6 +33,7 @@ from service.eval.tables import (
 from service.factories import Extractors, get_engine, get_extractors
 from service.features.base import Features
 from service.pipeline import Pipeline
+from service.registration.geometry import UP
 from service.settings import Settings
 
 log = logging.getLogger("corsair.eval")
@@ -110,10 +111,12 @@ def run(
     cache: bool = False,
     alignments: int = 4,
     progress: bool = True,
+    gravity: bool = False,
 ) -> dict:
     """Tables I-III on `data` (None: generated shapes); writes report.md, results.json and PNGs
     into out and returns the results. queries and database count shapes per category; each query
-    is posed (and viewed) `draws` times."""
+    is posed (and viewed) `draws` times. gravity: ours is given each query's true up direction
+    (R* @ +y, as a robot's IMU would give it) and searches the yaw about it only."""
     settings = settings or Settings()
     started, info = time.perf_counter(), machine()
     splits = load(data, database, queries, seed)
@@ -139,9 +142,11 @@ def run(
     d2 = D2Retrieval.build(splits)
     retrievals = retrieve_all(with_sym, d2, splits, cases, cds)
     orders = {key: x.rotation_order for key, x in shapes.items()}
-    records, renders = register_all(chosen, cases, cad_points, orders, alignments, progress)
+    records, renders = register_all(
+        chosen, cases, cad_points, orders, alignments, progress, gravity
+    )
     options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
-                   noise=noise, open3d_iterations=open3d_iterations)  # fmt: skip
+                   noise=noise, open3d_iterations=open3d_iterations, gravity=gravity)  # fmt: skip
     result = {
         "config": describe(data, options, chosen, with_sym, splits, settings, d2),
         "machine": {**info, "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
@@ -230,24 +235,32 @@ def retrieve_all(pipeline: Pipeline, d2: D2Retrieval, splits, cases, cds) -> lis
     return records
 
 
-def register_all(methods, cases, cad_points, orders, n_renders: int, progress: bool):
+def register_all(
+    methods, cases, cad_points, orders, n_renders: int, progress: bool, gravity: bool = False
+):
     """Every method on every case, interleaved (so load changes hit all methods alike); the
     first method calls are a warm-up. Returns the records and a few Table II top-1 cases with
-    every method's pose and RRE, for the alignment pictures."""
+    every method's pose and RRE, for the alignment pictures. gravity: pass each case's true up
+    direction (R* @ +y) to the methods (Open3D ignores it)."""
     for m in methods:  # warm-up: lazy imports, first allocations; not recorded
-        m.solve(cases[0].points, cases[0].category, cases[0].cad_id)
+        m.solve(cases[0].points, cases[0].category, cases[0].cad_id, _up(cases[0], gravity))
     records, renders = [], []
     picks = _render_picks(cases, n_renders)
     for i, case in enumerate(tqdm(cases, desc="registering", disable=not progress)):
         poses, errors = {}, {}
         for m in methods:
-            pose = m.solve(case.points, case.category, case.cad_id)
+            pose = m.solve(case.points, case.category, case.cad_id, _up(case, gravity))
             key = (case.category, pose.cad_id)
             records.append({**score(case, pose, cad_points[key], orders[key]), "method": m.key})
             poses[m.key], errors[m.key] = pose, records[-1]["rre_deg"]
         if i in picks:
             renders.append((case, poses, errors))
     return records, renders
+
+
+def _up(case, gravity: bool):
+    """The canonical up axis (+y) in the case's query frame, or None."""
+    return case.rotation @ UP if gravity else None
 
 
 def _render_picks(cases, n: int) -> set[int]:

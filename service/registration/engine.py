@@ -21,6 +21,7 @@ from service.registration.geometry import (
     principal_frame,
     rotation_error_deg,
     swept_about_axes,
+    yaw_poses,
 )
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
@@ -45,7 +46,8 @@ class EngineParams:
     verify_points: int = 256  # query points of the coarse geometric score and the short ICP
     verify_icp_iterations: int = 10  # the short ICP of each verified pose (when refining)
     field_cell: float = 0.03  # distance-field grid step, input units (about one voxel)
-    principal_axes: bool = True  # verify the 24 principal-axes poses too (not with `up`)
+    principal_axes: bool = True  # verify the 24 principal-axes poses too (with `up`: yaws)
+    up_yaws: int = 12  # with `up`: that many evenly spaced yaws instead (0 = none)
     principal_axes_sweep: int = 1  # > 1: also those poses turned by 90/sweep deg steps
 
 
@@ -232,18 +234,22 @@ class RegistrationEngine:
             results[i] = solve(i, full)
         return results, pools, timed_out
 
-    def _with_principal_axes(self, query, cads, jobs, pools) -> list:
-        """Each model's unconstrained set also proposes the 24 principal-axes poses (feature-free
-        hypotheses, geometry.principal_axes_poses), so that verification weighs them like
-        RANSAC's. Their inlier count is -1 until one is picked (counting all 24 on every pair
-        costs more than the rest of verification). Not with `up`: they tilt the model."""
+    def _with_principal_axes(self, query, cads, jobs, pools, up) -> list:
+        """Each model's unconstrained set also proposes feature-free poses, so that verification
+        weighs them like RANSAC's: the 24 principal-axes poses (geometry.principal_axes_poses),
+        or with `up`, whose poses must keep the model upright, `up_yaws` yaws about it
+        (geometry.yaw_poses). Their inlier count is -1 until one is picked (counting them all on
+        every pair costs more than the rest of verification)."""
         pools, p = list(pools), self.params
+        frame = principal_frame(query.xyz)
         for j, (m, _, mapping, pairs) in enumerate(jobs):
             if mapping is not None or len(pairs) < 3:
                 continue
-            frame = principal_frame(query.xyz)
-            rot, trans = principal_axes_poses(query.xyz, cads[m][0].xyz, frame)
-            if p.principal_axes_sweep > 1:
+            if up is not None:
+                rot, trans = yaw_poses(query.xyz, cads[m][0].xyz, up, p.up_yaws)
+            else:
+                rot, trans = principal_axes_poses(query.xyz, cads[m][0].xyz, frame)
+            if up is None and p.principal_axes_sweep > 1:
                 more = swept_about_axes(rot, trans, *frame, p.principal_axes_sweep)
                 rot, trans = np.concatenate([rot, more[0]]), np.concatenate([trans, more[1]])
             count = np.full(len(rot), -1, np.int64)
@@ -343,8 +349,8 @@ class RegistrationEngine:
         scorers = [self._scorer(cad) for cad, _ in cads]
         candidates, pools, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit)
         clock.lap("ransac")
-        if self.params.principal_axes and opts.up is None:
-            pools = self._with_principal_axes(query, cads, jobs, pools)
+        if self.params.principal_axes and (opts.up is None or self.params.up_yaws > 0):
+            pools = self._with_principal_axes(query, cads, jobs, pools, opts.up)
         # Check the runners-up of every set on the geometry too; the lowest SCD still wins.
         picks, late = self._verify(query, cads, jobs, pools, scorers, opts, fit)
         timed_out |= late

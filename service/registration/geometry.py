@@ -167,3 +167,13 @@ def swept_about_axes(rot, trans, centre, axes, steps: int):
     # The centre stays put: p' = c + T (p - c).
     new_trans = centre + np.einsum("tij,hj->thi", turns, trans - centre).reshape(-1, 3)
     return new_rot, new_trans
+
+
+def yaw_poses(query_xyz: np.ndarray, cad_xyz: np.ndarray, up: np.ndarray, yaws: int):
+    """`yaws` evenly spaced turns about `up` of the CAD model stood upright (its +y along up),
+    each mapping its centroid onto the query's: the feature-free hypotheses of a 4-DoF search,
+    as principal_axes_poses are of a 6-DoF one. Returns R (yaws, 3, 3), p (yaws, 3)."""
+    tilt = rotation_between(UP, up)
+    rots = rotation_about(up, np.arange(yaws) * (2 * np.pi / max(yaws, 1))) @ tilt
+    centre = np.asarray(query_xyz, np.float64).mean(axis=0)
+    return rots, centre - rots @ np.asarray(cad_xyz, np.float64).mean(axis=0)

@@ -16,6 +16,7 @@ from service.eval.report import table3_md, timing_md
 from service.eval.runner import build_index, load, pipelines
 from service.eval.tables import FULL
 from service.factories import get_extractors
+from service.pipeline import Pipeline
 from service.settings import Settings
 
 TINY = Settings(ransac={"max_iterations": 400, "screen_iterations": 100})
@@ -140,3 +141,20 @@ def test_each_split_is_indexed_and_served_by_its_categorys_extractor(chair_model
     assert features_label(with_sym, ["chair", "table"]) == (
         "chair learned-resunet-small, table classical-fpfh"
     )
+
+
+def test_with_gravity_ours_gets_each_querys_true_up_and_the_report_says_so(tmp_path, monkeypatch):
+    seen = []
+    original = Pipeline.register
+
+    def spy(self, points, category, cad_id=None, **kw):
+        seen.append(kw.get("up"))
+        return original(self, points, category, cad_id, **kw)
+
+    monkeypatch.setattr(Pipeline, "register", spy)
+    kw = {"queries": 1, "database": 2, "settings": TINY, "n_points": 1500}
+    result = run(None, tmp_path, **kw, methods=("sym-icp",), alignments=0, progress=False,
+                 gravity=True)  # fmt: skip
+    assert result["config"]["gravity"] is True
+    assert seen and all(u is not None and np.isclose(np.linalg.norm(u), 1.0) for u in seen)
+    assert "Gravity known" in (tmp_path / "report.md").read_text()

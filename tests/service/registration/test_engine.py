@@ -10,7 +10,13 @@ from model.shapes import generate
 from service.features.base import Features
 from service.features.classical import ClassicalExtractor
 from service.registration.engine import EngineParams, RegistrationEngine
-from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
+from service.registration.geometry import (
+    UP,
+    random_rotation,
+    rotation_about,
+    rotation_between,
+    rotation_error_up_to_symmetry,
+)
 from service.registration.ransac import RansacParams
 
 ENGINE = RegistrationEngine(EngineParams(ransac=RansacParams(distance=0.045)))
@@ -150,6 +156,29 @@ def test_principal_axes_poses_register_a_full_view_that_the_features_cannot():
         )
         errors[on] = rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)])
     assert errors[True] < 0.1 and errors[False] > 15.0
+
+
+def test_with_up_the_yaw_poses_register_a_full_view_that_the_features_cannot():
+    # As above, with gravity known: the yaws about `up` stand in for the principal axes. No ICP
+    # (refine=False), which from a rough pose on a clean full view would converge anyway.
+    cad_xyz = generate("chair", 6).sample(2500, seed=0)
+    rng = np.random.default_rng(4)
+    up = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
+    rot = rotation_about(up, np.radians(133.0)) @ rotation_between(UP, up)
+    query_xyz = (rng.permutation(cad_xyz) @ rot.T + [0.3, -0.2, 1.0]).astype(np.float32)
+    cad = Features(cad_xyz, rng.normal(size=(2500, 8)).astype(np.float32), np.zeros(8))
+    query = Features(query_xyz, rng.normal(size=(2500, 8)).astype(np.float32), np.zeros(8))
+    params = EngineParams(
+        ransac=RansacParams(distance=0.045, max_iterations=200), use_symmetry=False
+    )
+    errors = {}
+    for yaws in (36, 0):
+        result = RegistrationEngine(replace(params, up_yaws=yaws)).register(
+            query, cad, g=1, seed=0, up=up, refine=False
+        )
+        errors[yaws] = rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)])
+        assert np.allclose(result.rotation @ UP, up, atol=1e-6)  # upright either way
+    assert errors[36] <= 5.0 and errors[0] > 15.0  # within half a 10-degree step, unrefined
 
 
 def test_a_dropped_model_leaves_the_engine_caches():

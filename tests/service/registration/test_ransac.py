@@ -2,13 +2,16 @@ import numpy as np
 import pytest
 
 from service.registration.geometry import (
+    UP,
     kabsch,
     principal_axes_poses,
     principal_frame,
     random_rotation,
     rotation_about,
+    rotation_between,
     rotation_error_deg,
     swept_about_axes,
+    yaw_poses,
 )
 from service.registration.ransac import RansacParams, ransac
 
@@ -172,3 +175,17 @@ def test_the_sweep_turns_every_pose_about_the_query_axes_through_its_centre():
     centroids = np.einsum("hij,j->hi", more_rot, cad.mean(0)) + more_t
     assert np.allclose(centroids, query.mean(0))
     assert swept_about_axes(rots, ts, *frame, steps=1)[0].shape == (0, 3, 3)
+
+
+def test_yaw_poses_stand_the_model_upright_and_sweep_every_yaw():
+    rng = np.random.default_rng(2)
+    cad = rng.normal(size=(500, 3)) * [0.5, 0.3, 0.1]
+    up = np.array([0.0, 0.0, 1.0])
+    truth = rotation_about(up, np.radians(47.0)) @ rotation_between(UP, up)
+    query = cad @ truth.T + [1.0, 2.0, 3.0]
+    rots, ts = yaw_poses(query, cad, up, 36)
+    assert rots.shape == (36, 3, 3) and np.allclose(rots @ UP, up)
+    errors = [rotation_error_deg(r, truth) for r in rots]
+    assert min(errors) < 5.0 + 1e-9  # the nearest of the 10-degree steps
+    assert sorted(np.round(errors))[:2] == [3.0, 7.0]
+    assert np.allclose(np.einsum("hij,j->hi", rots, cad.mean(0)) + ts, query.mean(0))

@@ -297,21 +297,25 @@ def retrieve(
     file: CloudFile,
     category: Annotated[str, typer.Option(help="CAD category, e.g. chair")],
     k: Annotated[int | None, typer.Option(help="how many models (server default 5)")] = None,
+    up: Annotated[str | None, typer.Option(help="gravity-up in the query frame: x,y,z")] = None,
     url: Url = DEFAULT_URL,
     api_key: ApiKeyOption = None,
     as_json: AsJson = False,
 ) -> None:
-    """The CAD models of a server most similar to the cloud in FILE, nearest first.
+    """The CAD models of a server most similar to the cloud in FILE, best first.
 
     Example: corsair retrieve scan.ply --category chair --url http://robot-server:8000
     """
     with _connect(url, api_key) as client:
-        out = client.retrieve(file, category, k=k)
+        out = client.retrieve(file, category, k=k, up=_parse_up(up))
     if as_json:
         typer.echo(out.model_dump_json(indent=2))
         return
-    rows = [[i, h.cad_id, f"{h.distance:.4f}"] for i, h in enumerate(out.results, 1)]
-    _table(["rank", "cad_id", "distance"], rows)
+    rows = [
+        [i, h.cad_id, f"{h.distance:.4f}", "-" if h.chamfer is None else f"{h.chamfer:.4f}"]
+        for i, h in enumerate(out.results, 1)
+    ]
+    _table(["rank", "cad_id", "distance", "chamfer"], rows)
     _warn(out.warnings)
 
 

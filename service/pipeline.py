@@ -129,10 +129,11 @@ class Pipeline:
         k: int,
         candidates: list[str] | None = None,
         watch: Stopwatch | None = None,
+        up: np.ndarray | None = None,
     ) -> tuple[Hit, ...]:
         """The k best models: the nearest by global feature (Eq. 9), within `candidates` when
-        given, then re-ranked by aligned Chamfer distance (rerank.py) when that is on. Laps
-        "retrieve" and "rerank" on `watch`."""
+        given, then re-ranked by aligned Chamfer distance (rerank.py) when that is on, with
+        upright poses when `up` (a unit vector) is given. Laps "retrieve" and "rerank"."""
         max_k = self.settings.retrieval.max_k
         if not 1 <= k <= max_k:
             raise InvalidRequest(f"k must be between 1 and {max_k}; got {k}")
@@ -153,7 +154,7 @@ class Pipeline:
         models = [cat.get(h.cad_id) for h in hits]
         order, chamfer = self.reranker.rerank(
             feats, [Features(m.xyz, m.local, m.global_) for m in models],
-            [h.distance for h in hits],
+            [h.distance for h in hits], up,
         )  # fmt: skip
         watch.lap("rerank")
         return tuple(replace(hits[i], chamfer=float(chamfer[i]) * cat.scale) for i in order[:k])
@@ -171,12 +172,21 @@ class Pipeline:
         return list(dict.fromkeys(candidates))  # unique, in the caller's order
 
     def retrieve(
-        self, points, category: str, k: int | None = None, candidates: list[str] | None = None
+        self,
+        points,
+        category: str,
+        k: int | None = None,
+        candidates: list[str] | None = None,
+        up=None,
     ) -> Retrieval:
+        """The k best models for `points`; `up`: the gravity-up direction in the query frame,
+        which the re-ranking then uses (upright poses only)."""
         watch, cat = Stopwatch(), self.category(category)
+        up = None if up is None else unit_up(up)
         feats = self.encode(points, category, cat.scale)
         watch.lap("encode")
-        hits = self.search(cat, feats, k or self.settings.retrieval.default_k, candidates, watch)
+        k = k or self.settings.retrieval.default_k
+        hits = self.search(cat, feats, k, candidates, watch, up)
         warnings = tuple(w for w in [extent_warning(feats.xyz, cat)] if w)
         return Retrieval(category, hits, warnings, watch.done())
 
@@ -208,7 +218,7 @@ class Pipeline:
         query = self.encode(points, category, cat.scale)
         watch.lap("encode")
         # Retrieve the top_k models in global-feature space, unless the caller named one.
-        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates, watch)
+        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates, watch, options["up"])
         # Register them: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
         models = [cat.get(cad) for cad, _ in hits]
         cads = [
@@ -249,7 +259,7 @@ class Pipeline:
             "deadline": time.perf_counter() + budget / 1000.0,
         }
 
-    def _shortlist(self, cat, query, cad_id, top_k, candidates, watch):
+    def _shortlist(self, cat, query, cad_id, top_k, candidates, watch, up):
         """[(cad_id, retrieval distance or None)] to register, and the retrieval margin: the
         second's minus the best's aligned Chamfer distance when re-ranked (negative when the
         descriptor outvoted it), else their descriptor distances'."""
@@ -260,7 +270,7 @@ class Pipeline:
         top_k = r.default_top_k if top_k is None else top_k
         if not 1 <= top_k <= r.max_top_k:
             raise InvalidRequest(f"top_k must be between 1 and {r.max_top_k}; got {top_k}")
-        hits = self.search(cat, query, max(top_k, 2), candidates, watch)
+        hits = self.search(cat, query, max(top_k, 2), candidates, watch, up)
         margin = None
         if len(hits) > 1:
             first, second = hits[0], hits[1]

@@ -5,8 +5,9 @@ models in FAISS, but it cannot tell apart shapes that differ only in where their
 ground truth of retrieval is the Chamfer distance between shapes in the category's canonical
 pose (paper Sec. IV-B), which needs the query in that pose. So each of the descriptor's `pool`
 nearest models is aligned to the query by the 24 principal-axes poses (the poses that map its
-principal axes and centroid onto the query's; `geometry.principal_axes_poses`), and scored by the
-lowest truncated Chamfer distance over them:
+principal axes and centroid onto the query's; `geometry.principal_axes_poses`), or, when the
+caller gives the gravity direction `up`, by UP_YAWS upright yaws about it (`geometry.yaw_poses`),
+and scored by the lowest truncated Chamfer distance over them:
 
     chamfer = min over poses of  SCD(query -> posed model) + SCD(posed model -> query)
 
@@ -31,14 +32,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from service.features.base import Features
-from service.registration.geometry import principal_axes_poses, principal_frame
+from service.registration.geometry import principal_axes_poses, principal_frame, yaw_poses
 from service.registration.scd import DistanceField
 
 QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per request, so coarse
 # At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the
 # category's models (wrong units) gets a coarser field instead of an unbounded one.
 QUERY_FIELD_NODES = 100_000
-BACKWARD_POSES = 6  # of the 24 poses, those that get the model -> query term too
+BACKWARD_POSES = 6  # of the poses, those that get the model -> query term too
+UP_YAWS = 36  # with `up`: upright yaws 10 degrees apart
 
 
 @dataclass(frozen=True)
@@ -59,14 +61,14 @@ def spread_subsample(xyz: np.ndarray, n: int) -> np.ndarray:
 def aligned_chamfer(
     query: np.ndarray,
     query_field: DistanceField,
-    query_frame,
     cad: np.ndarray,
     cad_field: DistanceField,
+    rot: np.ndarray,
+    trans: np.ndarray,
     points: int,
 ) -> float:
-    """The lowest truncated bidirectional Chamfer distance over the 24 principal-axes poses (the
-    model -> query term for the BACKWARD_POSES best by the query -> model term)."""
-    rot, trans = principal_axes_poses(query, cad, query_frame)
+    """The lowest truncated bidirectional Chamfer distance over the poses ``query ≈ rot @ cad +
+    trans`` (the model -> query term for the BACKWARD_POSES best by the query -> model term)."""
     forward = cad_field.mean_distance(spread_subsample(query, points), rot, trans)
     # The model -> query term only for the poses that the query -> model term ranks best: a
     # pose that puts the query far from the model is not the minimum anyway.
@@ -93,10 +95,11 @@ class ShapeReranker:
         return self.params.pool > 0
 
     def rerank(
-        self, query: Features, models: Sequence[Features], distances
+        self, query: Features, models: Sequence[Features], distances, up=None
     ) -> tuple[np.ndarray, np.ndarray]:
         """The order of `models`, best first, and each one's aligned Chamfer distance (the
-        query's units). distances: each model's descriptor distance to the query."""
+        query's units). distances: each model's descriptor distance to the query; up: the
+        gravity-up unit vector in the query frame, or None."""
         fields = [self._field_of(m) for m in models]
         if not fields:
             return np.arange(0), np.zeros(0)
@@ -107,8 +110,14 @@ class ShapeReranker:
         cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
         query_field = DistanceField(query.xyz, cKDTree(query.xyz), cell, truncate)
         frame = principal_frame(query.xyz)
+
+        def poses(cad: np.ndarray):
+            if up is None:
+                return principal_axes_poses(query.xyz, cad, frame)
+            return yaw_poses(query.xyz, cad, up, UP_YAWS)
+
         chamfer = np.array([
-            aligned_chamfer(query.xyz, query_field, frame, m.xyz, f, self.params.points)
+            aligned_chamfer(query.xyz, query_field, m.xyz, f, *poses(m.xyz), self.params.points)
             for m, f in zip(models, fields, strict=True)
         ])  # fmt: skip
         weight = self.params.descriptor_weight

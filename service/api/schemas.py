@@ -23,6 +23,14 @@ class RetrieveRequest(BaseModel):
     points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])
     k: int | None = Field(None, ge=1, description="how many models to return (default 5)")
     candidates: list[str] | None = CANDIDATES
+    up: list[float] | None = Field(
+        None,
+        min_length=3,
+        max_length=3,
+        description="gravity-up direction in the query frame: the re-ranking aligns the models "
+        "upright (their +y along `up`) only",
+        examples=[[0.0, 0.0, 1.0]],
+    )
 
 
 class RetrieveHit(BaseModel):

@@ -26,23 +26,26 @@ from service.eval.runner import build_index, load, warm_cad_splits
 from service.eval.views import diagonal, partial_view, posed, random_pose, subsample
 from service.factories import get_engine, get_extractors
 from service.pipeline import Pipeline
+from service.registration.geometry import UP
 from service.settings import Settings
 
 KINDS = ("full shape, random pose", "partial noisy view, random pose")
 
 
 def views(split, seed: int, cat_no: int, draws: int, n_points: int, noise: float):
-    """[(database row, kind, points)]: each database shape posed, and viewed then posed."""
+    """[(database row, kind, points, up)]: each database shape posed, and viewed then posed;
+    up is the shape's +y in the query frame (the gravity a robot would know)."""
     scale = float(np.median([diagonal(s.xyz) for s in split.database]))
     out = []
     for i, shape in enumerate(split.database):
         for d in range(draws):
             rng = np.random.default_rng([seed, cat_no, i, d, 3])
             rot, trans = random_pose(rng, scale)
-            out.append((i, KINDS[0], posed(subsample(shape.xyz, n_points, rng), rot, trans)))
+            full = posed(subsample(shape.xyz, n_points, rng), rot, trans)
+            out.append((i, KINDS[0], full, rot @ UP))
             view = partial_view(shape.xyz, rng, noise, n_points)
             rot, trans = random_pose(rng, scale)
-            out.append((i, KINDS[1], posed(view, rot, trans)))
+            out.append((i, KINDS[1], posed(view, rot, trans), rot @ UP))
     return out
 
 
@@ -60,9 +63,11 @@ def study(
     n_points: int = 5_000,
     noise: float = 0.005,
     settings: Settings | None = None,
+    gravity: bool = False,
 ) -> dict:
     """Precision@M (%) of every variant (changes to the retrieval settings), per category and
-    kind of query, and the median milliseconds per retrieval."""
+    kind of query, and the median milliseconds per retrieval. gravity: each retrieval is given
+    the query's true up direction (D2 does not use it)."""
     settings = settings or Settings()
     splits = load(data, database, 1, seed)  # one query shape per category, never used
     extractors = get_extractors(settings)
@@ -79,7 +84,7 @@ def study(
     for split in splits:
         ids, cd, scores = [x.shape_id for x in split.database], cds[split.category], {}
         m = metrics.m_of(len(ids) - 1)
-        for i, kind, points in queries[split.category]:
+        for i, kind, points, _ in queries[split.category]:
             ranked = [ids.index(j) for j in d2.categories[split.category].rank(points)]
             ranked.remove(i)
             scores.setdefault(kind, []).append(
@@ -95,9 +100,10 @@ def study(
             m = metrics.m_of(len(ids) - 1)
             scores: dict[str, list[float]] = {k: [] for k in KINDS}
             times = []
-            for i, kind, points in queries[split.category]:
+            for i, kind, points, up in queries[split.category]:
                 others = ids[:i] + ids[i + 1 :]
-                out = pipeline.retrieve(points, split.category, k=m, candidates=others)
+                up = up if gravity else None
+                out = pipeline.retrieve(points, split.category, k=m, candidates=others, up=up)
                 times.append(out.timing_ms["total"])
                 row = np.delete(cd[i], i)
                 ranked = [others.index(h.cad_id) for h in out.hits]
@@ -105,7 +111,8 @@ def study(
             rows += [_row(changes, split.category, kind, scores[kind], times) for kind in KINDS]
     return {
         "database": database, "draws": draws, "seed": seed, "points": n_points, "noise": noise,
-        "data": str(data) if data else "generated (model/shapes)", "rows": rows,
+        "data": str(data) if data else "generated (model/shapes)", "gravity": gravity,
+        "rows": rows,
     }  # fmt: skip
 
 
@@ -152,10 +159,13 @@ def main(argv=None) -> None:
         "--variant", action="append", type=_variant, default=None,
         help="retrieval settings to change, e.g. rerank_pool=0 (repeat; default: the settings)",
     )  # fmt: skip
+    parser.add_argument(
+        "--gravity", action="store_true", help="give each retrieval the query's true up"
+    )
     parser.add_argument("--out", type=Path, default=Path(".cache/loo.json"))
     args = parser.parse_args(argv)
     result = study(args.data, args.variant or [{}], database=args.database, draws=args.draws,
-                   seed=args.seed)  # fmt: skip
+                   seed=args.seed, gravity=args.gravity)  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     print(markdown(result))

@@ -28,10 +28,12 @@ def test_retrieve_prints_a_table_or_json(server, query):
     r = _run(server, "retrieve", query, "--category", "chair", "--k", "2")
     assert r.exit_code == 0, r.output
     lines = r.output.splitlines()
-    assert lines[0].split() == ["rank", "cad_id", "distance"] and len(lines) == 3
+    assert lines[0].split() == ["rank", "cad_id", "distance", "chamfer"] and len(lines) == 3
     assert lines[1].split()[:2] == ["1", "demo-chair-0003"]
     r = _run(server, "retrieve", query, "--category", "chair", "--json", "--url", server.url)
     assert json.loads(r.output)["results"][0]["cad_id"] == "demo-chair-0003"
+    r = _run(server, "retrieve", query, "--category", "chair", "--up", "0,0,0")
+    assert r.exit_code != 0 and "up must be 3 finite numbers" in r.output
 
 
 def test_register_prints_the_pose(server, query):

@@ -85,9 +85,18 @@ def test_retrieve_takes_every_form_of_points(connect, server, tmp_path, form):
     out = c.retrieve(_as(form, _query(), tmp_path), "chair", k=3)
     assert isinstance(out, RetrieveResponse) and len(out.results) == 3
     assert out.results[0].cad_id == "demo-chair-0003"
-    assert [h.distance for h in out.results] == sorted(h.distance for h in out.results)
+    assert all(h.chamfer is not None and h.chamfer >= 0 for h in out.results)  # re-ranked
     pool = ["demo-chair-0001", "demo-chair-0002"]
     assert {h.cad_id for h in c.retrieve(_query(), "chair", candidates=pool).results} == set(pool)
+
+
+def test_retrieve_sends_up_as_json_and_in_a_file_upload(connect, server, tmp_path):
+    c = connect(base_url=server.url)
+    up = ROT @ [0.0, 1.0, 0.0]  # the CAD model's +y in the query frame, a numpy vector
+    for points in (_query(), _as("npy", _query(), tmp_path)):
+        assert c.retrieve(points, "chair", k=2, up=up).results[0].cad_id == "demo-chair-0003"
+    with pytest.raises(BadRequestError, match="up must be 3 finite numbers"):
+        c.retrieve(_query(), "chair", up=[0.0, 0.0, 0.0])
 
 
 def test_register_recovers_the_pose_as_numpy_arrays(connect, server):

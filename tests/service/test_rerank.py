@@ -3,10 +3,17 @@ import pytest
 from scipy.spatial import cKDTree
 
 from model.shapes import generate
+from service.errors import InvalidRequest
 from service.features.base import Features
 from service.pipeline import Pipeline
 from service.pointcloud import voxel_downsample
-from service.registration.geometry import principal_frame, random_rotation
+from service.registration.geometry import (
+    UP,
+    principal_axes_poses,
+    principal_frame,
+    random_rotation,
+    rotation_about,
+)
 from service.registration.scd import DistanceField
 from service.rerank import RerankParams, ShapeReranker, aligned_chamfer
 
@@ -36,12 +43,15 @@ def test_a_posed_resampled_copy_is_nearer_than_other_chairs(seed):
     query = _posed(_cloud("chair", 3, sample_seed=seed + 10), seed)
     q_field = DistanceField(query, cKDTree(query), 2 * VOXEL, TRUNCATE)
     frame = principal_frame(query)
-    same = aligned_chamfer(query, q_field, frame, cad, _field(cad), 256)
+
+    def chamfer(cad):
+        poses = principal_axes_poses(query, cad, frame)
+        return aligned_chamfer(query, q_field, cad, _field(cad), *poses, 256)
+
+    same = chamfer(cad)
     # Within the two lookups' rounding (half a cell diagonal each) of 0.
     assert same < 0.5 * np.sqrt(3) * (VOXEL + 2 * VOXEL)
-    others = [aligned_chamfer(query, q_field, frame, c, _field(c), 256)
-              for c in (_cloud("chair", s) for s in (0, 1, 5, 6))]  # fmt: skip
-    assert same < min(others)
+    assert same < min(chamfer(_cloud("chair", s)) for s in (0, 1, 5, 6))
 
 
 def test_the_shapes_overrule_a_descriptor_that_ranks_the_right_model_last():
@@ -82,3 +92,27 @@ def test_retrieval_reports_chamfer_in_caller_units_and_can_be_turned_off(setting
     assert all(h.chamfer is None for h in off.hits) and "rerank" not in off.timing_ms
     distances = [h.distance for h in off.hits]
     assert distances == sorted(distances)
+
+
+def test_with_up_the_models_are_aligned_upright_only():
+    # A query lying on its side, up = the model's +y turned into the query frame: aligned
+    # upright, its own model is found; told a wrong up (its -y), the fit gets much worse.
+    models = [_features(_cloud("chair", s)) for s in range(4)]
+    tilt = rotation_about(np.array([1.0, 0.0, 0.0]), np.radians(90.0))
+    rot = rotation_about(tilt @ UP, np.radians(70.0)) @ tilt
+    query = _features((_cloud("chair", 1, sample_seed=3) @ rot.T).astype(np.float32))
+    fields = {id(m.xyz): _field(m.xyz) for m in models}
+    reranker = ShapeReranker(RerankParams(4, 256, 0.0), lambda m: fields[id(m.xyz)])
+    order, right = reranker.rerank(query, models, np.ones(4), up=rot @ UP)
+    assert order[0] == 1 and right[1] < 0.5 * np.sqrt(3) * 3 * VOXEL
+    _, wrong = reranker.rerank(query, models, np.ones(4), up=-(rot @ UP))
+    assert wrong[1] > 2 * right[1]
+
+
+def test_retrieval_with_up_checks_it_and_uses_it(settings):
+    pipeline = Pipeline.from_settings(settings)
+    points = generate("table", 2).sample(3000, seed=4)
+    hits = pipeline.retrieve(points, "table", k=3, up=[0.0, 2.0, 0.0]).hits
+    assert hits[0].cad_id == "demo-table-0002"
+    with pytest.raises(InvalidRequest, match="up must be 3 finite numbers, not all zero"):
+        pipeline.retrieve(points, "table", k=3, up=[0.0, 0.0, 0.0])

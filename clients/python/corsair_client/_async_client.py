@@ -64,13 +64,15 @@ class AsyncCorsairClient(BaseClient):
         *,
         k: int | None = None,
         candidates: Sequence[str] | None = None,
+        up: Sequence[float] | None = None,
         timeout: Timeout | None = None,
     ) -> m.RetrieveResponse:
-        """The k CAD models of `category` most similar to `points`, nearest first.
+        """The k CAD models of `category` most similar to `points`, best first.
 
         points: an (N, 3) array (sent as base64 float32), nested lists, an Open3D point cloud,
-        or a file path (uploaded). candidates: restrict the search to these cad_ids."""
-        return await self._send(calls.retrieve(points, category, k, candidates), timeout)
+        or a file path (uploaded). candidates: restrict the search to these cad_ids. up: the
+        gravity-up direction in the query frame (the re-ranking then aligns models upright)."""
+        return await self._send(calls.retrieve(points, category, k, candidates, up), timeout)
 
     async def register(
         self,

@@ -84,10 +84,15 @@ def _model_path(cad_id: str) -> str:
 
 
 def retrieve(
-    points: PointsLike, category: str, k: int | None, candidates: Sequence[str] | None
+    points: PointsLike,
+    category: str,
+    k: int | None,
+    candidates: Sequence[str] | None,
+    up: Sequence[float] | None = None,
 ) -> Call:
     pool = None if candidates is None else list(candidates)
-    fields = _given(category=category, k=k, candidates=pool)
+    gravity = None if up is None else [float(v) for v in up]  # a numpy vector too
+    fields = _given(category=category, k=k, candidates=pool, up=gravity)
     return _with_points("POST", "/retrieve", m.RetrieveResponse, points, fields)
 
 

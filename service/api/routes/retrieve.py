@@ -25,7 +25,9 @@ async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
     max_points = pipeline.settings.limits.max_points
     body = await parse_body(request, RetrieveRequest, max_points)
     points = decode_points(body.points, max_points)
-    out = await run_in_threadpool(pipeline.retrieve, points, body.category, body.k, body.candidates)
+    out = await run_in_threadpool(
+        pipeline.retrieve, points, body.category, body.k, body.candidates, body.up
+    )
     annotate(points=len(points), timing_ms=out.timing_ms, outcome="ok")
     observe_stages("/retrieve", out.timing_ms)
     return RetrieveResponse(

@@ -114,12 +114,25 @@ def test_up_axis_searches_yaw_only_and_keeps_the_model_upright(client):
     assert np.linalg.norm(np.array(body["p"]) - trans) < 0.02
 
 
+@pytest.mark.parametrize("endpoint", ["/register", "/retrieve"])
 @pytest.mark.parametrize("up", [[0, 0, 0], [1, 2], [float("inf"), 0, 0]])
-def test_a_bad_up_axis_is_422(client, up):
+def test_a_bad_up_axis_is_422(client, endpoint, up):
     _, points, *_ = _posed("chair", 1, n=500)
     raw = json.dumps({"category": "chair", "points": points.tolist(), "up": up})  # allows inf
-    r = client.post("/register", content=raw, headers={"content-type": "application/json"})
+    r = client.post(endpoint, content=raw, headers={"content-type": "application/json"})
     assert r.status_code == 422 and r.json()["error"]["type"] == "invalid_request"
+
+
+def test_retrieve_with_up_reranks_upright_and_reports_the_chamfer_distance(client):
+    shape = generate("chair", 5)
+    up = np.array([0.2, -0.3, 0.93]) / np.linalg.norm([0.2, -0.3, 0.93])
+    rot = rotation_about(up, 2.0) @ rotation_between(UP, up)
+    points = shape.sample(3000, seed=7) @ rot.T
+    body = {"category": "chair", "points": points.tolist(), "k": 3, "up": up.tolist()}
+    r = client.post("/retrieve", json=body)
+    assert r.status_code == 200, r.text
+    hits = r.json()["results"]
+    assert hits[0]["cad_id"] == "demo-chair-0005" and hits[0]["chamfer"] < 0.05
 
 
 def test_base64_points_give_the_same_answer_as_lists(client):

@@ -24,3 +24,19 @@ def test_variants_parse_as_json_values():
     assert _variant("") == {}
     with pytest.raises(ValueError):
         _variant("rerank_pool=zero")
+
+
+def test_with_gravity_every_retrieval_gets_its_querys_up(monkeypatch):
+    from service.pipeline import Pipeline
+
+    seen = []
+    original = Pipeline.retrieve
+
+    def spy(self, points, category, k=None, candidates=None, up=None):
+        seen.append(up)
+        return original(self, points, category, k, candidates, up)
+
+    monkeypatch.setattr(Pipeline, "retrieve", spy)
+    result = study(None, [{}], database=4, draws=1, gravity=True)
+    assert result["gravity"] is True and len(seen) == 2 * 4 * 2  # categories x shapes x kinds
+    assert all(abs(float((u**2).sum()) - 1.0) < 1e-9 for u in seen)

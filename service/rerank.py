@@ -20,7 +20,7 @@ over the pool so that neither needs units:
 
 A partial view makes the model -> query term large for every model alike (the model's hidden
 side has no query point near it; truncation bounds it), and the descriptor term keeps its vote.
-Measured on leave-one-out over the eval database: docs/evaluation.md, "Re-ranking".
+Measured on leave-one-out over the eval database: docs/evaluation.md, "Re-ranking retrieval".
 """
 
 from __future__ import annotations

@@ -25,6 +25,7 @@ import sys
 import tempfile
 import threading
 import time
+import tracemalloc
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -36,6 +37,7 @@ import numpy as np
 from index import store
 from model.shapes import Shape, generate
 from service.baselines.open3d_fpfh import register_open3d
+from service.features.base import Features
 from service.pipeline import Pipeline
 from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
 from service.settings import Settings
@@ -526,6 +528,37 @@ def measure_memory(template: Path, sizes: Sequence[int]) -> dict:
     }
 
 
+def measure_prepared(pipeline: Pipeline) -> dict:
+    """What registering against a model derives from it and keeps (its symmetry split, KD-tree
+    and distance field: `engine.prepare`), for every model of the pipeline's index: the
+    Python-traced allocations per model (tracemalloc, which sees numpy's and scipy's buffers),
+    and the distance fields' own bytes. The serving process holds this on top of the memory
+    table, once each model has been registered against (it is built lazily)."""
+    cads = []
+    for cat in pipeline.index.categories.values():
+        for cad_id in cat.cad_ids:
+            m = cat.get(cad_id)
+            g = m.symmetry_classes or cat.symmetry_classes
+            cads.append((Features(m.xyz, m.local, m.global_), g))
+    if not cads:
+        return {"models": 0}
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        for cad, g in cads:
+            pipeline.engine.prepare(cad, g)
+        traced = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    fields = [pipeline.engine.distance_field(cad).nbytes for cad, _ in cads]
+    return {
+        "models": len(cads),
+        "traced_kib_per_model": round(traced / len(cads) / 1024, 1),
+        "field_kib_median": round(float(np.median(fields)) / 1024, 1),
+        "mib_per_1k_models": round(traced / len(cads) * 1000 / 2**20, 1),
+    }
+
+
 # ------------------------------------------------------------------------------------------------
 # Report
 # ------------------------------------------------------------------------------------------------
@@ -638,6 +671,15 @@ def markdown_memory(report: dict) -> list[str]:
         f"{m['hwm_mib_per_1k_models']} MiB peak, of which the models' arrays "
         f"{m['arrays_mib_per_1k_models']} MiB (the slope over the catalog sizes).",
     ]
+    p = report.get("prepared", {})
+    if p.get("models"):
+        lines += [
+            "",
+            f"Once registered against, each model also keeps its symmetry split, KD-tree and "
+            f"distance field: {p['traced_kib_per_model']} KiB per model traced over the "
+            f"{p['models']} models of the index (distance field alone: median "
+            f"{p['field_kib_median']} KiB), {p['mib_per_1k_models']} MiB per 1,000 models.",
+        ]
     return lines
 
 
@@ -671,6 +713,7 @@ def run(
     categories = sorted(dict.fromkeys(p.category for p in pairs))
     encoder = time_encoder(pipeline, categories, opts.encode_sizes, opts.encode_repeats)
     memory = measure_memory(index, opts.memory_models)
+    prepared = measure_prepared(pipeline)
     limits = settings.limits
     return {
         "machine": the_machine,
@@ -693,6 +736,7 @@ def run(
         "load": load,
         "encoder": encoder,
         "memory": memory,
+        "prepared": prepared,
     }
 
 

@@ -98,7 +98,8 @@ def segment(
     # The first of equally even splits, among those whose centres sit on distinct copies.
     pool = np.flatnonzero(separated) if separated.any() else np.arange(len(seeds))
     best = pool[np.argmin(stds[pool])]
-    return Segmentation(labels[best], centres[best], float(stds[best]))
+    # Copies: a row of `labels` is a view that would keep all S rows alive in the model cache.
+    return Segmentation(labels[best].copy(), centres[best].copy(), float(stds[best]))
 
 
 def cyclic_order(centres: np.ndarray) -> np.ndarray:

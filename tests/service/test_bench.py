@@ -298,3 +298,19 @@ def test_markdown_has_a_table_for_every_measurement():
     assert "| chair | classical-fpfh 1 | 2,000 | 4.0 | 5.0 | 700 |" in text
     assert "| 1,000 | 270.0 | 280.0 | 142.0 |" in text
     assert "150.0 MiB resident" in text
+
+
+def test_measure_prepared_counts_every_model_and_fills_the_engine_caches(settings):
+    pipeline = Pipeline.from_settings(settings)
+    out = bench.measure_prepared(pipeline)
+    assert out["models"] == 16  # 8 chairs + 8 tables of the small index
+    assert out["field_kib_median"] > 1 and out["traced_kib_per_model"] > out["field_kib_median"]
+    assert len(pipeline.engine._cad_scorers._entries) == 16
+    text = "\n".join(bench.markdown_memory({"memory": _MEMORY, "prepared": out}))
+    assert f"{out['traced_kib_per_model']} KiB per model traced over the 16 models" in text
+
+
+_MEMORY = {
+    "method": "m", "rows": [], "rss_mib_per_1k_models": 1.0, "hwm_mib_per_1k_models": 1.0,
+    "arrays_mib_per_1k_models": 1.0,
+}  # fmt: skip

@@ -58,6 +58,15 @@ def test_same_seed_same_segmentation():
     assert np.array_equal(a.labels, b.labels)
 
 
+def test_a_segmentation_holds_only_its_own_labels():
+    # It is cached per CAD model: a view into the (seeds x points) labels of every candidate
+    # split would keep all of them alive (32x the memory).
+    _, posed, _ = _posed_chair(0)
+    seg = segment(posed, np.abs(posed).astype(np.float32), 2, 32, 16, np.random.default_rng(0))
+    assert seg.labels.base is None and seg.centres.base is None
+    assert seg.labels.nbytes == len(posed) * seg.labels.itemsize
+
+
 def test_segment_rejects_g_below_two():
     with pytest.raises(ValueError, match="g >= 2"):
         segment(np.zeros((10, 3)), np.zeros((10, 2)), 1, 4, 4, np.random.default_rng())

@@ -110,9 +110,10 @@ def test_the_cli_runs_one_method_and_rejects_unknown_ones(tmp_path, monkeypatch)
     monkeypatch.setenv("CORSAIR_RANSAC__MAX_ITERATIONS", "300")
     monkeypatch.setenv("CORSAIR_RANSAC__SCREEN_ITERATIONS", "100")
     base = ["eval", "--data", "generated", "--queries", "1", "--database", "2"]
-    r = CliRunner().invoke(app, [*base, "--methods", "sym", "--out", str(tmp_path)])
+    r = CliRunner().invoke(app, [*base, "--methods", "sym", "--out", str(tmp_path), "--gravity"])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "report.md").is_file()
+    assert json.loads((tmp_path / "results.json").read_text())["config"]["gravity"] is True
     r = CliRunner().invoke(app, [*base, "--methods", "magic", "--out", str(tmp_path / "x")])
     assert r.exit_code == 1
     assert "unknown methods ['magic']" in r.output

@@ -37,7 +37,6 @@ import numpy as np
 from index import store
 from model.shapes import Shape, generate
 from service.baselines.open3d_fpfh import register_open3d
-from service.features.base import Features
 from service.pipeline import Pipeline
 from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
 from service.settings import Settings
@@ -534,12 +533,7 @@ def measure_prepared(pipeline: Pipeline) -> dict:
     Python-traced allocations per model (tracemalloc, which sees numpy's and scipy's buffers),
     and the distance fields' own bytes. The serving process holds this on top of the memory
     table, once each model has been registered against (it is built lazily)."""
-    cads = []
-    for cat in pipeline.index.categories.values():
-        for cad_id in cat.cad_ids:
-            m = cat.get(cad_id)
-            g = m.symmetry_classes or cat.symmetry_classes
-            cads.append((Features(m.xyz, m.local, m.global_), g))
+    cads = list(pipeline.indexed_models())
     if not cads:
         return {"models": 0}
     tracemalloc.start()

@@ -3,11 +3,12 @@ directly). Built once, shared by threads, holds no per-request state."""
 
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from index.store import CadIndex, CategoryIndex
+from index.store import CadIndex, CadModel, CategoryIndex
 from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
 from service.factories import Extractors, get_engine, get_extractors
 from service.features.base import FeatureExtractor, Features
@@ -57,6 +58,11 @@ class Registration:
     timing_ms: dict[str, float] = field(default_factory=dict)
 
 
+def model_features(m: CadModel) -> Features:
+    """A CAD model's features on its own arrays, which key the engine's per-model caches."""
+    return Features(m.xyz, m.local, m.global_)
+
+
 def unit_up(up) -> np.ndarray:
     """The gravity-up direction as a unit (3,) vector; InvalidRequest when it is not one."""
     vec = np.asarray(up, dtype=np.float64)
@@ -103,6 +109,13 @@ class Pipeline:
     def from_settings(cls, settings: Settings) -> "Pipeline":
         index = CadIndex.load(settings.index_dir)
         return cls(index, get_extractors(settings), get_engine(settings), settings)
+
+    def indexed_models(self) -> Iterator[tuple[Features, int]]:
+        """Every model of the served index, as features, with its G (symmetry classes)."""
+        for cat in self.index.categories.values():
+            for cad_id in cat.cad_ids:
+                m = cat.get(cad_id)
+                yield model_features(m), m.symmetry_classes or cat.symmetry_classes
 
     def extractor_for(self, category: str) -> FeatureExtractor:
         """The extractor that encodes `category`'s queries and models (features.models)."""
@@ -153,7 +166,7 @@ class Pipeline:
             return tuple(hits)
         models = [cat.get(h.cad_id) for h in hits]
         order, chamfer = self.reranker.rerank(
-            feats, [Features(m.xyz, m.local, m.global_) for m in models],
+            feats, [model_features(m) for m in models],
             [h.distance for h in hits], up,
         )  # fmt: skip
         watch.lap("rerank")
@@ -222,8 +235,7 @@ class Pipeline:
         # Register them: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
         models = [cat.get(cad) for cad, _ in hits]
         cads = [
-            (Features(m.xyz, m.local, m.global_),
-             symmetry_classes or m.symmetry_classes or cat.symmetry_classes)
+            (model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes)
             for m in models
         ]  # fmt: skip
         results, timing_ms = self.engine.register_many(query, cads, **options)

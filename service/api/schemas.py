@@ -18,18 +18,21 @@ CANDIDATES = Field(
 )
 
 
+def up_field(description: str):
+    """The optional gravity-up direction of a request: 3 numbers in the query frame."""
+    return Field(
+        None, min_length=3, max_length=3, description=description, examples=[[0.0, 0.0, 1.0]]
+    )
+
+
 class RetrieveRequest(BaseModel):
     category: str = Field(description="CAD category to search", examples=["chair"])
     points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])
     k: int | None = Field(None, ge=1, description="how many models to return (default 5)")
     candidates: list[str] | None = CANDIDATES
-    up: list[float] | None = Field(
-        None,
-        min_length=3,
-        max_length=3,
-        description="gravity-up direction in the query frame: the re-ranking aligns the models "
-        "upright (their +y along `up`) only",
-        examples=[[0.0, 0.0, 1.0]],
+    up: list[float] | None = up_field(
+        "gravity-up direction in the query frame: the re-ranking aligns the models upright "
+        "(their +y along `up`) only"
     )
 
 
@@ -68,13 +71,9 @@ class RegisterRequest(BaseModel):
     )
     seed: int | None = Field(None, ge=0, description="RANSAC seed; same request + seed, same pose")
     refine: bool = Field(True, description="ICP polish, kept only when it lowers the SCD")
-    up: list[float] | None = Field(
-        None,
-        min_length=3,
-        max_length=3,
-        description="gravity-up direction in the query frame: search the yaw about it only "
-        "(4-DoF), so the CAD model's +y ends up along `up` and cannot be upside down",
-        examples=[[0.0, 0.0, 1.0]],
+    up: list[float] | None = up_field(
+        "gravity-up direction in the query frame: search the yaw about it only (4-DoF), so the "
+        "CAD model's +y ends up along `up` and cannot be upside down"
     )
     time_budget_ms: float | None = Field(
         None, gt=0, description="stop RANSAC early past this (capped by the server's limit)"

@@ -31,7 +31,6 @@ from service.eval.tables import (
     summarise_retrieval,
 )
 from service.factories import Extractors, get_engine, get_extractors
-from service.features.base import Features
 from service.pipeline import Pipeline
 from service.registration.geometry import UP
 from service.settings import Settings
@@ -197,12 +196,8 @@ def warm_cad_splits(pipeline: Pipeline) -> None:
     """Prepare every CAD model now (its symmetry split, KD-tree and distance field), as a
     running service has them cached after its first requests, so that no method's timing
     includes a one-off per-model cost."""
-    for cat in pipeline.index.categories.values():
-        for cad_id in cat.cad_ids:
-            m = cat.get(cad_id)
-            g = m.symmetry_classes or cat.symmetry_classes
-            # The engine's caches are keyed by the model's own arrays.
-            pipeline.engine.prepare(Features(m.xyz, m.local, m.global_), g)
+    for cad, g in pipeline.indexed_models():
+        pipeline.engine.prepare(cad, g)
 
 
 def chamfer_matrices(split: CategorySplit) -> tuple[np.ndarray, np.ndarray]:

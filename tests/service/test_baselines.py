@@ -9,7 +9,7 @@ from service.registration.geometry import random_rotation, rotation_error_up_to_
 # 0.045 at a lever arm of about 0.5 is about 5 degrees. Over 15 random poses x 4 seeds of this
 # chair, 58 of 60 runs came within 10.4 deg / 0.041 and about 60% within 5 deg; the other two
 # flipped the chair (89 and 179 deg). So the firm assertion is a coarse pose, on poses where
-# seed 0 is not one of those flips (the result at a seed is deterministic, whatever the threads).
+# seed 0 is not one of those flips (at a seed, the result repeats up to rounding).
 MAX_RRE_DEG = 12.0
 MAX_TRANSLATION = 0.05
 
@@ -34,7 +34,12 @@ def test_open3d_baseline_recovers_a_coarse_pose_of_a_resampled_chair(chair, pose
 
 
 def test_open3d_baseline_same_seed_same_pose(chair):
+    # The same inliers and pose, but not always the same bits: Open3D's RANSAC runs on OpenMP
+    # threads, and on a busy machine (a CI run beside it) 5 of 8 repeats gave a pose that was
+    # not bit-identical, with the same 839 inliers. This test failed twice that way.
     cad = chair.sample(3000, seed=1)
     query = chair.sample(3000, seed=2) @ random_rotation(np.random.default_rng(5)).T
     a, b = (register_open3d(query, cad, seed=3, max_iterations=20_000) for _ in range(2))
-    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+    assert a[2] == b[2]
+    assert rotation_error_up_to_symmetry(a[0], b[0], [np.eye(3)]) < 0.1
+    assert np.linalg.norm(a[1] - b[1]) < 1e-3

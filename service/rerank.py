@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from service.features.base import Features
+from service.registration.engine import ModelCache
 from service.registration.geometry import principal_axes_poses, principal_frame, yaw_poses
 from service.registration.scd import DistanceField
 
@@ -59,17 +60,17 @@ def spread_subsample(xyz: np.ndarray, n: int) -> np.ndarray:
 
 
 def aligned_chamfer(
-    query: np.ndarray,
+    query_sub: np.ndarray,
     query_field: DistanceField,
-    cad: np.ndarray,
+    cad_sub: np.ndarray,
     cad_field: DistanceField,
     rot: np.ndarray,
     trans: np.ndarray,
-    points: int,
 ) -> float:
     """The lowest truncated bidirectional Chamfer distance over the poses ``query ≈ rot @ cad +
-    trans`` (the model -> query term for the BACKWARD_POSES best by the query -> model term)."""
-    forward = cad_field.mean_distance(spread_subsample(query, points), rot, trans)
+    trans``, each term a mean over a subsample of its side (`spread_subsample`); the model ->
+    query term only for the BACKWARD_POSES best by the query -> model term."""
+    forward = cad_field.mean_distance(query_sub, rot, trans)
     # The model -> query term only for the poses that the query -> model term ranks best: a
     # pose that puts the query far from the model is not the minimum anyway.
     best = np.argsort(forward, kind="stable")[:BACKWARD_POSES]
@@ -77,7 +78,7 @@ def aligned_chamfer(
     # The model's points in the query frame: x = R m + p, i.e. the inverse pose R^T, -R^T p.
     inv_rot = np.transpose(rot, (0, 2, 1))
     inv_trans = -np.einsum("hij,hj->hi", inv_rot, trans)
-    backward = query_field.mean_distance(spread_subsample(cad, points), inv_rot, inv_trans)
+    backward = query_field.mean_distance(cad_sub, inv_rot, inv_trans)
     return float((forward + backward).min())
 
 
@@ -89,6 +90,7 @@ class ShapeReranker:
             raise ValueError("re-ranking needs points >= 8 and a non-negative descriptor_weight")
         self.params = params
         self._field_of = field_of  # the model's distance field (the engine's cache)
+        self._models = ModelCache()  # each model's principal frame and subsample
 
     @property
     def enabled(self) -> bool:
@@ -110,19 +112,30 @@ class ShapeReranker:
         cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
         query_field = DistanceField(query.xyz, cKDTree(query.xyz), cell, truncate)
         frame = principal_frame(query.xyz)
+        query_sub = spread_subsample(query.xyz, self.params.points)
 
-        def poses(cad: np.ndarray):
+        def chamfer_to(model: Features, field: DistanceField) -> float:
+            cad_frame, cad_sub = self._model(model)
             if up is None:
-                return principal_axes_poses(query.xyz, cad, frame)
-            return yaw_poses(query.xyz, cad, up, UP_YAWS)
+                poses = principal_axes_poses(query.xyz, model.xyz, frame, cad_frame)
+            else:
+                poses = yaw_poses(query.xyz, model.xyz, up, UP_YAWS)
+            return aligned_chamfer(query_sub, query_field, cad_sub, field, *poses)
 
-        chamfer = np.array([
-            aligned_chamfer(query.xyz, query_field, m.xyz, f, *poses(m.xyz), self.params.points)
-            for m, f in zip(models, fields, strict=True)
-        ])  # fmt: skip
+        chamfer = np.array([chamfer_to(m, f) for m, f in zip(models, fields, strict=True)])
         weight = self.params.descriptor_weight
         score = _over_median(chamfer) + weight * _over_median(np.asarray(distances, np.float64))
         return np.argsort(score, kind="stable"), chamfer
+
+    def _model(self, model: Features):
+        """The model's principal frame and subsample, computed once (keyed like the engine's
+        caches by its feature array, which the value does not hold)."""
+        points = self.params.points
+        return self._models.get(
+            model.local,
+            points,
+            lambda: (principal_frame(model.xyz), spread_subsample(model.xyz, points)),
+        )
 
 
 def _over_median(values: np.ndarray) -> np.ndarray:

@@ -134,17 +134,19 @@ _AXIS_MAPS = _axis_maps()
 _FLIP_LAST = np.diag([1.0, 1.0, -1.0])
 
 
-def principal_axes_poses(query_xyz: np.ndarray, cad_xyz: np.ndarray, query_frame=None):
+def principal_axes_poses(
+    query_xyz: np.ndarray, cad_xyz: np.ndarray, query_frame=None, cad_frame=None
+):
     """The 24 poses ``query ≈ R @ cad + p`` that map the CAD model's principal axes onto the
     query's (any order, any signs, det +1) and its centroid onto the query's.
 
     Feature-free pose hypotheses: instances of one category have similar principal axes, so for
     a full view one of these is often near the truth (to be verified and refined; for a partial
-    view the query's axes and centroid are biased). query_frame: the query's
-    `principal_frame`, when the caller aligns it to many models. Returns R (24, 3, 3), p (24, 3).
+    view the query's axes and centroid are biased). query_frame, cad_frame: their
+    `principal_frame`s, when the caller has them already. Returns R (24, 3, 3), p (24, 3).
     """
     q_centre, q_axes = principal_frame(query_xyz) if query_frame is None else query_frame
-    c_centre, c_axes = principal_frame(cad_xyz)
+    c_centre, c_axes = principal_frame(cad_xyz) if cad_frame is None else cad_frame
     rots = q_axes @ _AXIS_MAPS @ c_axes.T
     # Where the two frames differ in handedness, flip the last query axis too: R stays a rotation.
     flip = np.linalg.det(rots) < 0

@@ -15,7 +15,7 @@ from service.registration.geometry import (
     rotation_about,
 )
 from service.registration.scd import DistanceField
-from service.rerank import RerankParams, ShapeReranker, aligned_chamfer
+from service.rerank import RerankParams, ShapeReranker, aligned_chamfer, spread_subsample
 
 VOXEL, TRUNCATE = 0.03, 0.12
 
@@ -46,7 +46,8 @@ def test_a_posed_resampled_copy_is_nearer_than_other_chairs(seed):
 
     def chamfer(cad):
         poses = principal_axes_poses(query, cad, frame)
-        return aligned_chamfer(query, q_field, cad, _field(cad), *poses, 256)
+        subs = spread_subsample(query, 256), spread_subsample(cad, 256)
+        return aligned_chamfer(subs[0], q_field, subs[1], _field(cad), *poses)
 
     same = chamfer(cad)
     # Within the two lookups' rounding (half a cell diagonal each) of 0.
@@ -116,3 +117,16 @@ def test_retrieval_with_up_checks_it_and_uses_it(settings):
     assert hits[0].cad_id == "demo-table-0002"
     with pytest.raises(InvalidRequest, match="up must be 3 finite numbers, not all zero"):
         pipeline.retrieve(points, "table", k=3, up=[0.0, 0.0, 0.0])
+
+
+def test_the_per_model_cache_lets_a_dropped_model_go():
+    import gc
+
+    models = [_features(_cloud("table", s)) for s in range(2)]
+    reranker = ShapeReranker(RerankParams(2, 64, 0.5), lambda m: _field(m.xyz))
+    query = _features(_cloud("table", 0, sample_seed=1))
+    reranker.rerank(query, models, [0.1, 0.2])
+    assert len(reranker._models._entries) == 2
+    del models
+    gc.collect()
+    assert not reranker._models._entries

@@ -43,8 +43,8 @@ class Metrics:
         )
         self.stages = Histogram(
             "corsair_stage_duration_seconds",
-            "Pipeline stage latency (encode, retrieve, match, ransac, verify, refine) by route, "
-            "seconds.",
+            "Pipeline stage latency (encode, retrieve, rerank, match, ransac, verify, refine) by "
+            "route, seconds.",
             ["route", "stage"],
             buckets=STAGE_BUCKETS_S,
             registry=r,

@@ -241,17 +241,18 @@ class RegistrationEngine:
         (geometry.yaw_poses). Their inlier count is -1 until one is picked (counting them all on
         every pair costs more than the rest of verification)."""
         pools, p = list(pools), self.params
-        frame = principal_frame(query.xyz)
+        frame = principal_frame(query.xyz) if up is None else None  # the query's, once
         for j, (m, _, mapping, pairs) in enumerate(jobs):
             if mapping is not None or len(pairs) < 3:
                 continue
-            if up is not None:
+            if frame is None:
                 rot, trans = yaw_poses(query.xyz, cads[m][0].xyz, up, p.up_yaws)
             else:
                 rot, trans = principal_axes_poses(query.xyz, cads[m][0].xyz, frame)
-            if up is None and p.principal_axes_sweep > 1:
-                more = swept_about_axes(rot, trans, *frame, p.principal_axes_sweep)
-                rot, trans = np.concatenate([rot, more[0]]), np.concatenate([trans, more[1]])
+                if p.principal_axes_sweep > 1:
+                    more = swept_about_axes(rot, trans, *frame, p.principal_axes_sweep)
+                    rot = np.concatenate([rot, more[0]])
+                    trans = np.concatenate([trans, more[1]])
             count = np.full(len(rot), -1, np.int64)
             if pools[j] is not None:
                 rot = np.concatenate([pools[j][0], rot])
@@ -280,13 +281,13 @@ class RegistrationEngine:
             return picks, True  # out of time: RANSAC's own poses only
         rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
         sub = query.xyz[rng.choice(len(query.xyz), min(p.verify_points, len(query.xyz)), False)]
-        truncate, thr_sq = self._truncate(), p.ransac.distance**2
+        thr_sq = p.ransac.distance**2
         same = p.ransac.distinct_deg  # nearer rotations of one model are one pose
         scored = []  # (coarse SCD, job, hypothesis)
         for j, pool in enumerate(pools):
             if pool is None or not len(pool[0]):
                 continue
-            field = scorers[jobs[j][0]].field(p.field_cell, truncate)  # = distance_field
+            field = self.distance_field(cads[jobs[j][0]][0])
             coarse = field.mean_distance(sub, pool[0], pool[1])
             scored += [(float(c), j, h) for h, c in enumerate(coarse)]
         scored.sort(key=lambda x: x[:2])

@@ -76,46 +76,71 @@ def _valid_samples(src_tri: np.ndarray, dst_tri: np.ndarray, idx: np.ndarray, p:
     return distinct & similar.all(axis=1) & (area > 0.01 * p.distance**2)
 
 
-def _compatible(src, dst, i, j, p: RansacParams):
-    """Whether correspondences i and j (broadcastable index arrays) can both be right: the
-    edge between them has the same length on both sides (to edge_similarity) and is not short.
-    Squared lengths, so no square roots in the inner loop."""
-    ds, dd = src[i] - src[j], dst[i] - dst[j]
-    src_sq, dst_sq = np.einsum("...k,...k->...", ds, ds), np.einsum("...k,...k->...", dd, dd)
+def _compatible(fixed, drawn, p: RansacParams):
+    """Whether correspondences can both be right: the edge between them has the same length on
+    both sides (to edge_similarity) and is not short. fixed and drawn are broadcastable arrays
+    of correspondences as rows (src xyz, dst xyz), (..., 6). Squared lengths, so no square
+    roots in the inner loop."""
+    gap = fixed - drawn
+    src_sq = np.einsum("...k,...k->...", gap[..., :3], gap[..., :3])
+    dst_sq = np.einsum("...k,...k->...", gap[..., 3:], gap[..., 3:])
     similar = np.minimum(src_sq, dst_sq) >= p.edge_similarity**2 * np.maximum(src_sq, dst_sq)
     return similar & (dst_sq >= (p.min_edge * p.distance) ** 2)
 
 
-def _first_compatible(src, dst, fixed, n, m, rng, p):
+def _first_compatible(both, fixed, n, m, rng, p):
     """For each row of `fixed` (n, f) drawn indices, the first of `guided_tries` uniform draws
-    compatible with all of them, and whether one was found."""
+    compatible with all of them, and whether one was found. both: (m, 6) src and dst xyz."""
     draws = rng.integers(0, m, size=(n, p.guided_tries))
+    drawn = both[draws]  # gathered once for all the fixed columns
     ok = np.ones(draws.shape, bool)
     for col in fixed.T:
-        ok &= _compatible(src, dst, col[:, None], draws, p)
+        ok &= _compatible(both[col][:, None], drawn, p)
     first = ok.argmax(axis=1)
     rows = np.arange(n)
     return draws[rows, first], ok[rows, first]
 
 
-def _draw(src, dst, n, m, rng, p: RansacParams) -> np.ndarray:
+def _draw(both, n, m, rng, p: RansacParams) -> np.ndarray:
     """n index triples (n, 3): uniform, or guided (the failed ones repeat their first index and
-    are dropped by _valid_samples)."""
+    are dropped by _valid_samples). both: (m, 6) src and dst xyz of the correspondences."""
     if p.guided_tries <= 0:
         return rng.integers(0, m, size=(n, 3))
     first = rng.integers(0, m, size=(n, 1))
-    second, found2 = _first_compatible(src, dst, first, n, m, rng, p)
+    second, found2 = _first_compatible(both, first, n, m, rng, p)
     pair = np.concatenate([first, second[:, None]], axis=1)
-    third, found3 = _first_compatible(src, dst, pair, n, m, rng, p)
+    third, found3 = _first_compatible(both, pair, n, m, rng, p)
     idx = np.concatenate([pair, third[:, None]], axis=1)
     idx[~(found2 & found3), 1:] = idx[~(found2 & found3), :1]
     return idx
 
 
-def _count_inliers(src, dst, rot, trans, threshold_sq):
-    """Inlier counts (H,) of H hypotheses rot (H, 3, 3), trans (H, 3) on src/dst (S, 3)."""
-    residual = np.matmul(rot, src.T) + (trans[:, :, None] - dst.T[None])  # (H, 3, S)
-    return ((residual * residual).sum(axis=1) < threshold_sq).sum(axis=1)
+class _Residuals:
+    """Squared residuals |R s + p - d|^2 of many hypotheses on fixed pairs s <-> d, as one matrix
+    product: expanded, the residual is |s|^2 + |d|^2 + |p|^2 + 2 (R^T p).s - 2 p.d - 2 R : d s^T,
+    linear in 16 terms of the pair and 16 of the hypothesis. That is 10-20x faster than applying
+    H poses to S points (an (H, 3, S) array), which was RANSAC's inner loop. In float64, so the
+    expansion's cancellation stays far below any inlier threshold."""
+
+    def __init__(self, src: np.ndarray, dst: np.ndarray):
+        outer = (dst[:, :, None] * src[:, None, :]).reshape(-1, 9)  # d_i s_j, as R_ij
+        self.terms = np.concatenate([outer, src, dst, np.ones((len(src), 1))], axis=1).T
+        self.base = np.einsum("si,si->s", src, src) + np.einsum("si,si->s", dst, dst)
+
+    def count_inliers(self, rot: np.ndarray, trans: np.ndarray, threshold_sq: float):
+        """Inlier counts (H,) of H hypotheses rot (H, 3, 3), trans (H, 3)."""
+        coef = np.concatenate(
+            [
+                -2.0 * rot.reshape(-1, 9),
+                2.0 * np.einsum("hji,hj->hi", rot, trans),
+                -2.0 * trans,
+                np.einsum("hi,hi->h", trans, trans)[:, None],
+            ],
+            axis=1,
+        )
+        squared = coef @ self.terms
+        squared += self.base
+        return (squared < threshold_sq).sum(axis=1)
 
 
 def _iterations_needed(inlier_ratio: float, confidence: float) -> float:
@@ -155,9 +180,9 @@ def ransac(
         raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
     src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
     m, thr_sq = len(src), params.distance**2
-    # Hypotheses are fitted in float64 but counted in float32: counting is the inner loop.
-    src32, dst32 = src.astype(np.float32), dst.astype(np.float32)
+    both = np.concatenate([src, dst], axis=1).astype(np.float32)  # for the guided draws
     subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
+    on_subset, on_all = _Residuals(src[subset], dst[subset]), _Residuals(src, dst)
     best = (-1, np.eye(3), np.zeros(3))
     pool = _Pool(params.keep, params.distinct_deg)
     done, needed, timed_out = 0, float(params.max_iterations), False
@@ -166,17 +191,16 @@ def ransac(
             timed_out = True
             break
         n = min(params.batch, params.max_iterations - done)
-        idx = _draw(src32, dst32, n, m, rng, params)
+        idx = _draw(both, n, m, rng, params)
         done += n
         ok = _valid_samples(src[idx], dst[idx], idx, params)
         if not ok.any():
             continue
         rot, trans = fit(src[idx[ok]], dst[idx[ok]])
-        rot32, trans32 = rot.astype(np.float32), trans.astype(np.float32)
-        pre = _count_inliers(src32[subset], dst32[subset], rot32, trans32, thr_sq)
+        pre = on_subset.count_inliers(rot, trans, thr_sq)
         # The best distinct poses of the batch: copies of a strong pose would crowd out the rest.
         top = _distinct_top(rot, pre, params.rescore_per_batch, pool.cos_min, params.batch // 8)
-        full = _count_inliers(src32, dst32, rot32[top], trans32[top], thr_sq)
+        full = on_all.count_inliers(rot[top], trans[top], thr_sq)
         pool.add(rot[top], trans[top], full)
         k = int(np.argmax(full))
         if full[k] > best[0]:
@@ -203,15 +227,17 @@ def _refine(src, dst, rot, trans, thr_sq, rounds, fit):
 def _distinct_top(rot, score, k: int, cos_min: float, look: int) -> np.ndarray:
     """Indices of up to k highest-scoring rotations, each farther than arccos(cos_min) from
     every higher-scoring one kept (greedy; among the `look` best only)."""
+    order = np.argsort(-score, kind="stable")[:look]
+    # cos of the angle between two rotations: (trace(Ra^T Rb) - 1) / 2, for all pairs at once
+    flat = rot[order].reshape(len(order), 9)
+    near = (flat @ flat.T - 1.0) / 2.0 > cos_min
     kept: list[int] = []
-    for i in np.argsort(-score, kind="stable")[:look]:
-        # cos of the angle between two rotations: (trace(Ra^T Rb) - 1) / 2
-        cos = (np.einsum("kij,ij->k", rot[kept], rot[i]) - 1.0) / 2.0
-        if not (cos > cos_min).any():
-            kept.append(int(i))
+    for i in range(len(order)):
+        if not near[i, kept].any():
+            kept.append(i)
             if len(kept) == k:
                 break
-    return np.array(kept, dtype=np.int64)
+    return order[kept].astype(np.int64)
 
 
 class _Pool:

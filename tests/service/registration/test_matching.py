@@ -1,0 +1,46 @@
+import numpy as np
+import pytest
+
+from service.registration.matching import knn, nn_k_pairs
+
+
+def brute_force_knn(query, base, k):
+    dist = ((query[:, None, :] - base[None, :, :]) ** 2).sum(axis=-1)
+    return np.argsort(dist, axis=1, kind="stable")[:, : min(k, len(base))]
+
+
+@pytest.mark.parametrize(
+    "n, m, k",
+    [(1, 1, 1), (7, 3, 5), (50, 8, 5), (50, 41, 5), (200, 1126, 5), (64, 300, 12), (5, 17, 3)],
+)
+def test_knn_is_exact_and_nearest_first(n, m, k):
+    rng = np.random.default_rng([n, m, k])
+    query = rng.normal(size=(n, 32)).astype(np.float32)
+    base = rng.normal(size=(m, 32)).astype(np.float32)
+    got = knn(query, base, k)
+    assert got.shape == (n, min(k, m)) and got.dtype == np.int64
+    np.testing.assert_array_equal(got, brute_force_knn(query, base, k))
+
+
+def test_knn_finds_neighbours_crowded_into_one_block():
+    """All of a row's nearest columns in one block of the two-stage selection (every 8th
+    column from the same start): the first stage must still return all of them."""
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(400, 8)).astype(np.float32) * 10
+    width = -(-len(base) // 8)  # columns j, j + width, ... share a block
+    query = np.zeros((1, 8), np.float32)
+    crowd = [3 + width * i for i in range(5)]
+    base[crowd] = rng.normal(size=(5, 8)).astype(np.float32) * 0.01
+    assert set(knn(query, base, 5)[0]) == set(crowd)
+
+
+def test_nn_k_pairs_index_the_full_arrays():
+    rng = np.random.default_rng(1)
+    query, cad = rng.normal(size=(30, 16)), rng.normal(size=(40, 16))
+    q_sub, c_sub = np.arange(0, 30, 3), np.arange(1, 40, 2)
+    pairs = nn_k_pairs(query, cad, 4, q_sub, c_sub)
+    assert pairs.shape == (len(q_sub) * 4, 2)
+    expected = c_sub[brute_force_knn(query[q_sub], cad[c_sub], 4)]
+    np.testing.assert_array_equal(pairs[:, 0], np.repeat(q_sub, 4))
+    np.testing.assert_array_equal(pairs[:, 1], expected.ravel())
+    assert nn_k_pairs(query, cad, 4, np.zeros(0, np.int64)).shape == (0, 2)

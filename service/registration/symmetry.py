@@ -56,10 +56,20 @@ def _sq_dist(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 def assign(xyz: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Index of the nearest centre for every point (the decision boundaries of G-means):
-    xyz (N, 3) and centres (G, 3) -> (N,); centres (S, G, 3) -> (S, N), one row per set."""
+    xyz (N, 3) and centres (G, 3) -> (N,); centres (S, G, 3) -> (S, N), one row per set.
+    Ties go to the lower index."""
     batched = centres.ndim == 3
     c = centres if batched else centres[None]
-    labels = _sq_dist(np.broadcast_to(xyz, (len(c), *xyz.shape)), c).argmin(axis=2)
+    # One centre at a time on (S, N) arrays: an (S, N, G, 3) array of differences costs several
+    # times more, in the segmentation of every query.
+    best = labels = None
+    for j in range(c.shape[1]):
+        d2 = sum((xyz[None, :, a] - c[:, j, a, None]) ** 2 for a in range(3))  # (S, N)
+        if best is None:
+            best, labels = d2, np.zeros(d2.shape, np.int64)
+        else:
+            closer = d2 < best
+            labels[closer], best = j, np.where(closer, d2, best)
     return labels if batched else labels[0]
 
 
@@ -89,7 +99,9 @@ def segment(
     # G-means on each seed's neighbours, and the whole cloud split by each set of centres.
     centres = kmeans(xyz[neighbour_idx].astype(np.float64), g, rng)  # (S, g, 3)
     labels = assign(xyz.astype(np.float64), centres)  # (S, N)
-    sizes = (labels[:, :, None] == np.arange(g)).sum(axis=1)  # (S, g)
+    rows = g * np.arange(len(labels))[:, None]
+    sizes = np.bincount((labels + rows).ravel(), minlength=len(labels) * g)
+    sizes = sizes.reshape(len(labels), g)  # (S, g)
     stds = sizes.std(axis=1)
     spread = float(np.sqrt(((xyz - xyz.mean(0)) ** 2).sum(1).mean()))
     pair_dist = np.linalg.norm(centres[:, :, None] - centres[:, None], axis=-1)

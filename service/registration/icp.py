@@ -28,10 +28,14 @@ def icp_refine(
         if close.sum() < 3:
             break
         new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])
-        converged = np.allclose(new_rot, rot, atol=1e-5) and np.allclose(
-            new_trans, trans, atol=1e-6
-        )
+        converged = _close(new_rot, rot, 1e-5) and _close(new_trans, trans, 1e-6)
         rot, trans = new_rot, new_trans
         if converged:
             break
     return rot, trans
+
+
+def _close(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
+    """np.allclose(a, b, atol=atol) for finite arrays, without its checks for inf and nan
+    (half of an ICP iteration's overhead on a small subsample)."""
+    return bool((np.abs(a - b) <= atol + 1e-5 * np.abs(b)).all())

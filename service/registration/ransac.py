@@ -129,6 +129,14 @@ class _Residuals:
 
     def count_inliers(self, rot: np.ndarray, trans: np.ndarray, threshold_sq: float):
         """Inlier counts (H,) of H hypotheses rot (H, 3, 3), trans (H, 3)."""
+        return (self.squared(rot, trans) < threshold_sq).sum(axis=1)
+
+    def inlier_mask(self, rot: np.ndarray, trans: np.ndarray, threshold_sq: float):
+        """Which pairs (S,) one pose rot (3, 3), trans (3,) maps within the threshold."""
+        return self.squared(rot[None], trans[None])[0] < threshold_sq
+
+    def squared(self, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+        """(H, S) squared residuals of H hypotheses."""
         coef = np.concatenate(
             [
                 -2.0 * rot.reshape(-1, 9),
@@ -140,7 +148,7 @@ class _Residuals:
         )
         squared = coef @ self.terms
         squared += self.base
-        return (squared < threshold_sq).sum(axis=1)
+        return squared
 
 
 def _iterations_needed(inlier_ratio: float, confidence: float) -> float:
@@ -208,16 +216,18 @@ def ransac(
             needed = _iterations_needed(best[0] / m, params.confidence)
     if best[0] < 3:
         return RansacResult(False, np.eye(3), np.zeros(3), np.zeros(m, bool), done, timed_out)
-    rot, trans, inliers = _refine(src, dst, best[1], best[2], thr_sq, params.refine_rounds, fit)
+    rot, trans, inliers = _refine(
+        src, dst, on_all, best[1], best[2], thr_sq, params.refine_rounds, fit
+    )
     return RansacResult(True, rot, trans, inliers, done, timed_out, pool.best())
 
 
-def _refine(src, dst, rot, trans, thr_sq, rounds, fit):
+def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
-    inliers = inlier_mask(src, dst, rot, trans, thr_sq)
+    inliers = residuals.inlier_mask(rot, trans, thr_sq)
     for _ in range(rounds):
         new_rot, new_trans = fit(src[inliers], dst[inliers])
-        new_inliers = inlier_mask(src, dst, new_rot, new_trans, thr_sq)
+        new_inliers = residuals.inlier_mask(new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
             break
         rot, trans, inliers = new_rot, new_trans, new_inliers

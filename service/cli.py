@@ -457,6 +457,13 @@ def evaluate(
     gravity: Annotated[
         bool, typer.Option(help="give ours each query's true up direction (4-DoF search)")
     ] = False,
+    symmetry: Annotated[
+        str,
+        typer.Option(
+            help="real shapes' rotations about up, which the RRE forgives: 'detected' per shape "
+            "or 'assumed' per category (chairs none, tables a half turn)"
+        ),
+    ] = "detected",
 ) -> None:
     """Reproduce the paper's Tables I-III and Fig. 5 on held-out shapes: report.md, results.json
     and PNGs in OUT (docs/evaluation.md defines every number).
@@ -471,6 +478,6 @@ def evaluate(
     keys = tuple(m.strip() for m in methods.split(",") if m.strip())
     run(
         folder, out, queries=queries, database=database, draws=draws, seed=seed, methods=keys,
-        cache=cache, gravity=gravity,
+        cache=cache, gravity=gravity, symmetry=symmetry,
     )  # fmt: skip
     typer.echo(f"{out / 'report.md'}: data {folder or 'generated'}, methods {', '.join(keys)}")

@@ -11,14 +11,17 @@ from pathlib import Path
 import numpy as np
 
 from service.catalog import model_files
+from service.eval.metrics import detect_rotation_order
 from service.pointcloud import read_point_cloud
 
 # ShapeNet synset ids of the categories we serve.
 SYNSETS = {"03001627": "chair", "04379243": "table"}
-# Rotations about +y that map a real shape onto itself, assumed per category where the data has
-# no symmetry metadata: chairs have none (a mirror plane only), rectangular tables a half turn.
+# Rotations about +y that map a real shape onto itself, which the data does not say: by default
+# detected per shape (metrics.detect_rotation_order); with symmetry="assumed", the category's
+# (the evaluation before December 2026): chairs none (a mirror plane only), tables a half turn.
 ASSUMED_ROTATION_ORDER = {"chair": 1, "table": 2}
-ASSUMED, EXACT = "assumed for the category", "exact (generated)"
+ASSUMED, DETECTED, EXACT = "assumed for the category", "detected per shape", "exact (generated)"
+SYMMETRY_MODES = ("detected", "assumed")
 # ../shared/data/shapenet_pc15k beside the repository checkout.
 SHAPENET_PC15K = Path(__file__).resolve().parents[3] / "shared" / "data" / "shapenet_pc15k"
 
@@ -59,19 +62,30 @@ def split(category: str, shapes: list[EvalShape], n_database: int, n_queries: in
     return CategorySplit(category, tuple(shapes[:n_database]), tuple(shapes[-n_queries:]))
 
 
-def load_folder(root: Path, n_database: int, n_queries: int) -> list[CategorySplit]:
-    """One split per sub-folder of root (a ShapeNet synset id or a category name)."""
+def load_folder(
+    root: Path, n_database: int, n_queries: int, symmetry: str = "detected"
+) -> list[CategorySplit]:
+    """One split per sub-folder of root (a ShapeNet synset id or a category name). symmetry:
+    "detected" (each shape's rotations about up, from its points) or "assumed" (the category's)."""
+    if symmetry not in SYMMETRY_MODES:
+        raise ValueError(f"symmetry must be one of {', '.join(SYMMETRY_MODES)}; got {symmetry!r}")
     folders = sorted(p for p in Path(root).iterdir() if p.is_dir())
     if not folders:
         raise FileNotFoundError(f"{root} has no category sub-folders of shape files")
     splits = []
     for folder in folders:
         category = SYNSETS.get(folder.name, folder.name)
-        order = ASSUMED_ROTATION_ORDER.get(category, 1)
-        shapes = [
-            EvalShape(path.stem, category, read_point_cloud(path), order, ASSUMED, str(path))
-            for path in model_files(folder)
-        ]
+        shapes = []
+        for path in model_files(folder):
+            xyz = read_point_cloud(path)
+            if symmetry == "detected":
+                try:
+                    order, source = detect_rotation_order(xyz), DETECTED
+                except ValueError as exc:
+                    raise ValueError(f"{path}: {exc} (or evaluate with symmetry 'assumed')") from None
+            else:
+                order, source = ASSUMED_ROTATION_ORDER.get(category, 1), ASSUMED
+            shapes.append(EvalShape(path.stem, category, xyz, order, source, str(path)))
         splits.append(split(category, shapes, n_database, n_queries))
     return splits
 

@@ -23,12 +23,7 @@ def rre(rot_est: np.ndarray, rot_true: np.ndarray) -> float:
 
 def rotations_about_up(order: int) -> list[np.ndarray]:
     """The `order` rotations about +y by multiples of 360/order degrees, identity first."""
-    angles = 2 * np.pi * np.arange(max(order, 1)) / max(order, 1)
-    c, s = np.cos(angles), np.sin(angles)
-    return [
-        np.array([[ci, 0.0, si], [0.0, 1.0, 0.0], [-si, 0.0, ci]])
-        for ci, si in zip(c, s, strict=True)
-    ]
+    return rotations_about_up_by(2 * np.pi * np.arange(max(order, 1)) / max(order, 1))
 
 
 def rre_symmetric(rot_est: np.ndarray, rot_true: np.ndarray, rotation_order: int) -> float:
@@ -42,6 +37,63 @@ def rre_symmetric(rot_est: np.ndarray, rot_true: np.ndarray, rotation_order: int
     a = rot_true.T @ rot_est
     best_trace = np.hypot(a[0, 0] + a[2, 2], a[0, 2] - a[2, 0]) + a[1, 1]
     return float(np.degrees(np.arccos(np.clip((best_trace - 1.0) / 2.0, -1.0, 1.0))))
+
+
+# A turn about up maps a shape onto itself when the Chamfer distance between the shape and the
+# turned shape is at most this many times the sampling floor: the Chamfer distance between two
+# disjoint random samples of the shape itself (docs/evaluation.md, "Metrics").
+SYMMETRY_TOLERANCE = 1.5
+# Points per sample (at most; half the shape's when it has fewer than twice this). Large
+# samples keep the floor low, so that a turn that moves only the legs still shows.
+SYMMETRY_POINTS = 7_000
+MIN_SYMMETRY_POINTS = 1_000
+_ROUND_DEG = (45.0, 30.0)  # a 4-fold shape that these turns also map onto itself is round
+
+
+def detect_rotation_order(xyz: np.ndarray, seed: int = 0) -> int:
+    """The rotations about +y that map a shape in canonical pose onto itself, from its points:
+    1 (none but the identity), 2 (a half turn), 4 (quarter turns) or 0 (every angle: round).
+
+    A turn by theta about the vertical axis through the shape's centroid is a symmetry when
+    d_CD(A, turned B) <= SYMMETRY_TOLERANCE x d_CD(A, B), A and B two disjoint random samples
+    of the shape of SYMMETRY_POINTS each (the floor is what sampling alone gives).
+    Quarter turns count only when the half turn does too, and roundness only on top of them.
+    """
+    xyz = np.asarray(xyz, np.float64)
+    n = min(SYMMETRY_POINTS, len(xyz) // 2)
+    if n < MIN_SYMMETRY_POINTS:
+        raise ValueError(
+            f"symmetry detection needs at least {2 * MIN_SYMMETRY_POINTS} points; got {len(xyz)}"
+        )
+    idx = np.random.default_rng(seed).permutation(len(xyz))
+    a, b = xyz[idx[:n]], xyz[idx[n : 2 * n]]
+    tree_a = cKDTree(a)
+    centre = xyz.mean(axis=0) * np.array([1.0, 0.0, 1.0])  # the axis: vertical, through it
+
+    def distance(b_xyz: np.ndarray) -> float:
+        return float(tree_a.query(b_xyz)[0].mean() + cKDTree(b_xyz).query(a)[0].mean())
+
+    floor = distance(b)
+
+    def maps_onto_itself(degrees: float) -> bool:
+        (turn,) = rotations_about_up_by(np.radians(degrees))
+        return distance((b - centre) @ turn.T + centre) <= SYMMETRY_TOLERANCE * floor
+
+    if not maps_onto_itself(180.0):
+        return 1
+    if not maps_onto_itself(90.0):
+        return 2
+    return 0 if all(maps_onto_itself(d) for d in _ROUND_DEG) else 4
+
+
+def rotations_about_up_by(angles) -> list[np.ndarray]:
+    """Rotations about +y by each of `angles` (radians)."""
+    angles = np.atleast_1d(np.asarray(angles, np.float64))
+    c, s = np.cos(angles), np.sin(angles)
+    return [
+        np.array([[ci, 0.0, si], [0.0, 1.0, 0.0], [-si, 0.0, ci]])
+        for ci, si in zip(c, s, strict=True)
+    ]
 
 
 def rte(trans_est: np.ndarray, trans_true: np.ndarray) -> float:

@@ -217,7 +217,10 @@ def markdown(result: dict, pictures: list[str]) -> str:
             else ""
         )
         + "Symmetry for the RRE: "
-        + ", ".join(f"{k}: {v}" for k, v in c["symmetry"].items())
+        + ", ".join(
+            f"{k}: {v}" + _orders(c.get("rotation_orders", {}).get(k))
+            for k, v in c["symmetry"].items()
+        )
         + ".",
         f"Machine: {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, Open3D "
         f"{m['open3d']}; load average {m['load_average_at_start']} at start, "
@@ -256,3 +259,14 @@ def markdown(result: dict, pictures: list[str]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+_ORDER_NAMES = {"1": "none", "2": "half turn", "4": "quarter turns", "0": "round"}
+
+
+def _orders(counts: dict | None) -> str:
+    """' (database: 20 none, 25 half turn, 5 quarter turns)' from {"1": 20, "2": 25, "4": 5}."""
+    if not counts:
+        return ""
+    parts = [f"{n} {_ORDER_NAMES.get(order, order)}" for order, n in counts.items()]
+    return f" (database: {', '.join(parts)})"

@@ -7,6 +7,7 @@ import os
 import platform
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -38,11 +39,14 @@ from service.settings import Settings
 log = logging.getLogger("corsair.eval")
 
 
-def load(data: Path | None, n_database: int, n_queries: int, seed: int) -> list[CategorySplit]:
-    """The split of `data` (a folder of category folders), or of generated shapes when None."""
+def load(
+    data: Path | None, n_database: int, n_queries: int, seed: int, symmetry: str = "detected"
+) -> list[CategorySplit]:
+    """The split of `data` (a folder of category folders), or of generated shapes when None
+    (their symmetry is exact, whatever `symmetry` says)."""
     if data is None:
         return load_generated(n_database, n_queries, seed)
-    return load_folder(data, n_database, n_queries)
+    return load_folder(data, n_database, n_queries, symmetry)
 
 
 def build_index(splits, extractors: Extractors, settings: Settings, index_dir: Path) -> CadIndex:
@@ -111,14 +115,16 @@ def run(
     alignments: int = 4,
     progress: bool = True,
     gravity: bool = False,
+    symmetry: str = "detected",
 ) -> dict:
     """Tables I-III on `data` (None: generated shapes); writes report.md, results.json and PNGs
     into out and returns the results. queries and database count shapes per category; each query
     is posed (and viewed) `draws` times. gravity: ours is given each query's true up direction
-    (R* @ +y, as a robot's IMU would give it) and searches the yaw about it only."""
+    (R* @ +y, as a robot's IMU would give it) and searches the yaw about it only. symmetry: how
+    a real shape's rotations about up are known (data.load_folder), which the RRE forgives."""
     settings = settings or Settings()
     started, info = time.perf_counter(), machine()
-    splits = load(data, database, queries, seed)
+    splits = load(data, database, queries, seed, symmetry)
     out.mkdir(parents=True, exist_ok=True)
     extractors = get_extractors(settings)
     index = fresh_or_cached_index(splits, extractors, settings, out, cache)
@@ -145,7 +151,8 @@ def run(
         chosen, cases, cad_points, orders, alignments, progress, gravity
     )
     options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
-                   noise=noise, open3d_iterations=open3d_iterations, gravity=gravity)  # fmt: skip
+                   noise=noise, open3d_iterations=open3d_iterations, gravity=gravity,
+                   symmetry=symmetry if data is not None else "exact")  # fmt: skip
     result = {
         "config": describe(data, options, chosen, with_sym, splits, settings, d2),
         "machine": {**info, "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
@@ -177,6 +184,11 @@ def describe(
         "d2": d2.describe(),
         "extractors": {s.category: pipeline.extractor_for(s.category).describe() for s in splits},
         "symmetry": {s.category: s.database[0].symmetry_source for s in splits},
+        # How many database models have each rotation order (1 none, 2, 4, 0 round).
+        "rotation_orders": {
+            s.category: dict(sorted(Counter(str(x.rotation_order) for x in s.database).items()))
+            for s in splits
+        },
         "settings": settings.model_dump(mode="json", exclude={"api_key"}),
     }
 

@@ -98,12 +98,30 @@ def test_queries_are_never_in_the_database(tmp_path):
     folder.mkdir()
     for i in range(5):
         np.save(folder / f"shape{i}.npy", np.random.default_rng(i).uniform(size=(100, 3)))
-    (split,) = load_folder(tmp_path, n_database=3, n_queries=2)
+    (split,) = load_folder(tmp_path, n_database=3, n_queries=2, symmetry="assumed")
     assert split.category == "chair"
     assert [s.shape_id for s in split.database] == ["shape0", "shape1", "shape2"]
     assert [s.shape_id for s in split.queries] == ["shape3", "shape4"]
     with pytest.raises(ValueError, match="disjoint"):
-        load_folder(tmp_path, n_database=4, n_queries=2)
+        load_folder(tmp_path, n_database=4, n_queries=2, symmetry="assumed")
+    with pytest.raises(ValueError, match="shape0.npy: symmetry detection needs at least 2000"):
+        load_folder(tmp_path, n_database=3, n_queries=2)
+    with pytest.raises(ValueError, match="symmetry must be one of detected, assumed"):
+        load_folder(tmp_path, n_database=3, n_queries=2, symmetry="none")
+
+
+def test_detected_symmetry_is_per_shape_and_assumed_is_per_category(tmp_path):
+    folder = tmp_path / "04379243"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    # The tops of a square table (quarter turns) and of a long one (a half turn only).
+    np.save(folder / "a_square.npy", rng.uniform([-0.5, 0, -0.5], [0.5, 0.05, 0.5], (4000, 3)))
+    np.save(folder / "b_long.npy", rng.uniform([-0.5, 0, -0.25], [0.5, 0.05, 0.25], (4000, 3)))
+    (split,) = load_folder(tmp_path, n_database=1, n_queries=1)
+    assert (split.database[0].rotation_order, split.queries[0].rotation_order) == (4, 2)
+    assert split.database[0].symmetry_source == "detected per shape"
+    (split,) = load_folder(tmp_path, n_database=1, n_queries=1, symmetry="assumed")
+    assert (split.database[0].rotation_order, split.queries[0].rotation_order) == (2, 2)
 
 
 def test_the_cli_runs_one_method_and_rejects_unknown_ones(tmp_path, monkeypatch):

@@ -86,3 +86,52 @@ def test_chamfer_matrix_is_zero_on_the_diagonal_and_symmetric():
 
 def test_percent_below_counts_failures_as_above_every_threshold():
     assert metrics.percent_below([1.0, 10.0, np.inf, 50.0], [5.0, 15.0, 45.0]) == [25.0, 50.0, 50.0]
+
+
+def _box(rng, lo, hi, n):
+    return rng.uniform(lo, hi, size=(n, 3))
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [("square slab", 4), ("long slab", 2), ("L", 1), ("cylinder", 0), ("offset square", 4)],
+)
+def test_detected_rotation_order_of_simple_solids(name, expected):
+    rng = np.random.default_rng(5)
+    n = 12_000
+    if name in ("square slab", "offset square"):
+        xyz = _box(rng, [-0.5, 0.0, -0.5], [0.5, 0.1, 0.5], n)
+        if name == "offset square":  # the axis is found through the centroid, not the origin
+            xyz += [0.3, 0.2, -0.1]
+    elif name == "long slab":
+        xyz = _box(rng, [-0.5, 0.0, -0.2], [0.5, 0.1, 0.2], n)
+    elif name == "L":
+        xyz = np.concatenate(
+            [_box(rng, [-0.5, 0, -0.5], [0.5, 0.1, 0.0], n // 2),
+             _box(rng, [-0.5, 0, 0.0], [0.0, 0.1, 0.5], n // 2)]
+        )  # fmt: skip
+    else:
+        angle, radius = rng.uniform(0, 2 * np.pi, n), 0.5 * np.sqrt(rng.uniform(0, 1, n))
+        xyz = np.stack([radius * np.cos(angle), rng.uniform(0, 0.1, n), radius * np.sin(angle)], 1)
+    assert metrics.detect_rotation_order(xyz) == expected
+
+
+def test_detected_rotation_order_matches_the_generators_exact_symmetry():
+    """The procedural shapes know their symmetry; detection from their points must agree."""
+    from model.shapes import generate
+
+    seen = set()
+    for category, seeds in (("chair", range(3)), ("table", range(12))):
+        for i in seeds:
+            shape = generate(category, i)
+            exact = shape.symmetry.rotation_order
+            assert metrics.detect_rotation_order(shape.sample(15_000, seed=i)) == exact, (
+                category, i, shape.style,
+            )  # fmt: skip
+            seen.add(exact)
+    assert {1, 2, 4} <= seen  # the seeds cover the orders
+
+
+def test_symmetry_detection_needs_enough_points():
+    with pytest.raises(ValueError, match="at least 2000 points; got 1999"):
+        metrics.detect_rotation_order(np.zeros((1999, 3)))

@@ -5,13 +5,13 @@ expects. Queries are never in the database: the first `n_database` shapes of a c
 id) are the database, the last `n_queries` the held-out queries.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from service.catalog import model_files
-from service.eval.metrics import detect_rotation_order
+from service.eval.metrics import detect_rotation_order, symmetry_centre
 from service.pointcloud import read_point_cloud
 
 # ShapeNet synset ids of the categories we serve.
@@ -28,14 +28,16 @@ SHAPENET_PC15K = Path(__file__).resolve().parents[3] / "shared" / "data" / "shap
 
 @dataclass(frozen=True, eq=False)
 class EvalShape:
-    """One shape in canonical pose; rotation_order: its rotations about +y (1 none, 0 every)."""
+    """One shape in canonical pose; rotation_order: its rotations about +y (1 none, 0 every),
+    about the vertical axis through symmetry_centre."""
 
     shape_id: str
     category: str
     xyz: np.ndarray  # (N, 3) float32
     rotation_order: int
-    symmetry_source: str  # EXACT or ASSUMED
+    symmetry_source: str  # EXACT, DETECTED or ASSUMED
     source: str  # the file, or the generator and seed
+    symmetry_centre: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (x, 0, z)
 
 
 @dataclass(frozen=True)
@@ -83,9 +85,10 @@ def load_folder(
                     order, source = detect_rotation_order(xyz), DETECTED
                 except ValueError as exc:
                     raise ValueError(f"{path}: {exc} (or evaluate with symmetry 'assumed')") from None
-            else:
-                order, source = ASSUMED_ROTATION_ORDER.get(category, 1), ASSUMED
-            shapes.append(EvalShape(path.stem, category, xyz, order, source, str(path)))
+                centre = symmetry_centre(xyz)
+            else:  # the evaluation before detection: axes through the origin
+                order, source, centre = ASSUMED_ROTATION_ORDER.get(category, 1), ASSUMED, np.zeros(3)
+            shapes.append(EvalShape(path.stem, category, xyz, order, source, str(path), centre))
         splits.append(split(category, shapes, n_database, n_queries))
     return splits
 

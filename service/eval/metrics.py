@@ -26,6 +26,36 @@ def rotations_about_up(order: int) -> list[np.ndarray]:
     return rotations_about_up_by(2 * np.pi * np.arange(max(order, 1)) / max(order, 1))
 
 
+def symmetry_centre(xyz: np.ndarray) -> np.ndarray:
+    """The point (x, 0, z) the vertical symmetry axis of a shape passes through: its centroid's
+    horizontal part (the centroid of a shape lies on every axis of its rotational symmetry)."""
+    return np.asarray(xyz, np.float64).mean(axis=0) * np.array([1.0, 0.0, 1.0])
+
+
+def nearest_symmetric_pose(
+    rot_est: np.ndarray,
+    rot_true: np.ndarray,
+    trans_true: np.ndarray,
+    rotation_order: int,
+    centre: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Of the equally correct poses of a CAD model, the one whose rotation is nearest rot_est.
+
+    A turn S about the vertical axis through `centre` c maps the model Y onto itself, so
+    R* Y + p* = (R* S) Y + (p* + R* (c - S c)): a pose off by S in rotation is off by
+    R* (c - S c) in translation too, and both errors are measured against that pose.
+    rotation_order: 1 identity only, 2, 4, ..., 0 every angle. rot_est must be finite.
+    """
+    if rotation_order == 0:
+        # max over theta of tr(R_y(theta)^T A), A = R*^T R_est, in closed form.
+        a = rot_true.T @ rot_est
+        (turn,) = rotations_about_up_by(np.arctan2(a[0, 2] - a[2, 0], a[0, 0] + a[2, 2]))
+    else:
+        turns = rotations_about_up(rotation_order)
+        turn = min(turns, key=lambda t: rotation_error_deg(rot_est, rot_true @ t))
+    return rot_true @ turn, trans_true + rot_true @ (centre - turn @ centre)
+
+
 def rre_symmetric(rot_est: np.ndarray, rot_true: np.ndarray, rotation_order: int) -> float:
     """RRE to the nearest equally correct pose R* S, S a rotation about the CAD model's up axis
     mapping it onto itself: `rotation_order` of them (1: identity only; 0: every angle)."""
@@ -68,7 +98,7 @@ def detect_rotation_order(xyz: np.ndarray, seed: int = 0) -> int:
     idx = np.random.default_rng(seed).permutation(len(xyz))
     a, b = xyz[idx[:n]], xyz[idx[n : 2 * n]]
     tree_a = cKDTree(a)
-    centre = xyz.mean(axis=0) * np.array([1.0, 0.0, 1.0])  # the axis: vertical, through it
+    centre = symmetry_centre(xyz)
 
     def distance(b_xyz: np.ndarray) -> float:
         return float(tree_a.query(b_xyz)[0].mean() + cKDTree(b_xyz).query(a)[0].mean())

@@ -146,9 +146,9 @@ def run(
     log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
     d2 = D2Retrieval.build(splits)
     retrievals = retrieve_all(with_sym, d2, splits, cases, cds)
-    orders = {key: x.rotation_order for key, x in shapes.items()}
+    symmetries = {key: (x.rotation_order, x.symmetry_centre) for key, x in shapes.items()}
     records, renders = register_all(
-        chosen, cases, cad_points, orders, alignments, progress, gravity
+        chosen, cases, cad_points, symmetries, alignments, progress, gravity
     )
     options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
                    noise=noise, open3d_iterations=open3d_iterations, gravity=gravity,
@@ -243,7 +243,7 @@ def retrieve_all(pipeline: Pipeline, d2: D2Retrieval, splits, cases, cds) -> lis
 
 
 def register_all(
-    methods, cases, cad_points, orders, n_renders: int, progress: bool, gravity: bool = False
+    methods, cases, cad_points, symmetries, n_renders: int, progress: bool, gravity: bool = False
 ):
     """Every method on every case, interleaved (so load changes hit all methods alike); the
     first method calls are a warm-up. Returns the records and a few Table II top-1 cases with
@@ -258,7 +258,8 @@ def register_all(
         for m in methods:
             pose = m.solve(case.points, case.category, case.cad_id, _up(case, gravity))
             key = (case.category, pose.cad_id)
-            records.append({**score(case, pose, cad_points[key], orders[key]), "method": m.key})
+            order, centre = symmetries[key]
+            records.append({**score(case, pose, cad_points[key], order, centre), "method": m.key})
             poses[m.key], errors[m.key] = pose, records[-1]["rre_deg"]
         if i in picks:
             renders.append((case, poses, errors))

@@ -78,13 +78,24 @@ def make_cases(
     return cases
 
 
-def score(case: Case, pose, cad_xyz: np.ndarray, rotation_order: int) -> dict:
-    """The record of one method on one case: errors, SCD and time (failures: None errors)."""
-    rre_sym = metrics.rre_symmetric(pose.rotation, case.rotation, rotation_order)
+def score(
+    case: Case, pose, cad_xyz: np.ndarray, rotation_order: int, centre: np.ndarray | None = None
+) -> dict:
+    """The record of one method on one case: errors, SCD and time (failures: None errors).
+    Both errors are against the equally correct pose nearest the estimate (the CAD model's
+    rotations about its vertical axis through `centre`, default the origin)."""
+    centre = np.zeros(3) if centre is None else np.asarray(centre, np.float64)
+    rre_sym = rte_sym = np.inf
+    if np.all(np.isfinite(pose.rotation)) and np.all(np.isfinite(pose.translation)):
+        rot, trans = metrics.nearest_symmetric_pose(
+            pose.rotation, case.rotation, case.translation, rotation_order, centre
+        )
+        rre_sym, rte_sym = metrics.rre(pose.rotation, rot), metrics.rte(pose.translation, trans)
     values = {
         "rre_deg": rre_sym,
         "rre_plain_deg": metrics.rre(pose.rotation, case.rotation),
-        "rte": metrics.rte(pose.translation, case.translation),
+        "rte": rte_sym,
+        "rte_plain": metrics.rte(pose.translation, case.translation),
         "scd": metrics.scd(case.points, cad_xyz, pose.rotation, pose.translation),
     }
     return {

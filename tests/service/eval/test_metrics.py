@@ -135,3 +135,34 @@ def test_detected_rotation_order_matches_the_generators_exact_symmetry():
 def test_symmetry_detection_needs_enough_points():
     with pytest.raises(ValueError, match="at least 2000 points; got 1999"):
         metrics.detect_rotation_order(np.zeros((1999, 3)))
+
+
+@pytest.mark.parametrize("order", [2, 4, 0])
+def test_a_symmetric_flip_about_an_off_centre_axis_is_no_error(order):
+    """A model symmetric about a vertical axis through c, not through the origin: posing it
+    turned about that axis moves the translation too, and that pose is exactly right."""
+    from service.eval.tables import score
+
+    rng = np.random.default_rng(4)
+    true_rot, true_p = random_rotation(rng), rng.uniform(-0.5, 0.5, 3)
+    centre = np.array([0.3, 0.0, -0.2])
+    turn = yaw({2: 180.0, 4: 90.0, 0: 37.0}[order])
+    est_rot, est_p = true_rot @ turn, true_p + true_rot @ (centre - turn @ centre)
+    rot, p = metrics.nearest_symmetric_pose(est_rot, true_rot, true_p, order, centre)
+    assert metrics.rre(est_rot, rot) == pytest.approx(0.0, abs=1e-4)
+    assert metrics.rte(est_p, p) == pytest.approx(0.0, abs=1e-9)
+
+    class Pose:
+        rotation, translation, cad_id, found, ms = est_rot, est_p, "m", True, 1.0
+
+    class Case:
+        table, category, query_id, draw, cad_role = "I", "table", "q", 0, "r"
+        rotation, translation, points = true_rot, true_p, np.zeros((4, 3))
+
+    record = score(Case, Pose, np.ones((4, 3)), order, centre)
+    assert record["rre_deg"] == pytest.approx(0.0, abs=1e-4)
+    assert record["rte"] == pytest.approx(0.0, abs=1e-6)
+    assert record["rte_plain"] == pytest.approx(np.linalg.norm(est_p - true_p), abs=1e-6)
+    # Without the symmetry the same pose is a turn away, in rotation and in translation.
+    asymmetric = score(Case, Pose, np.ones((4, 3)), 1, centre)
+    assert asymmetric["rre_deg"] > 30 and asymmetric["rte"] == record["rte_plain"]

@@ -32,6 +32,20 @@ def symmetry_centre(xyz: np.ndarray) -> np.ndarray:
     return np.asarray(xyz, np.float64).mean(axis=0) * np.array([1.0, 0.0, 1.0])
 
 
+def either_symmetry(model: tuple[int, np.ndarray], query: tuple[int, np.ndarray]):
+    """The turns that leave a registration's answer undecided, as (rotation_order, centre):
+    the model's own symmetry, and the query shape's too. A turn that maps the query shape X
+    onto itself gives exactly the same query cloud, so nothing in it tells the two poses
+    apart, and its ground truth is a coin toss between them. (The paper assumes the two shapes
+    share one symmetry.) Orders 1 | 2 | 4 nest, and 0 (round) contains them all, so the union
+    of the two groups is the larger one, about its own shape's axis; the model's when equal."""
+
+    def size(order: int) -> float:
+        return np.inf if order == 0 else order
+
+    return query if size(query[0]) > size(model[0]) else model
+
+
 def nearest_symmetric_pose(
     rot_est: np.ndarray,
     rot_true: np.ndarray,

@@ -265,8 +265,12 @@ _ORDER_NAMES = {"1": "none", "2": "half turn", "4": "quarter turns", "0": "round
 
 
 def _orders(counts: dict | None) -> str:
-    """' (database: 20 none, 25 half turn, 5 quarter turns)' from {"1": 20, "2": 25, "4": 5}."""
+    """' (database: 20 none, 25 half turn; queries: ...)' from
+    {"database": {"1": 20, "2": 25}, "queries": {...}}."""
     if not counts:
         return ""
-    parts = [f"{n} {_ORDER_NAMES.get(order, order)}" for order, n in counts.items()]
-    return f" (database: {', '.join(parts)})"
+    parts = [
+        f"{part}: " + ", ".join(f"{n} {_ORDER_NAMES.get(o, o)}" for o, n in orders.items())
+        for part, orders in counts.items()
+    ]
+    return f" ({'; '.join(parts)})"

@@ -146,7 +146,11 @@ def run(
     log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
     d2 = D2Retrieval.build(splits)
     retrievals = retrieve_all(with_sym, d2, splits, cases, cds)
-    symmetries = {key: (x.rotation_order, x.symmetry_centre) for key, x in shapes.items()}
+    symmetries = {  # every shape's, the queries' too (metrics.either_symmetry)
+        (s.category, x.shape_id): (x.rotation_order, x.symmetry_centre)
+        for s in splits
+        for x in s.database + s.queries
+    }
     records, renders = register_all(
         chosen, cases, cad_points, symmetries, alignments, progress, gravity
     )
@@ -184,9 +188,12 @@ def describe(
         "d2": d2.describe(),
         "extractors": {s.category: pipeline.extractor_for(s.category).describe() for s in splits},
         "symmetry": {s.category: s.database[0].symmetry_source for s in splits},
-        # How many database models have each rotation order (1 none, 2, 4, 0 round).
+        # How many shapes have each rotation order (1 none, 2, 4, 0 round).
         "rotation_orders": {
-            s.category: dict(sorted(Counter(str(x.rotation_order) for x in s.database).items()))
+            s.category: {
+                part: dict(sorted(Counter(str(x.rotation_order) for x in shapes).items()))
+                for part, shapes in (("database", s.database), ("queries", s.queries))
+            }
             for s in splits
         },
         "settings": settings.model_dump(mode="json", exclude={"api_key"}),
@@ -258,8 +265,11 @@ def register_all(
         for m in methods:
             pose = m.solve(case.points, case.category, case.cad_id, _up(case, gravity))
             key = (case.category, pose.cad_id)
-            order, centre = symmetries[key]
-            records.append({**score(case, pose, cad_points[key], order, centre), "method": m.key})
+            model_sym, query_sym = symmetries[key], symmetries[(case.category, case.query_id)]
+            order, centre = metrics.either_symmetry(model_sym, query_sym)
+            record = score(case, pose, cad_points[key], order, centre)
+            record.update(model_rotation_order=model_sym[0], query_rotation_order=query_sym[0])
+            records.append({**record, "method": m.key})
             poses[m.key], errors[m.key] = pose, records[-1]["rre_deg"]
         if i in picks:
             renders.append((case, poses, errors))

@@ -166,3 +166,13 @@ def test_a_symmetric_flip_about_an_off_centre_axis_is_no_error(order):
     # Without the symmetry the same pose is a turn away, in rotation and in translation.
     asymmetric = score(Case, Pose, np.ones((4, 3)), 1, centre)
     assert asymmetric["rre_deg"] > 30 and asymmetric["rte"] == record["rte_plain"]
+
+
+def test_the_larger_of_the_two_symmetries_leaves_a_registration_undecided():
+    c_model, c_query = np.array([0.1, 0.0, 0.0]), np.array([0.0, 0.0, 0.2])
+    assert metrics.either_symmetry((1, c_model), (2, c_query))[0] == 2
+    assert metrics.either_symmetry((1, c_model), (2, c_query))[1] is c_query
+    assert metrics.either_symmetry((4, c_model), (2, c_query))[1] is c_model
+    assert metrics.either_symmetry((2, c_model), (2, c_query))[1] is c_model
+    assert metrics.either_symmetry((4, c_model), (0, c_query))[0] == 0
+    assert metrics.either_symmetry((0, c_model), (4, c_query))[0] == 0

@@ -5,14 +5,18 @@ expects. Queries are never in the database: the first `n_database` shapes of a c
 id) are the database, the last `n_queries` the held-out queries.
 """
 
+import logging
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from service.catalog import model_files
-from service.eval.metrics import detect_rotation_order, symmetry_centre
+from service.eval.metrics import MIN_SYMMETRY_POINTS, detect_rotation_order, symmetry_centre
 from service.pointcloud import read_point_cloud
+
+log = logging.getLogger("corsair.eval")
 
 # ShapeNet synset ids of the categories we serve.
 SYNSETS = {"03001627": "chair", "04379243": "table"}
@@ -21,6 +25,7 @@ SYNSETS = {"03001627": "chair", "04379243": "table"}
 # (the evaluation before December 2026): chairs none (a mirror plane only), tables a half turn.
 ASSUMED_ROTATION_ORDER = {"chair": 1, "table": 2}
 ASSUMED, DETECTED, EXACT = "assumed for the category", "detected per shape", "exact (generated)"
+ASSUMED_FEW_POINTS = "assumed for the category (too few points to detect)"
 SYMMETRY_MODES = ("detected", "assumed")
 # ../shared/data/shapenet_pc15k beside the repository checkout.
 SHAPENET_PC15K = Path(__file__).resolve().parents[3] / "shared" / "data" / "shapenet_pc15k"
@@ -80,17 +85,29 @@ def load_folder(
         shapes = []
         for path in model_files(folder):
             xyz = read_point_cloud(path)
-            if symmetry == "detected":
-                try:
-                    order, source = detect_rotation_order(xyz), DETECTED
-                except ValueError as exc:
-                    raise ValueError(f"{path}: {exc} (or evaluate with symmetry 'assumed')") from None
-                centre = symmetry_centre(xyz)
-            else:  # the evaluation before detection: axes through the origin
-                order, source, centre = ASSUMED_ROTATION_ORDER.get(category, 1), ASSUMED, np.zeros(3)
+            if symmetry == "detected" and len(xyz) >= 2 * MIN_SYMMETRY_POINTS:
+                order, source, centre = detect_rotation_order(xyz), DETECTED, symmetry_centre(xyz)
+            else:  # as before detection: the category's, about the axis through the origin
+                source = ASSUMED if symmetry == "assumed" else ASSUMED_FEW_POINTS
+                order, centre = ASSUMED_ROTATION_ORDER.get(category, 1), np.zeros(3)
             shapes.append(EvalShape(path.stem, category, xyz, order, source, str(path), centre))
+        few = sum(s.symmetry_source == ASSUMED_FEW_POINTS for s in shapes)
+        if few:
+            log.warning(
+                "%s: %d of %d shapes have under %d points, too few to detect their symmetry; "
+                "the category's is assumed for them",
+                category, few, len(shapes), 2 * MIN_SYMMETRY_POINTS,
+            )  # fmt: skip
         splits.append(split(category, shapes, n_database, n_queries))
     return splits
+
+
+def symmetry_summary(split: CategorySplit) -> str:
+    """How the split's shapes got their symmetry, for the report: one source, or the counts."""
+    counts = Counter(s.symmetry_source for s in split.database + split.queries)
+    if len(counts) == 1:
+        return next(iter(counts))
+    return ", ".join(f"{source} for {n}" for source, n in counts.most_common())
 
 
 def load_generated(

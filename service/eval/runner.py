@@ -17,7 +17,7 @@ from index.store import CadIndex, write_category
 from service.catalog import _encode_all
 from service.eval import metrics, report
 from service.eval.d2 import D2_LABEL, D2Retrieval
-from service.eval.data import CategorySplit, load_folder, load_generated
+from service.eval.data import CategorySplit, load_folder, load_generated, symmetry_summary
 from service.eval.methods import METHODS, build_methods, features_label
 from service.eval.tables import (
     D2,
@@ -187,7 +187,7 @@ def describe(
         "retrieval_labels": {OURS: f"ours ({features}{reranked})", D2: D2_LABEL},
         "d2": d2.describe(),
         "extractors": {s.category: pipeline.extractor_for(s.category).describe() for s in splits},
-        "symmetry": {s.category: s.database[0].symmetry_source for s in splits},
+        "symmetry": {s.category: symmetry_summary(s) for s in splits},
         # How many shapes have each rotation order (1 none, 2, 4, 0 round).
         "rotation_orders": {
             s.category: {

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from service.cli import app
 from service.eval import run
-from service.eval.data import load_folder
+from service.eval.data import load_folder, symmetry_summary
 from service.eval.methods import features_label
 from service.eval.report import table3_md, timing_md
 from service.eval.runner import build_index, load, pipelines
@@ -104,8 +104,10 @@ def test_queries_are_never_in_the_database(tmp_path):
     assert [s.shape_id for s in split.queries] == ["shape3", "shape4"]
     with pytest.raises(ValueError, match="disjoint"):
         load_folder(tmp_path, n_database=4, n_queries=2, symmetry="assumed")
-    with pytest.raises(ValueError, match="shape0.npy: symmetry detection needs at least 2000"):
-        load_folder(tmp_path, n_database=3, n_queries=2)
+    # 100 points are too few to detect a symmetry: the category's is assumed, and said.
+    (split,) = load_folder(tmp_path, n_database=3, n_queries=2)
+    assert {s.rotation_order for s in split.database} == {1}
+    assert symmetry_summary(split) == "assumed for the category (too few points to detect)"
     with pytest.raises(ValueError, match="symmetry must be one of detected, assumed"):
         load_folder(tmp_path, n_database=3, n_queries=2, symmetry="none")
 
@@ -122,6 +124,11 @@ def test_detected_symmetry_is_per_shape_and_assumed_is_per_category(tmp_path):
     assert split.database[0].symmetry_source == "detected per shape"
     (split,) = load_folder(tmp_path, n_database=1, n_queries=1, symmetry="assumed")
     assert (split.database[0].rotation_order, split.queries[0].rotation_order) == (2, 2)
+    np.save(folder / "c_sparse.npy", rng.uniform(size=(500, 3)))  # too few points to detect
+    (split,) = load_folder(tmp_path, n_database=2, n_queries=1)
+    assert symmetry_summary(split) == (
+        "detected per shape for 2, assumed for the category (too few points to detect) for 1"
+    )
 
 
 def test_the_cli_runs_one_method_and_rejects_unknown_ones(tmp_path, monkeypatch):

@@ -109,3 +109,10 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             up_yaws=v.up_yaws,
         )
     )
+
+
+def limit_blas_threads(settings: Settings) -> None:
+    """Cap numpy's BLAS threads for the whole process at features.blas_threads."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=settings.features.blas_threads, user_api="blas")

@@ -10,7 +10,7 @@ import numpy as np
 
 from index.store import CadIndex, CadModel, CategoryIndex
 from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
-from service.factories import Extractors, get_engine, get_extractors
+from service.factories import Extractors, get_engine, get_extractors, limit_blas_threads
 from service.features.base import FeatureExtractor, Features
 from service.pointcloud import as_points
 from service.quality import assess, extent_warning
@@ -85,6 +85,7 @@ class Pipeline:
         self.extractors = extractors
         self.engine = engine
         self.settings = settings
+        limit_blas_threads(settings)  # process-wide: what serving runs with, eval and bench too
         r = settings.retrieval
         self.reranker = ShapeReranker(
             RerankParams(r.rerank_pool, r.rerank_points, r.rerank_descriptor_weight),

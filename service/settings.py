@@ -32,6 +32,11 @@ class FeatureSettings(BaseModel):
     # not listed get `backend`. Default: the shipped ones. CORSAIR_FEATURES__MODELS='{}' = none.
     models: dict[str, Path] = Field(default_factory=shipped_models)
     onnx_threads: PositiveInt = 2  # onnxruntime intra-op threads; the target has 2 cores
+    # numpy's BLAS (OpenBLAS) threads, for the whole process, set when a Pipeline is built. Its
+    # matrices here are small (feature matching, RANSAC's residuals), so a second thread saves
+    # 2-3 ms a request, while two requests at once with 2 threads each spin against each other on
+    # 2 cores and take twice as long (docs/benchmarks.md).
+    blas_threads: PositiveInt = 1
 
 
 class RetrievalSettings(BaseModel):

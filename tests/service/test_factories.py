@@ -43,3 +43,16 @@ def test_a_missing_model_fails_at_start_up(tmp_path):
     missing = tmp_path / "chair.onnx"
     with pytest.raises(FileNotFoundError, match=f"no ONNX model at {missing}"):
         get_extractors(Settings(features={"models": {"chair": missing}}))
+
+
+def test_blas_threads_are_capped_for_the_process():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from service.factories import limit_blas_threads
+
+    def blas_threads():
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    with threadpool_limits(limits=2, user_api="blas"):  # restores the process's, afterwards
+        limit_blas_threads(Settings(features={"blas_threads": 1}))
+        assert blas_threads() == {1}

@@ -64,6 +64,7 @@ class ConvBN(nn.Module):
         norm = self.norm
         if not isinstance(norm, nn.BatchNorm1d):
             return
+        assert norm.running_var is not None and norm.running_mean is not None  # tracked stats
         scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
         bias = norm.bias - norm.running_mean * scale
         if self.conv.bias is not None:

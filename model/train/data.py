@@ -62,6 +62,7 @@ class TrainShape:
         if self.mesh is not None:
             return self.mesh.sample(n, seed=int(rng.integers(2**31)))
         pts = self.points
+        assert pts is not None  # a shape has a mesh or points
         return pts[rng.choice(len(pts), size=min(n, len(pts)), replace=False)]
 
 

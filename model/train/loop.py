@@ -65,7 +65,8 @@ class TrainResult:
 def build_data(config: TrainConfig) -> TrainData:
     """Training shapes, their D and global sets, and the fixed validation set."""
     dc, folder = config.data, config.real_folder()
-    real_train, real_val = [], []
+    real_train: list[TrainShape] = []
+    real_val: list[TrainShape] = []
     if folder is not None:
         real_train, real_val = load_real(folder, config.category, dc.val_per_category)
     gen = generated(config.category, dc.generated, dc.generated_seed)
@@ -156,7 +157,8 @@ def train_step(model, optimizer, triplets: list[Triplet], config: TrainConfig) -
     local, global_ = model(batch.feats, batch.maps, batch.batch_s8, batch.num_clouds)
     pos, neg = [], []
     for k, t in enumerate(triplets):
-        p, n = local_loss(*(local[batch.rows(3 * k + c)] for c in range(3)), t, config.loss)
+        f_y, f_p, f_n = (local[batch.rows(3 * k + c)] for c in range(3))
+        p, n = local_loss(f_y, f_p, f_n, t, config.loss)
         pos.append(p)
         neg.append(n)
     g = global_.reshape(len(triplets), 3, -1)
@@ -217,6 +219,7 @@ def _resume(out: Path, config: TrainConfig, resume: bool, steps: int | None):
 
 def _initialise(model, config: TrainConfig) -> None:
     """Start from init_from's weights; its architecture and inputs must be this run's."""
+    assert config.init_from is not None
     source, encoder, _ = load_checkpoint(config.init_from)
     ours = (config.architecture, config.out_channels, config.voxel_size, config.input_features)
     e = encoder

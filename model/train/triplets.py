@@ -96,6 +96,7 @@ class TripletSampler:
                 best = (p_index, p, matched)
             if matched >= self.pp.min_matched:
                 break
+        assert best is not None  # the loop ran at least once
         p_index, p, matched = best
         return self._pairs((y, p, n), (y_index, p_index, n_index), matched, rng)
 

@@ -82,15 +82,16 @@ def study(
     d2 = D2Retrieval.build(splits)
     rows = []
     for split in splits:
-        ids, cd, scores = [x.shape_id for x in split.database], cds[split.category], {}
+        ids, cd = [x.shape_id for x in split.database], cds[split.category]
+        d2_scores: dict[str, list[float]] = {}
         m = metrics.m_of(len(ids) - 1)
         for i, kind, points, _ in queries[split.category]:
             ranked = [ids.index(j) for j in d2.categories[split.category].rank(points)]
             ranked.remove(i)
-            scores.setdefault(kind, []).append(
+            d2_scores.setdefault(kind, []).append(
                 metrics.precision_at_m(ranked, np.delete(cd[i], i), m)
             )
-        rows += [_row("D2", split.category, kind, scores[kind], []) for kind in KINDS]
+        rows += [_row("D2", split.category, kind, d2_scores[kind], []) for kind in KINDS]
     for changes in variants:
         s = with_retrieval(settings, **changes)
         pipeline = Pipeline(index, extractors, get_engine(s), s)

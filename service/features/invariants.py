@@ -91,5 +91,6 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     dist = np.linalg.norm(centred, axis=1)
     rms = max(float(np.sqrt(np.mean(dist**2))), 1e-12)
     radial = centred / np.maximum(dist, 1e-12)[:, None]
+    assert normals is not None  # RADII_VOXELS is not empty
     columns += [dist / rms, np.abs(np.einsum("ka,ka->k", normals, radial))]
     return np.stack(columns, axis=1).astype(np.float32)

@@ -60,16 +60,18 @@ def assign(xyz: np.ndarray, centres: np.ndarray) -> np.ndarray:
     Ties go to the lower index."""
     batched = centres.ndim == 3
     c = centres if batched else centres[None]
+
     # One centre at a time on (S, N) arrays: an (S, N, G, 3) array of differences costs several
     # times more, in the segmentation of every query.
-    best = labels = None
-    for j in range(c.shape[1]):
-        d2 = sum((xyz[None, :, a] - c[:, j, a, None]) ** 2 for a in range(3))  # (S, N)
-        if best is None:
-            best, labels = d2, np.zeros(d2.shape, np.int64)
-        else:
-            closer = d2 < best
-            labels[closer], best = j, np.where(closer, d2, best)
+    def sq_dist(j: int) -> np.ndarray:  # (S, N) to centre j of every set
+        return sum((xyz[None, :, a] - c[:, j, a, None]) ** 2 for a in range(3))
+
+    best = sq_dist(0)
+    labels = np.zeros(best.shape, np.int64)
+    for j in range(1, c.shape[1]):
+        d2 = sq_dist(j)
+        closer = d2 < best
+        labels[closer], best = j, np.where(closer, d2, best)
     return labels if batched else labels[0]
 
 

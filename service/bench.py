@@ -211,6 +211,7 @@ def time_http(url: str, pairs: list[Pair], repeats: int) -> tuple[dict, dict]:
 
     bodies = [_bodies(p) for p in pairs]
     wall: dict[str, list[float]] = {name: [] for name in bodies[0]}
+    categories: dict[str, list[str]] = {name: [] for name in bodies[0]}
     server: dict[str, list[dict]] = {name: [] for name in bodies[0]}
     hits = {"top1": 0, "top5": 0}
     headers = {"content-type": "application/json"}
@@ -223,6 +224,7 @@ def time_http(url: str, pairs: list[Pair], repeats: int) -> tuple[dict, dict]:
                     start = time.perf_counter()
                     resp = client.post(path, content=body)
                     wall[name].append(1000 * (time.perf_counter() - start))
+                    categories[name].append(pair.category)
                     resp.raise_for_status()
                     out = resp.json()
                     server[name].append(out["timing_ms"])
@@ -230,14 +232,26 @@ def time_http(url: str, pairs: list[Pair], repeats: int) -> tuple[dict, dict]:
                         ids = [h["cad_id"] for h in out["results"]]
                         hits["top1"] += ids[:1] == [pair.cad_id]
                         hits["top5"] += pair.cad_id in ids
-    return {name: _latency(wall[name], server[name]) for name in wall}, hits
+    latency = {name: _latency(wall[name], server[name], categories[name]) for name in wall}
+    return latency, hits
 
 
-def _latency(wall_ms: list[float], timings: list[dict]) -> dict:
-    """Median and p90 of the wall times, and the median of each server-side timing_ms stage."""
+def by_category(values: Sequence[float], categories: Sequence[str]) -> dict[str, float]:
+    """The median of the values of each category. Chairs and tables take different times, so
+    the median over both lands between the two groups and moves more than either."""
+    return {
+        c: percentile_ms([v for v, k in zip(values, categories, strict=True) if k == c], 50)
+        for c in sorted(set(categories))
+    }
+
+
+def _latency(wall_ms: list[float], timings: list[dict], categories: Sequence[str]) -> dict:
+    """Median and p90 of the wall times (and the median per category), and the median of each
+    server-side timing_ms stage."""
     stages = STAGES
     return {
         "median_ms": percentile_ms(wall_ms, 50),
+        "median_ms_by_category": by_category(wall_ms, categories),
         "p90_ms": percentile_ms(wall_ms, 90),
         "server_median_ms": {
             s: percentile_ms([t[s] for t in timings if s in t], 50)
@@ -345,16 +359,18 @@ def time_method(
     """Median wall ms of solve(pair) -> R (3, 3) over pairs x repeats, and the accuracy of the
     first repeat: fraction with RRE <= SUCCESS_DEG, median RRE in degrees."""
     solve(pairs[0])  # warm-up, not timed: first-call imports and allocations
-    times, errors = [], []
+    times, errors, categories = [], [], []
     for rep in range(repeats):
         for pair in pairs:
             start = time.perf_counter()
             rot = solve(pair)
             times.append(1000 * (time.perf_counter() - start))
+            categories.append(pair.category)
             if rep == 0:
                 errors.append(rotation_error(pair, rot))
     return {
         "median_ms": percentile_ms(times, 50),
+        "median_ms_by_category": by_category(times, categories),
         "success_rate": round(float(np.mean(np.array(errors) <= SUCCESS_DEG)), 3),
         "median_rre_deg": round(float(np.median(errors)), 2),
     }
@@ -575,14 +591,14 @@ def markdown(report: dict) -> str:
         f"{c['repeats']} repeats; {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, "
         f"load average {m.get('load_average_1m', '-')} at the start",
         "",
-        "| HTTP, sequential | median ms | p90 ms | "
+        "| HTTP, sequential | median ms | chair / table ms | p90 ms | "
         + " | ".join(f"server {k}" for k in STAGES)
         + " |",
-        "|---|---:|---:|" + "---:|" * len(STAGES),
+        "|---|---:|---:|---:|" + "---:|" * len(STAGES),
     ]
     for name, row in report["http"].items():
         s = row["server_median_ms"]
-        cells = [row["median_ms"], row["p90_ms"]]
+        cells = [row["median_ms"], _per_category(row), row["p90_ms"]]
         cells += [s.get(k, "-") for k in STAGES]
         lines.append(f"| {name} | " + " | ".join(str(x) for x in cells) + " |")
     hits, n = report["retrieval"], c["pairs"]
@@ -590,15 +606,15 @@ def markdown(report: dict) -> str:
         "",
         f"Retrieval of the source model: top-1 {hits['top1']}/{n}, top-5 {hits['top5']}/{n}.",
         "",
-        f"| In process, CAD model given | median ms | RRE <= {SUCCESS_DEG:g} deg "
-        "| median RRE deg |",
-        "|---|---:|---:|---:|",
+        "| In process, CAD model given | median ms | chair / table ms "
+        f"| RRE <= {SUCCESS_DEG:g} deg | median RRE deg |",
+        "|---|---:|---:|---:|---:|",
     ]
     names = {"corsair": "corsair (symmetry-aided)", "open3d": "Open3D FPFH + RANSAC 100k"}
     for key, row in report["in_process"].items():
         lines.append(
-            f"| {names[key]} | {row['median_ms']} | {row['success_rate']:.0%} "
-            f"| {row['median_rre_deg']} |"
+            f"| {names[key]} | {row['median_ms']} | {_per_category(row)} "
+            f"| {row['success_rate']:.0%} | {row['median_rre_deg']} |"
         )
     lines += [
         "",
@@ -610,6 +626,12 @@ def markdown(report: dict) -> str:
     lines += ["", *markdown_load(report), "", *markdown_encoder(report), ""]
     lines += markdown_memory(report)
     return "\n".join(lines)
+
+
+def _per_category(row: dict) -> str:
+    """'98.1 / 170.2' from median_ms_by_category (chairs first); '-' in reports without it."""
+    by = row.get("median_ms_by_category")
+    return " / ".join(str(by[c]) for c in sorted(by)) if by else "-"
 
 
 def markdown_load(report: dict) -> list[str]:

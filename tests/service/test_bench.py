@@ -294,6 +294,12 @@ def test_markdown_has_a_table_for_every_measurement():
         },
     }
     text = bench.markdown(report)
+    assert "| POST /retrieve (k=5) | 1.0 | - | 2.0 | 0.5 |" in text  # a report without categories
+    http_row["median_ms_by_category"] = {"table": 3.0, "chair": 1.5}
+    report["in_process"]["corsair"]["median_ms_by_category"] = {"chair": 0.5, "table": 2.0}
+    text = bench.markdown(report)
+    assert "| POST /retrieve (k=5) | 1.0 | 1.5 / 3.0 | 2.0 | 0.5 |" in text
+    assert "| corsair (symmetry-aided) | 1.0 | 0.5 / 2.0 | 100% | 0.1 |" in text
     assert "| POST /register (default top_k=3) | 2 | 5.0 | 9.0 | 2.5 | 1/4 | 0 |" in text
     assert "| chair | classical-fpfh 1 | 2,000 | 4.0 | 5.0 | 700 |" in text
     assert "| 1,000 | 270.0 | 280.0 | 142.0 |" in text
@@ -314,3 +320,9 @@ _MEMORY = {
     "method": "m", "rows": [], "rss_mib_per_1k_models": 1.0, "hwm_mib_per_1k_models": 1.0,
     "arrays_mib_per_1k_models": 1.0,
 }  # fmt: skip
+
+
+def test_medians_by_category_split_the_groups():
+    """Chairs and tables take different times; the median over both sits between them."""
+    values, cats = [10.0, 11.0, 12.0, 30.0, 31.0, 32.0], ["chair"] * 3 + ["table"] * 3
+    assert bench.by_category(values, cats) == {"chair": 11.0, "table": 31.0}

@@ -44,3 +44,16 @@ def test_nn_k_pairs_index_the_full_arrays():
     np.testing.assert_array_equal(pairs[:, 0], np.repeat(q_sub, 4))
     np.testing.assert_array_equal(pairs[:, 1], expected.ravel())
     assert nn_k_pairs(query, cad, 4, np.zeros(0, np.int64)).shape == (0, 2)
+
+
+def test_knn_of_a_query_larger_than_one_block_of_rows(monkeypatch):
+    """A huge query is matched in blocks of rows (bounded memory), with the same answer."""
+    import service.registration.matching as matching
+
+    rng = np.random.default_rng(2)
+    query = rng.normal(size=(301, 16)).astype(np.float32)
+    base = rng.normal(size=(90, 16)).astype(np.float32)
+    whole = knn(query, base, 5)
+    monkeypatch.setattr(matching, "_MAX_BLOCK_ENTRIES", 1000)  # 10 rows of 96 columns a block
+    np.testing.assert_array_equal(knn(query, base, 5), whole)
+    np.testing.assert_array_equal(whole, brute_force_knn(query, base, 5))

@@ -353,11 +353,10 @@ def time_load(
 # ------------------------------------------------------------------------------------------------
 
 
-def time_method(
-    solve: Callable[[Pair], np.ndarray], pairs: list[Pair], repeats: int
-) -> dict[str, float]:
-    """Median wall ms of solve(pair) -> R (3, 3) over pairs x repeats, and the accuracy of the
-    first repeat: fraction with RRE <= SUCCESS_DEG, median RRE in degrees."""
+def time_method(solve: Callable[[Pair], np.ndarray], pairs: list[Pair], repeats: int) -> dict:
+    """Median wall ms of solve(pair) -> R (3, 3) over pairs x repeats (overall and per
+    category), and the accuracy of the first repeat: fraction with RRE <= SUCCESS_DEG, median
+    RRE in degrees."""
     solve(pairs[0])  # warm-up, not timed: first-call imports and allocations
     times, errors, categories = [], [], []
     for rep in range(repeats):

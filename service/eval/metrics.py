@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from service.registration.geometry import rotation_error_deg, rotation_error_up_to_symmetry
+from service.registration.geometry import rotation_error_deg
 
 CHAMFER_POINTS = 2_048  # points per shape for the Chamfer-distance matrix
 
@@ -72,15 +72,12 @@ def nearest_symmetric_pose(
 
 def rre_symmetric(rot_est: np.ndarray, rot_true: np.ndarray, rotation_order: int) -> float:
     """RRE to the nearest equally correct pose R* S, S a rotation about the CAD model's up axis
-    mapping it onto itself: `rotation_order` of them (1: identity only; 0: every angle)."""
+    mapping it onto itself: `rotation_order` of them (1: identity only; 0: every angle). The
+    rotation part of nearest_symmetric_pose, which the eval's records use."""
     if not np.all(np.isfinite(rot_est)):
         return float("inf")
-    if rotation_order != 0:
-        return rotation_error_up_to_symmetry(rot_est, rot_true, rotations_about_up(rotation_order))
-    # max over theta of tr(R_y(theta)^T A), A = R*^T R_est, in closed form.
-    a = rot_true.T @ rot_est
-    best_trace = np.hypot(a[0, 0] + a[2, 2], a[0, 2] - a[2, 0]) + a[1, 1]
-    return float(np.degrees(np.arccos(np.clip((best_trace - 1.0) / 2.0, -1.0, 1.0))))
+    rot, _ = nearest_symmetric_pose(rot_est, rot_true, np.zeros(3), rotation_order, np.zeros(3))
+    return rotation_error_deg(rot_est, rot)
 
 
 # A turn about up maps a shape onto itself when the Chamfer distance between the shape and the

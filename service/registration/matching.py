@@ -25,9 +25,9 @@ def knn(query_feats: np.ndarray, base_feats: np.ndarray, k: int) -> np.ndarray:
     q = np.asarray(query_feats, np.float32)
     b = np.asarray(base_feats, np.float32)
     # Rows in blocks, so that a huge query never holds more than about 64 MB of distances.
-    rows = max(1, _MAX_BLOCK_ENTRIES // (_BLOCK * -(-m // _BLOCK)))
-    if n > rows:
-        return np.concatenate([knn(q[i : i + rows], b, k) for i in range(0, n, rows)])
+    chunk = max(1, _MAX_BLOCK_ENTRIES // (_BLOCK * -(-m // _BLOCK)))
+    if n > chunk:
+        return np.concatenate([knn(q[i : i + chunk], b, k) for i in range(0, n, chunk)])
     # Block j holds the columns j, j + width, j + 2 width, ... (padded with infinitely far ones),
     # so that the blocks' minima are one reduction over the middle axis of a (N, _BLOCK, width)
     # view: numpy reduces a middle axis at full speed, a short last one slowly.

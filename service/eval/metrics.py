@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from service.registration.geometry import rotation_error_deg
+from service.registration.geometry import UP, rotation_error_deg
 
 CHAMFER_POINTS = 2_048  # points per shape for the Chamfer-distance matrix
 
@@ -19,6 +19,16 @@ def rre(rot_est: np.ndarray, rot_true: np.ndarray) -> float:
     if not np.all(np.isfinite(rot_est)):
         return float("inf")
     return rotation_error_deg(rot_est, rot_true)
+
+
+def up_error(rot_est: np.ndarray, rot_true: np.ndarray) -> float:
+    """Angle in degrees between where the estimate and the truth put the CAD model's up axis
+    (R @ +y) in the query frame: 0 for any pose that is only turned about up, 90 for a model
+    lying on its side, 180 upside down. No symmetry about up changes it. inf when failed."""
+    if not np.all(np.isfinite(rot_est)):
+        return float("inf")
+    cos = float(np.dot(rot_est @ UP, rot_true @ UP))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def rotations_about_up(order: int) -> list[np.ndarray]:

@@ -164,6 +164,40 @@ def table3_md(result: dict) -> list[str]:
     return lines
 
 
+def failures_md(result: dict) -> list[str]:
+    """Per Table I/II row: how the poses with RRE > 15° are wrong (tables.failure_modes)."""
+    labels = result["config"]["labels"]
+    lines = [
+        _cells(["table", "CAD model", "category", "method", "RRE > 15°", "up axis off > 15°",
+                "of which upside down (> 150°)", "upright, turned about up", "no pose"]),
+        "|---|---|---|---|---:|---:|---:|---:|---:|",
+    ]  # fmt: skip
+    groups = (("I", "table1", (RANDOM_POSITIVE,)), ("II", "table2", (GT_SIMILAR, TOP1)))
+    for name, key, roles in groups:
+        for cat in _categories(result):
+            for role in roles:
+                for r in _rows(result[key], cat, role):
+                    f = r.get("failure_modes")
+                    if f is None:
+                        continue
+                    lines.append(
+                        _cells(
+                            [
+                                name,
+                                role,
+                                cat,
+                                labels[r["method"]],
+                                f"{f['wrong']} of {r['n']}",
+                                f["tilted"],
+                                f["upside_down"],
+                                f["turned"],
+                                f["not_found"],
+                            ]
+                        )  # fmt: skip
+                    )
+    return lines if len(lines) > 2 else []
+
+
 def timing_md(result: dict) -> list[str]:
     labels = result["config"]["labels"]
     groups = [("I", RANDOM_POSITIVE), ("II", GT_SIMILAR), ("II", TOP1)]
@@ -247,6 +281,13 @@ def markdown(result: dict, pictures: list[str]) -> str:
         "",
         *table3_md(result),
         "",
+        *_section(
+            "## How the wrong poses are wrong",
+            "The CAD model's up axis in the query frame (R @ +y) against the truth's: off by "
+            "more than 15° is a model lying on its side or upside down, which knowing gravity "
+            "(`up`, `--gravity`) rules out; within 15° it is upright and turned about up.",
+            failures_md(result),
+        ),
         "## Time per call, median ms (same pairs, interleaved)",
         "",
         *timing_md(result),
@@ -259,6 +300,11 @@ def markdown(result: dict, pictures: list[str]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _section(title: str, text: str, table: list[str]) -> list[str]:
+    """A titled report section with its table, or nothing when the table is empty."""
+    return [title, "", text, "", *table, ""] if table else []
 
 
 _ORDER_NAMES = {"1": "none", "2": "half turn", "4": "quarter turns", "0": "round"}

@@ -19,6 +19,7 @@ from service.eval.views import diagonal, partial_view, posed, random_pose, subsa
 
 RRE_DEG = (5.0, 15.0, 45.0)
 RTE = {"I": (0.03, 0.05, 0.10), "II": (0.05, 0.10, 0.15)}  # the paper's, data units
+UP_WRONG_DEG, UPSIDE_DOWN_DEG = 15.0, 150.0  # failure modes: the up axis off by more than these
 RANDOM_POSITIVE, GT_SIMILAR, TOP1 = "random of P_G", "GT most similar", "top-1 retrieved"
 FULL, PARTIAL = "full shape, random pose", "partial noisy view, random pose"
 OURS, D2 = "ours", "d2"  # the retrieval methods of Table III: our global feature, D2
@@ -94,6 +95,7 @@ def score(
     values = {
         "rre_deg": rre_sym,
         "rre_plain_deg": metrics.rre(pose.rotation, case.rotation),
+        "up_error_deg": metrics.up_error(pose.rotation, case.rotation),
         "rte": rte_sym,
         "rte_plain": metrics.rte(pose.translation, case.translation),
         "scd": metrics.scd(case.points, cad_xyz, pose.rotation, pose.translation),
@@ -145,11 +147,31 @@ def summarise_registration(records: list[dict], table: str) -> list[dict]:
                     zip(map(str, RTE[table]), metrics.percent_below(rte, RTE[table]), strict=True)
                 ),
                 "median_rre_deg": _finite(float(np.median(rre))),
+                "failure_modes": failure_modes(rs),
                 "mean_scd": float(np.mean(scds)) if scds else None,
                 "median_ms": float(np.median([r["ms"] for r in rs])),
             }
         )
     return rows
+
+
+def failure_modes(records: list[dict], threshold_deg: float = RRE_DEG[1]) -> dict | None:
+    """How the poses beyond `threshold_deg` of RRE are wrong: no pose found; the CAD model's up
+    axis off by more than UP_WRONG_DEG (`tilted`; `upside_down` beyond UPSIDE_DOWN_DEG, a subset
+    of it); or upright but turned about up (`turned`). None for records without the up error
+    (a results.json from before it)."""
+    if any("up_error_deg" not in r for r in records):
+        return None
+    wrong = [r for r in records if r["rre_deg"] is None or r["rre_deg"] > threshold_deg]
+    up = [r["up_error_deg"] for r in wrong if r["found"] and r["up_error_deg"] is not None]
+    return {
+        "threshold_deg": threshold_deg,
+        "wrong": len(wrong),
+        "not_found": sum(not r["found"] or r["up_error_deg"] is None for r in wrong),
+        "tilted": sum(u > UP_WRONG_DEG for u in up),
+        "upside_down": sum(u > UPSIDE_DOWN_DEG for u in up),
+        "turned": sum(u <= UP_WRONG_DEG for u in up),
+    }
 
 
 def retrieval_record(

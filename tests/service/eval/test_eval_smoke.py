@@ -38,7 +38,8 @@ def test_the_report_json_and_pictures_are_written(report):
     assert all((out / n).stat().st_size > 1000 for n in names if n.endswith(".png"))
     assert json.loads((out / "results.json").read_text())["config"]["queries"] == 1
     text = (out / "report.md").read_text()
-    for heading in ("Table I", "Table II", "Table III", "paper (their data, learned features"):
+    headings = ("Table I", "Table II", "Table III", "paper (their data, learned features")
+    for heading in (*headings, "How the wrong poses are wrong"):
         assert heading in text
     assert "| D2 shape distribution (Osada et al. 2002), 20k pairs, 64 bins |" in text
 
@@ -57,9 +58,12 @@ def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
         if r["found"]:
             assert 0 <= r["rre_deg"] <= r["rre_plain_deg"] + 1e-6 <= 180 + 1e-6
             assert r["rte"] >= 0 and r["scd"] >= 0
+            assert 0 <= r["up_error_deg"] <= r["rre_plain_deg"] + 1e-4  # a tilt is a rotation
     for row in result["table1"] + result["table2"]:
         assert all(0 <= v <= 100 for v in [*row["rre_pct"].values(), *row["rte_pct"].values()])
         assert row["median_ms"] > 0
+        modes = row["failure_modes"]
+        assert modes["wrong"] == modes["tilted"] + modes["turned"] + modes["not_found"]
     for row in result["table3"]:
         assert 0 <= row["precision_at_m_pct"] <= 100 and row["top1_cd"] >= 0
 

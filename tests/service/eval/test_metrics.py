@@ -44,6 +44,16 @@ def test_continuous_symmetry_leaves_only_the_tilt_of_the_up_axis():
     assert metrics.rre_symmetric(estimate, true, 0) == pytest.approx(brute, abs=0.05)
 
 
+def test_the_up_error_ignores_turns_about_up_and_measures_the_tilt():
+    true = random_rotation(np.random.default_rng(5))
+    assert metrics.up_error(true @ yaw(123.0), true) == pytest.approx(0.0, abs=1e-4)
+    on_its_side = true @ rotation_about(X, np.radians(90.0)) @ yaw(40.0)
+    assert metrics.up_error(on_its_side, true) == pytest.approx(90.0, abs=1e-4)
+    upside_down = true @ rotation_about(X, np.radians(180.0))
+    assert metrics.up_error(upside_down, true) == pytest.approx(180.0, abs=1e-4)
+    assert metrics.up_error(np.full((3, 3), np.nan), true) == np.inf
+
+
 def test_rte_and_scd_of_known_poses():
     assert metrics.rte(np.array([0.3, 0.4, 0.0]), np.zeros(3)) == pytest.approx(0.5)
     cad = np.random.default_rng(3).uniform(-0.5, 0.5, size=(200, 3))

@@ -10,6 +10,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from service.registration.geometry import UP, rotation_error_deg
+from service.registration.icp import icp_refine
+from service.registration.scd import ChamferScorer
 
 CHAMFER_POINTS = 2_048  # points per shape for the Chamfer-distance matrix
 
@@ -161,6 +163,23 @@ def scd(query_xyz: np.ndarray, cad_xyz: np.ndarray, rot: np.ndarray, trans: np.n
         return float("inf")
     dist, _ = cKDTree(cad_xyz).query((query_xyz - trans) @ rot, k=1)
     return float(np.mean(dist))
+
+
+def scd_after_icp(
+    query_xyz: np.ndarray,
+    cad_xyz: np.ndarray,
+    rot: np.ndarray,
+    trans: np.ndarray,
+    max_distance: float,
+    iterations: int = 20,
+) -> float:
+    """The SCD of a pose after the service's trimmed ICP polish from it (max_distance in data
+    units): how well the true pose fits a different instance, once it gets the same polish as an
+    answer does."""
+    cad, query = np.asarray(cad_xyz, np.float64), np.asarray(query_xyz, np.float64)
+    scorer = ChamferScorer(cad)
+    rot, trans = icp_refine(query, cad, scorer, rot, trans, max_distance, iterations)
+    return scorer.scd(query, rot, trans)
 
 
 def chamfer_matrix(

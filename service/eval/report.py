@@ -169,8 +169,9 @@ def failures_md(result: dict) -> list[str]:
     labels = result["config"]["labels"]
     lines = [
         _cells(["table", "CAD model", "category", "method", "RRE > 15°", "up axis off > 15°",
-                "of which upside down (> 150°)", "upright, turned about up", "no pose"]),
-        "|---|---|---|---|---:|---:|---:|---:|---:|",
+                "of which upside down (> 150°)", "upright, turned about up", "no pose",
+                "the truth fits worse"]),
+        "|---|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]  # fmt: skip
     groups = (("I", "table1", (RANDOM_POSITIVE,)), ("II", "table2", (GT_SIMILAR, TOP1)))
     for name, key, roles in groups:
@@ -192,6 +193,7 @@ def failures_md(result: dict) -> list[str]:
                                 f["upside_down"],
                                 f["turned"],
                                 f["not_found"],
+                                f.get("truth_fits_worse", "-"),
                             ]
                         )  # fmt: skip
                     )
@@ -285,7 +287,10 @@ def markdown(result: dict, pictures: list[str]) -> str:
             "## How the wrong poses are wrong",
             "The CAD model's up axis in the query frame (R @ +y) against the truth's: off by "
             "more than 15° is a model lying on its side or upside down, which knowing gravity "
-            "(`up`, `--gravity`) rules out; within 15° it is upright and turned about up.",
+            "(`up`, `--gravity`) rules out; within 15° it is upright and turned about up. "
+            "The last column counts the wrong poses whose true pose, given the same ICP "
+            "polish, has a higher SCD than the answer: between these two instances the truth "
+            "is not the best fit, so no search that picks the lowest SCD would return it.",
             failures_md(result),
         ),
         "## Time per call, median ms (same pairs, interleaved)",

@@ -24,6 +24,7 @@ from service.eval.tables import (
     FULL,
     OURS,
     PARTIAL,
+    RRE_DEG,
     TOP1,
     make_cases,
     retrieval_record,
@@ -151,8 +152,15 @@ def run(
         for s in splits
         for x in s.database + s.queries
     }
+    # The ICP reach in data units, per category: the truth's fit gets the answers' polish.
+    icp_reach = {
+        s.category: settings.refine.icp_distance_voxels
+        * with_sym.extractor_for(s.category).voxel_size
+        * with_sym.category(s.category).scale
+        for s in splits
+    }
     records, renders = register_all(
-        chosen, cases, cad_points, symmetries, alignments, progress, gravity
+        chosen, cases, cad_points, symmetries, alignments, progress, gravity, icp_reach
     )
     options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
                    noise=noise, open3d_iterations=open3d_iterations, gravity=gravity,
@@ -250,12 +258,20 @@ def retrieve_all(pipeline: Pipeline, d2: D2Retrieval, splits, cases, cds) -> lis
 
 
 def register_all(
-    methods, cases, cad_points, symmetries, n_renders: int, progress: bool, gravity: bool = False
+    methods,
+    cases,
+    cad_points,
+    symmetries,
+    n_renders: int,
+    progress: bool,
+    gravity: bool = False,
+    icp_reach: dict[str, float] | None = None,
 ):
     """Every method on every case, interleaved (so load changes hit all methods alike); the
     first method calls are a warm-up. Returns the records and a few Table II top-1 cases with
     every method's pose and RRE, for the alignment pictures. gravity: pass each case's true up
-    direction (R* @ +y) to the methods (Open3D ignores it)."""
+    direction (R* @ +y) to the methods (Open3D ignores it). icp_reach: per category, the ICP
+    distance (data units) with which a wrong pose's `scd_truth` is measured (None: not)."""
     for m in methods:  # warm-up: lazy imports, first allocations; not recorded
         m.solve(cases[0].points, cases[0].category, cases[0].cad_id, _up(cases[0], gravity))
     records, renders = [], []
@@ -269,11 +285,28 @@ def register_all(
             order, centre = metrics.either_symmetry(model_sym, query_sym)
             record = score(case, pose, cad_points[key], order, centre)
             record.update(model_rotation_order=model_sym[0], query_rotation_order=query_sym[0])
+            if icp_reach is not None:
+                record["scd_truth"] = truth_fit(
+                    case, pose, record, cad_points[key], order, centre, icp_reach[case.category]
+                )
             records.append({**record, "method": m.key})
             poses[m.key], errors[m.key] = pose, records[-1]["rre_deg"]
         if i in picks:
             renders.append((case, poses, errors))
     return records, renders
+
+
+def truth_fit(case, pose, record, cad_xyz, order, centre, reach: float) -> float | None:
+    """For a wrong pose (RRE beyond 15 degrees), the SCD of the true pose nearest it after the
+    same ICP polish (metrics.scd_after_icp): above the answer's SCD, the answer fits this model
+    better than the truth does, and no search over poses could have found the truth by its
+    SCD. None for right poses and failures."""
+    if not record["found"] or record["rre_deg"] is None or record["rre_deg"] <= RRE_DEG[1]:
+        return None
+    rot, trans = metrics.nearest_symmetric_pose(
+        pose.rotation, case.rotation, case.translation, order, centre
+    )
+    return round(metrics.scd_after_icp(case.points, cad_xyz, rot, trans, reach), 6)
 
 
 def _up(case, gravity: bool):

@@ -158,8 +158,9 @@ def summarise_registration(records: list[dict], table: str) -> list[dict]:
 def failure_modes(records: list[dict], threshold_deg: float = RRE_DEG[1]) -> dict | None:
     """How the poses beyond `threshold_deg` of RRE are wrong: no pose found; the CAD model's up
     axis off by more than UP_WRONG_DEG (`tilted`; `upside_down` beyond UPSIDE_DOWN_DEG, a subset
-    of it); or upright but turned about up (`turned`). None for records without the up error
-    (a results.json from before it)."""
+    of it); or upright but turned about up (`turned`). Across those, `truth_fits_worse` counts
+    the wrong poses whose true pose, ICP-polished, has the higher SCD (runner.truth_fit). None
+    for records without the up error (a results.json from before it)."""
     if any("up_error_deg" not in r for r in records):
         return None
     wrong = [r for r in records if r["rre_deg"] is None or r["rre_deg"] > threshold_deg]
@@ -171,6 +172,11 @@ def failure_modes(records: list[dict], threshold_deg: float = RRE_DEG[1]) -> dic
         "tilted": sum(u > UP_WRONG_DEG for u in up),
         "upside_down": sum(u > UPSIDE_DOWN_DEG for u in up),
         "turned": sum(u <= UP_WRONG_DEG for u in up),
+        # The truth, polished like an answer, fits the model worse than the answer does.
+        "truth_fits_worse": sum(
+            r.get("scd_truth") is not None and r["scd"] is not None and r["scd_truth"] > r["scd"]
+            for r in wrong
+        ),
     }
 
 

@@ -59,6 +59,8 @@ def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
             assert 0 <= r["rre_deg"] <= r["rre_plain_deg"] + 1e-6 <= 180 + 1e-6
             assert r["rte"] >= 0 and r["scd"] >= 0
             assert 0 <= r["up_error_deg"] <= r["rre_plain_deg"] + 1e-4  # a tilt is a rotation
+        # The truth's fit is measured for the wrong poses only.
+        assert (r["scd_truth"] is not None) == (r["found"] and r["rre_deg"] > 15.0)
     for row in result["table1"] + result["table2"]:
         assert all(0 <= v <= 100 for v in [*row["rre_pct"].values(), *row["rte_pct"].values()])
         assert row["median_ms"] > 0

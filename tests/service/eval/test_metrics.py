@@ -54,6 +54,16 @@ def test_the_up_error_ignores_turns_about_up_and_measures_the_tilt():
     assert metrics.up_error(np.full((3, 3), np.nan), true) == np.inf
 
 
+def test_icp_from_a_nearly_true_pose_brings_the_scd_of_the_same_shape_near_zero():
+    cad = np.random.default_rng(6).uniform(-0.5, 0.5, size=(2000, 3))
+    rot, trans = random_rotation(np.random.default_rng(7)), np.array([0.2, -0.1, 0.3])
+    query = cad[::2] @ rot.T + trans
+    nudged = rot @ rotation_about(X, np.radians(3.0))
+    before = metrics.scd(query, cad, nudged, trans + 0.01)
+    after = metrics.scd_after_icp(query, cad, nudged, trans + 0.01, max_distance=0.2)
+    assert after < 0.2 * before and after < 1e-3
+
+
 def test_rte_and_scd_of_known_poses():
     assert metrics.rte(np.array([0.3, 0.4, 0.0]), np.zeros(3)) == pytest.approx(0.5)
     cad = np.random.default_rng(3).uniform(-0.5, 0.5, size=(200, 3))

@@ -290,7 +290,9 @@ def markdown(result: dict, pictures: list[str]) -> str:
             "(`up`, `--gravity`) rules out; within 15° it is upright and turned about up. "
             "The last column counts the wrong poses whose true pose, given the same ICP "
             "polish, has a higher SCD than the answer: between these two instances the truth "
-            "is not the best fit, so no search that picks the lowest SCD would return it.",
+            "is not the best fit, so no search that picks the lowest SCD would return it. "
+            "Only the rows with ICP polish their answers too; in the others the count is a "
+            "lower bound.",
             failures_md(result),
         ),
         "## Time per call, median ms (same pairs, interleaved)",

@@ -15,16 +15,28 @@ log = logging.getLogger(__name__)
 
 
 def model_files(source_dir: Path) -> list[Path]:
-    """Every file in source_dir with a supported suffix, sorted; one CAD model each, id = stem."""
+    """Every file in source_dir with a supported suffix, sorted by name; one CAD model each,
+    id = stem. A folder with no such files of its own but sub-folders that hold them (PointFlow's
+    ShapeNetCore.v2.PC15k keeps each synset's shapes in train/, val/ and test/) gives the files
+    of all its sub-folders, at any depth, still sorted by name."""
+    source_dir = Path(source_dir)
     if not source_dir.is_dir():
         raise FileNotFoundError(f"{source_dir} is not a folder")
-    files = sorted(p for p in source_dir.iterdir() if p.suffix.lower() in SUPPORTED_SUFFIXES)
+    files = _shape_files(source_dir.iterdir())
+    if not files:
+        files = _shape_files(source_dir.rglob("*"))
     stems: dict[str, Path] = {}
     for path in files:
         if path.stem in stems:
             raise ValueError(f"two files give the cad_id {path.stem!r}: {stems[path.stem]}, {path}")
         stems[path.stem] = path
     return files
+
+
+def _shape_files(paths) -> list[Path]:
+    """The files among paths with a supported suffix, sorted by name (then path)."""
+    found = [p for p in paths if p.suffix.lower() in SUPPORTED_SUFFIXES and p.is_file()]
+    return sorted(found, key=lambda p: (p.name, str(p)))
 
 
 def _encode_all(

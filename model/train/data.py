@@ -21,6 +21,7 @@ import numpy as np
 from model.shapes import Shape, Symmetry, generate
 from model.shapes.shape import X_MIRROR, Z_MIRROR
 from model.train.config import AugmentConfig
+from service.catalog import model_files
 from service.registration.geometry import random_rotation, rotation_about
 
 VIEW_TRIES = 10
@@ -76,8 +77,10 @@ def normalise(xyz: np.ndarray) -> np.ndarray:
 def load_real(
     folder: Path, category: str, val_count: int
 ) -> tuple[list[TrainShape], list[TrainShape]]:
-    """(training, validation) real shapes of folder (*.npy, sorted by name; the last are val)."""
-    files = sorted(Path(folder).glob("*.npy"))
+    """(training, validation) real shapes of folder (*.npy, sorted by name; the last are val).
+    A folder of train/ val/ test/ sub-folders (PointFlow's layout) gives all of their shapes,
+    sorted by name likewise (service.catalog.model_files)."""
+    files = [f for f in model_files(Path(folder)) if f.suffix.lower() == ".npy"]
     if len(files) <= val_count:
         raise ValueError(f"{folder} has {len(files)} shapes: too few to hold out {val_count}")
     sym = symmetry_maps(ASSUMED_SYMMETRY[category])

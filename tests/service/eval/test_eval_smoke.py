@@ -99,6 +99,19 @@ def test_the_report_reads_a_results_json_from_before_d2():
     assert "D2" not in text and "median 3 ms" in text
 
 
+def test_a_pointflow_layout_with_train_and_test_folders_is_read(tmp_path):
+    rng = np.random.default_rng(0)
+    for split, names in (("train", ["a", "c", "e"]), ("test", ["b", "d"])):
+        folder = tmp_path / "03001627" / split
+        folder.mkdir(parents=True)
+        for name in names:
+            np.save(folder / f"{name}.npy", rng.normal(size=(500, 3)).astype(np.float32))
+    (chairs,) = load_folder(tmp_path, 3, 2, symmetry="assumed")
+    assert chairs.category == "chair"
+    assert [s.shape_id for s in chairs.database] == ["a", "b", "c"]
+    assert [s.shape_id for s in chairs.queries] == ["d", "e"]
+
+
 def test_queries_are_never_in_the_database(tmp_path):
     folder = tmp_path / "03001627"
     folder.mkdir()

@@ -170,7 +170,8 @@ def test_the_sweep_turns_every_pose_about_the_query_axes_through_its_centre():
     more_rot, more_t = swept_about_axes(rots, ts, *frame, steps=3)
     assert more_rot.shape == (24 * 3 * 4, 3, 3) and np.allclose(np.linalg.det(more_rot), 1.0)
     assert min(rotation_error_deg(r, turned) for r in rots) > 29.0
-    assert min(rotation_error_deg(r, turned) for r in more_rot) < 1e-6
+    # (arccos near 1 turns float rounding into ~1e-6 deg, so "holds it" is within 1e-4 deg)
+    assert min(rotation_error_deg(r, turned) for r in more_rot) < 1e-4
     # Every swept pose still maps the model's centroid onto the query's.
     centroids = np.einsum("hij,j->hi", more_rot, cad.mean(0)) + more_t
     assert np.allclose(centroids, query.mean(0))

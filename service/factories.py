@@ -107,6 +107,7 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             principal_axes=v.principal_axes,
             principal_axes_sweep=v.principal_axes_sweep,
             up_yaws=v.up_yaws,
+            other_poses=v.other_poses,
         )
     )
 

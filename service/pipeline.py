@@ -302,6 +302,10 @@ def to_caller_units(result: RegistrationResult, scale: float) -> RegistrationRes
         translation=result.translation * scale,
         scd=result.scd * scale,
         scd_before_refine=result.scd_before_refine * scale,
+        other_poses=tuple(
+            replace(h, translation=h.translation * scale, scd=h.scd * scale)
+            for h in result.other_poses
+        ),
     )
 
 

@@ -90,6 +90,8 @@ class VerifySettings(BaseModel):
     principal_axes_sweep: int = Field(1, ge=1, le=9)
     # With `up`: this many evenly spaced yaws about it (upright) instead of those; 0 = none.
     up_yaws: int = Field(12, ge=0, le=360)
+    # Distinct runner-up poses of the registered model returned beside its best (`other_poses`).
+    other_poses: int = Field(2, ge=0, le=8)
 
 
 class RefineSettings(BaseModel):

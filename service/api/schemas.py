@@ -87,6 +87,13 @@ class Alternative(BaseModel):
     scd: float | None = Field(description="SCD of its best pose, query units")
 
 
+class OtherPose(BaseModel):
+    R: list[list[float]] = Field(description="3 x 3 rotation (query ≈ R @ cad + p)")
+    p: list[float] = Field(description="translation, query units")
+    T: list[list[float]] = Field(description="4 x 4 [[R, p], [0, 1]]")
+    scd: float = Field(description="its SCD, query units (not ICP-polished)")
+
+
 class RegisterResponse(BaseModel):
     category: str = Field(description="the category searched")
     cad_id: str = Field(description="the registered CAD model (lowest SCD of the candidates)")
@@ -118,6 +125,12 @@ class RegisterResponse(BaseModel):
     n_inliers: int = Field(description="pairs within the RANSAC threshold of the pose")
     inlier_ratio: float = Field(description="n_inliers / n_correspondences")
     alternatives: list[Alternative] = Field(description="the other top_k models, best SCD first")
+    other_poses: list[OtherPose] = Field(
+        description="the registered model's next-best poses by SCD, each at least 10 degrees "
+        "from the pose and from each other (CORSAIR_VERIFY__OTHER_POSES, default 2): between "
+        "different instances the right pose is often one of them, and a robot that can tell "
+        "them apart (gravity, other views) can pick it; empty when failed"
+    )
     warnings: list[str] = Field(
         description="e.g. a query size implausible for the category, a time budget run out"
     )

@@ -25,6 +25,7 @@ class Pose:
     rotation: np.ndarray
     translation: np.ndarray
     ms: float
+    others: tuple[tuple[np.ndarray, np.ndarray], ...] = ()  # ours: the other_poses (R, p)
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,8 @@ class Ours:
         )
         ms = 1000 * (time.perf_counter() - start)
         r = reg.best.result
-        return Pose(reg.best.cad_id, r.found, r.rotation, r.translation, ms)
+        others = tuple((h.rotation, h.translation) for h in r.other_poses)
+        return Pose(reg.best.cad_id, r.found, r.rotation, r.translation, ms, others)
 
 
 @dataclass(frozen=True)

@@ -170,8 +170,8 @@ def failures_md(result: dict) -> list[str]:
     lines = [
         _cells(["table", "CAD model", "category", "method", "RRE > 15°", "up axis off > 15°",
                 "of which upside down (> 150°)", "upright, turned about up", "no pose",
-                "the truth fits worse"]),
-        "|---|---|---|---|---:|---:|---:|---:|---:|---:|",
+                "the truth fits worse", "a right pose among other_poses"]),
+        "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]  # fmt: skip
     groups = (("I", "table1", (RANDOM_POSITIVE,)), ("II", "table2", (GT_SIMILAR, TOP1)))
     for name, key, roles in groups:
@@ -194,6 +194,9 @@ def failures_md(result: dict) -> list[str]:
                                 f["turned"],
                                 f["not_found"],
                                 f.get("truth_fits_worse", "-"),
+                                f.get("right_among_other_poses", "-")
+                                if r["method"] != "open3d"
+                                else "-",
                             ]
                         )  # fmt: skip
                     )
@@ -292,7 +295,9 @@ def markdown(result: dict, pictures: list[str]) -> str:
             "polish, has a higher SCD than the answer: between these two instances the truth "
             "is not the best fit, so no search that picks the lowest SCD would return it. "
             "Only the rows with ICP polish their answers too; in the others the count is a "
-            "lower bound.",
+            "lower bound. The last column counts the wrong answers with a right pose "
+            "(RRE <= 15°) among the `other_poses` that /register returns with them, for a "
+            "caller that can tell them apart.",
             failures_md(result),
         ),
         "## Time per call, median ms (same pairs, interleaved)",

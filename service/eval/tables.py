@@ -92,8 +92,19 @@ def score(
             pose.rotation, case.rotation, case.translation, rotation_order, centre
         )
         rre_sym, rte_sym = metrics.rre(pose.rotation, rot), metrics.rte(pose.translation, trans)
+    # The best of the other poses a caller also gets (`other_poses`; ours only).
+    other_rre = min(
+        (
+            metrics.rre(rot, metrics.nearest_symmetric_pose(
+                rot, case.rotation, case.translation, rotation_order, centre
+            )[0])
+            for rot, _ in getattr(pose, "others", ())
+        ),
+        default=np.inf,
+    )  # fmt: skip
     values = {
         "rre_deg": rre_sym,
+        "rre_other_poses_deg": other_rre,
         "rre_plain_deg": metrics.rre(pose.rotation, case.rotation),
         "up_error_deg": metrics.up_error(pose.rotation, case.rotation),
         "rte": rte_sym,
@@ -159,8 +170,9 @@ def failure_modes(records: list[dict], threshold_deg: float = RRE_DEG[1]) -> dic
     """How the poses beyond `threshold_deg` of RRE are wrong: no pose found; the CAD model's up
     axis off by more than UP_WRONG_DEG (`tilted`; `upside_down` beyond UPSIDE_DOWN_DEG, a subset
     of it); or upright but turned about up (`turned`). Across those, `truth_fits_worse` counts
-    the wrong poses whose true pose, ICP-polished, has the higher SCD (runner.truth_fit). None
-    for records without the up error (a results.json from before it)."""
+    the wrong poses whose true pose, ICP-polished, has the higher SCD (runner.truth_fit), and
+    `right_among_other_poses` those with a right pose among the other poses returned with
+    them. None for records without the up error (a results.json from before it)."""
     if any("up_error_deg" not in r for r in records):
         return None
     wrong = [r for r in records if r["rre_deg"] is None or r["rre_deg"] > threshold_deg]
@@ -172,6 +184,10 @@ def failure_modes(records: list[dict], threshold_deg: float = RRE_DEG[1]) -> dic
         "tilted": sum(u > UP_WRONG_DEG for u in up),
         "upside_down": sum(u > UPSIDE_DOWN_DEG for u in up),
         "turned": sum(u <= UP_WRONG_DEG for u in up),
+        # One of the other poses returned with the answer is right (ours).
+        "right_among_other_poses": sum(
+            (r.get("rre_other_poses_deg") or np.inf) <= threshold_deg for r in wrong
+        ),
         # The truth, polished like an answer, fits the model worse than the answer does.
         "truth_fits_worse": sum(
             r.get("scd_truth") is not None and r["scd"] is not None and r["scd_truth"] > r["scd"]

@@ -49,6 +49,7 @@ class EngineParams:
     principal_axes: bool = True  # verify the 24 principal-axes poses too (with `up`: yaws)
     up_yaws: int = 12  # with `up`: that many evenly spaced yaws instead (0 = none)
     principal_axes_sweep: int = 1  # > 1: also those poses turned by 90/sweep deg steps
+    other_poses: int = 2  # distinct runner-up poses of each model returned beside its best
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,15 @@ class Candidate:
     scd: float
     n_correspondences: int
     n_inliers: int
+
+
+@dataclass(frozen=True)
+class PoseHypothesis:
+    """A runner-up pose of one CAD model: ``query ≈ rotation @ cad + translation``."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scd: float  # as RegistrationResult.scd; not ICP-polished
 
 
 @dataclass(frozen=True)
@@ -92,6 +102,10 @@ class RegistrationResult:
     refined: bool = False  # the ICP polish was run and kept
     timed_out: bool = False  # the deadline stopped RANSAC in a set, or skipped verification
     timing_ms: dict[str, float] = field(default_factory=dict)  # match, ransac, verify, refine
+    # The model's next-best poses by SCD, each at least ransac.distinct_deg from the best and
+    # from each other: between different instances the right pose is often the runner-up, and
+    # a caller that can tell them apart (gravity, other views of the object) can pick it.
+    other_poses: tuple[PoseHypothesis, ...] = ()
 
     @property
     def inlier_ratio(self) -> float:
@@ -356,11 +370,12 @@ class RegistrationEngine:
         picks, late = self._verify(query, cads, jobs, pools, scorers, opts, fit)
         timed_out |= late
         clock.lap("verify")
+        p = self.params
         results = [
             _best_of(
                 tuple(c for (jm, *_), c in zip(jobs, candidates, strict=True) if jm == m),
                 tuple(c for (jm, *_), c in zip(jobs, picks, strict=True) if jm == m and c),
-                g, timed_out,
+                g, timed_out, p.other_poses, p.ransac.distinct_deg,
             )
             for m, (_, g) in enumerate(cads)
         ]  # fmt: skip
@@ -385,19 +400,32 @@ class RegistrationEngine:
 
 
 def _best_of(
-    candidates: tuple[Candidate, ...], verified: tuple[Candidate, ...], g: int, timed_out: bool
+    candidates: tuple[Candidate, ...],
+    verified: tuple[Candidate, ...],
+    g: int,
+    timed_out: bool,
+    n_others: int = 0,
+    distinct_deg: float = 10.0,
 ) -> RegistrationResult:
     """The lowest-SCD pose among one model's correspondence sets and its verified hypotheses
-    (before the final ICP polish). `candidates` (one per set) stay the reported diagnostics."""
-    found = [c for c in candidates + verified if c.found]
+    (before the final ICP polish), and up to n_others of the next, each farther than
+    distinct_deg from the poses before it. `candidates` (one per set) stay the reported
+    diagnostics."""
+    found = sorted((c for c in candidates + verified if c.found), key=lambda c: c.scd)
     if not found:
         reason = "RANSAC found no consistent 3-point hypothesis"
         return _failed(candidates, g, reason, timed_out, {})
-    best = min(found, key=lambda c: c.scd)
+    best, kept = found[0], [found[0]]
+    for c in found[1:]:
+        if len(kept) > n_others:
+            break
+        if all(rotation_error_deg(c.rotation, k.rotation) > distinct_deg for k in kept):
+            kept.append(c)
+    others = tuple(PoseHypothesis(c.rotation, c.translation, c.scd) for c in kept[1:])
     return RegistrationResult(
         True, "", best.rotation, best.translation, best.scd, best.scd,
         best.mapping is not None, g, best.n_correspondences, best.n_inliers, candidates,
-        False, timed_out,
+        False, timed_out, other_poses=others,
     )  # fmt: skip
 
 

@@ -109,6 +109,27 @@ def test_register_recovers_the_pose_as_numpy_arrays(connect, server):
     np.testing.assert_allclose(out.T[:3, :3], out.R)
     np.testing.assert_allclose(out.T[:3, 3], out.p)
     assert [a.cad_id for a in out.alternatives] != [] and out.model_dump()["R"] == out.R.tolist()
+    # Distinct runners-up (none when every pose examined is this one, as on an easy query).
+    assert all(
+        _angle_deg(h.R, out.R) > 10 and h.scd >= out.scd_before_refine for h in out.other_poses
+    )
+
+
+def test_other_poses_parse_as_numpy_and_are_optional():
+    """A server from before `other_poses` answers without the field."""
+    body = {
+        "category": "chair", "cad_id": "a", "status": "failed", "reason": "no pose", "R": None,
+        "p": None, "T": None, "scd": None, "scd_before_refine": None, "refined": False,
+        "used_symmetry": False, "symmetry_classes": 2, "retrieval_distance": None,
+        "retrieval_margin": None, "n_correspondences": 0, "n_inliers": 0, "inlier_ratio": 0.0,
+        "alternatives": [], "warnings": [], "timing_ms": {},
+    }  # fmt: skip
+    assert RegisterResponse.model_validate(body).other_poses == []
+    rot = np.eye(3)[[1, 0, 2]] * [[1], [1], [-1]]  # a proper rotation
+    other = {"R": rot.tolist(), "p": [1.0, 2.0, 3.0], "T": np.eye(4).tolist(), "scd": 0.5}
+    (parsed,) = RegisterResponse.model_validate({**body, "other_poses": [other]}).other_poses
+    assert isinstance(parsed.R, np.ndarray) and np.array_equal(parsed.R, rot)
+    assert parsed.p.tolist() == [1.0, 2.0, 3.0] and parsed.T.shape == (4, 4) and parsed.scd == 0.5
 
 
 def test_register_options_travel_in_a_file_upload(connect, server, tmp_path):

@@ -70,6 +70,13 @@ class Alternative(_Model):
     scd: float | None
 
 
+class OtherPose(_Model):
+    R: Matrix  # (3, 3)
+    p: Vector  # (3,), query units
+    T: Matrix  # (4, 4)
+    scd: float  # not ICP-polished
+
+
 class RegisterResponse(_Model):
     category: str
     cad_id: str
@@ -89,6 +96,8 @@ class RegisterResponse(_Model):
     n_inliers: int
     inlier_ratio: float
     alternatives: list[Alternative]
+    # The model's next-best distinct poses by SCD (empty from servers before them).
+    other_poses: list[OtherPose] = []
     warnings: list[str]
     timing_ms: dict[str, float]
 

@@ -12,6 +12,7 @@ from service.api.points import decode_points
 from service.api.schemas import (
     POINT_ROUTE_ERRORS,
     Alternative,
+    OtherPose,
     RegisterBatchRequest,
     RegisterBatchResponse,
     RegisterRequest,
@@ -59,6 +60,15 @@ def to_response(out: Registration) -> RegisterResponse:
         n_inliers=r.n_inliers,
         inlier_ratio=r.inlier_ratio,
         alternatives=others,
+        other_poses=[
+            OtherPose(
+                R=h.rotation.tolist(),
+                p=h.translation.tolist(),
+                T=to_matrix(h.rotation, h.translation).tolist(),
+                scd=h.scd,
+            )
+            for h in (r.other_poses if pose else ())
+        ],
         warnings=list(out.warnings),
         timing_ms=out.timing_ms,
     )

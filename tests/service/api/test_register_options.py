@@ -59,6 +59,25 @@ def test_a_good_registration_is_ok_with_every_quality_figure(client):
     assert np.array(body["T"]).shape == (4, 4) and body["T"][3] == [0, 0, 0, 1]
 
 
+def test_other_poses_are_distinct_runners_up_with_worse_scds(client):
+    _, points, *_ = _posed("table", 6)
+    body = _register(client, category="table", points=points.tolist(), top_k=1)
+    others = body["other_poses"]
+    assert 1 <= len(others) <= 2  # CORSAIR_VERIFY__OTHER_POSES
+    seen = [np.array(body["R"])]
+    for other in others:
+        rot = np.array(other["R"])
+        np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-6)
+        assert np.linalg.det(rot) == pytest.approx(1.0)
+        np.testing.assert_allclose(
+            other["T"], [[*rot[i], other["p"][i]] for i in range(3)] + [[0, 0, 0, 1]]
+        )
+        assert other["scd"] >= body["scd_before_refine"] - 1e-9  # the pose had the lowest SCD
+        # each at least 10 degrees from the pose and from the ones before it
+        assert all(rotation_error_up_to_symmetry(rot, s, [np.eye(3)]) > 10.0 for s in seen)
+        seen.append(rot)
+
+
 def test_top_k_registers_several_models_and_keeps_the_lowest_scd(client):
     _, points, *_ = _posed("chair", 6)
     body = _register(client, category="chair", points=points.tolist(), top_k=3)

@@ -59,6 +59,8 @@ def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
             assert 0 <= r["rre_deg"] <= r["rre_plain_deg"] + 1e-6 <= 180 + 1e-6
             assert r["rte"] >= 0 and r["scd"] >= 0
             assert 0 <= r["up_error_deg"] <= r["rre_plain_deg"] + 1e-4  # a tilt is a rotation
+        other = r["rre_other_poses_deg"]  # the best of ours' other_poses; Open3D has none
+        assert other is None if r["method"] == "open3d" else other is None or 0 <= other <= 180
         # The truth's fit is measured for the wrong poses only.
         assert (r["scd_truth"] is not None) == (r["found"] and r["rre_deg"] > 15.0)
     for row in result["table1"] + result["table2"]:

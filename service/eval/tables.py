@@ -98,7 +98,7 @@ def score(
             metrics.rre(rot, metrics.nearest_symmetric_pose(
                 rot, case.rotation, case.translation, rotation_order, centre
             )[0])
-            for rot, _ in getattr(pose, "others", ())
+            for rot, _ in pose.others
         ),
         default=np.inf,
     )  # fmt: skip
@@ -186,7 +186,8 @@ def failure_modes(records: list[dict], threshold_deg: float = RRE_DEG[1]) -> dic
         "turned": sum(u <= UP_WRONG_DEG for u in up),
         # One of the other poses returned with the answer is right (ours).
         "right_among_other_poses": sum(
-            (r.get("rre_other_poses_deg") or np.inf) <= threshold_deg for r in wrong
+            r.get("rre_other_poses_deg") is not None and r["rre_other_poses_deg"] <= threshold_deg
+            for r in wrong
         ),
         # The truth, polished like an answer, fits the model worse than the answer does.
         "truth_fits_worse": sum(

@@ -173,7 +173,7 @@ def test_a_symmetric_flip_about_an_off_centre_axis_is_no_error(order):
     assert metrics.rte(est_p, p) == pytest.approx(0.0, abs=1e-9)
 
     class Pose:
-        rotation, translation, cad_id, found, ms = est_rot, est_p, "m", True, 1.0
+        rotation, translation, cad_id, found, ms, others = est_rot, est_p, "m", True, 1.0, ()
 
     class Case:
         table, category, query_id, draw, cad_role = "I", "table", "q", 0, "r"

@@ -369,6 +369,9 @@ def register(
     ]
     if out.R is not None and out.p is not None:
         rows += [["R", fmt(out.R)], ["p", fmt(out.p)]]
+    if out.other_poses:  # the next-best distinct poses; --json has their R and p
+        scds = ", ".join(f"{h.scd:.5f}" for h in out.other_poses)
+        rows.append(["others", f"{len(out.other_poses)} more poses, scd {scds} (--json: R, p)"])
     for name, value in rows:
         typer.echo(f"{name:<8} {value}")
     _warn(out.warnings)

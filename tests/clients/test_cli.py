@@ -45,6 +45,8 @@ def test_register_prints_the_pose(server, query):
              "--json")  # fmt: skip
     body = json.loads(r.output)
     np.testing.assert_allclose(body["p"], [0.3, 0.0, -0.2], atol=0.03)
+    assert isinstance(body["other_poses"], list)  # the next-best poses travel in --json too
+    assert all(len(h["R"]) == 3 and len(h["p"]) == 3 for h in body["other_poses"])
     bad = _run(server, "register", query, "--category", "chair", "--up", "0,1")
     assert bad.exit_code == 1 and "--up takes x,y,z" in bad.output
 

@@ -49,6 +49,9 @@ MAX_CONCURRENT, MAX_QUEUED = 2, 4
 DOC_BEGIN, DOC_END = "<!-- drill:begin -->", "<!-- drill:end -->"
 
 
+FIRST_ACK_TIMEOUT_S = 60.0  # kill_drill: the longest wait for a round's first upload
+
+
 # -- the server --------------------------------------------------------------------------------
 
 
@@ -404,7 +407,8 @@ def kill_drill(
 ) -> dict:
     """`rounds` times: start the server, check that every model acknowledged so far is served,
     upload new models from `writers` threads (POST /models), and SIGKILL the server at a random
-    moment (seeded, `kill_after_s` after the start of the uploads) while uploads are in flight.
+    moment (seeded, `kill_after_s` after the round's first acknowledged upload) while uploads
+    are in flight.
     A last start checks everything once more.
 
     lost_models: acknowledged (2xx) before a kill, missing after a restart. unanswered: uploads
@@ -435,9 +439,9 @@ def kill_drill(
         if round_ == rounds:
             server.stop()
             break
-        stop = threading.Event()
+        stop, first_ack = threading.Event(), threading.Event()
 
-        def upload(w: int, server=server, round_=round_, stop=stop) -> None:
+        def upload(w: int, server=server, round_=round_, stop=stop, first_ack=first_ack) -> None:
             with httpx.Client(base_url=server.url, timeout=60) as client:
                 for k in range(10**6):
                     if stop.is_set():
@@ -449,6 +453,7 @@ def kill_drill(
                         outcomes.append(o)
                         if o.accepted:
                             acknowledged.add(cad_id)
+                            first_ack.set()
                         elif o.status is None:
                             unanswered.add(cad_id)
                     if o.status is None:
@@ -456,6 +461,9 @@ def kill_drill(
 
         with ThreadPoolExecutor(writers) as pool:
             futures = [pool.submit(upload, w) for w in range(writers)]
+            # The random moment counts from the round's first acknowledged upload, so that a
+            # slow start (a loaded machine, first-call imports) cannot leave nothing to lose.
+            first_ack.wait(FIRST_ACK_TIMEOUT_S)
             time.sleep(rng.uniform(*kill_after_s))
             server.proc.send_signal(signal.SIGKILL)
             server.proc.wait(10)

@@ -47,8 +47,6 @@ START_TIMEOUT_S = 60.0
 # The server's admission limits (the defaults, stated so the drills do not depend on them).
 MAX_CONCURRENT, MAX_QUEUED = 2, 4
 DOC_BEGIN, DOC_END = "<!-- drill:begin -->", "<!-- drill:end -->"
-
-
 FIRST_ACK_TIMEOUT_S = 60.0  # kill_drill: the longest wait for a round's first upload
 
 

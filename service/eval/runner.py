@@ -160,7 +160,7 @@ def run(
         for s in splits
     }
     records, renders = register_all(
-        chosen, cases, cad_points, symmetries, alignments, progress, gravity, icp_reach
+        chosen, cases, cad_points, symmetries, alignments, progress, icp_reach, gravity
     )
     options = dict(queries=queries, database=database, draws=draws, seed=seed, points=n_points,
                    noise=noise, open3d_iterations=open3d_iterations, gravity=gravity,
@@ -264,14 +264,14 @@ def register_all(
     symmetries,
     n_renders: int,
     progress: bool,
+    icp_reach: dict[str, float],
     gravity: bool = False,
-    icp_reach: dict[str, float] | None = None,
 ):
     """Every method on every case, interleaved (so load changes hit all methods alike); the
     first method calls are a warm-up. Returns the records and a few Table II top-1 cases with
     every method's pose and RRE, for the alignment pictures. gravity: pass each case's true up
     direction (R* @ +y) to the methods (Open3D ignores it). icp_reach: per category, the ICP
-    distance (data units) with which a wrong pose's `scd_truth` is measured (None: not)."""
+    distance (data units) with which a wrong pose's `scd_truth` is measured."""
     for m in methods:  # warm-up: lazy imports, first allocations; not recorded
         m.solve(cases[0].points, cases[0].category, cases[0].cad_id, _up(cases[0], gravity))
     records, renders = [], []
@@ -285,10 +285,9 @@ def register_all(
             order, centre = metrics.either_symmetry(model_sym, query_sym)
             record = score(case, pose, cad_points[key], order, centre)
             record.update(model_rotation_order=model_sym[0], query_rotation_order=query_sym[0])
-            if icp_reach is not None:
-                record["scd_truth"] = truth_fit(
-                    case, pose, record, cad_points[key], order, centre, icp_reach[case.category]
-                )
+            record["scd_truth"] = truth_fit(
+                case, pose, record, cad_points[key], order, centre, icp_reach[case.category]
+            )
             records.append({**record, "method": m.key})
             poses[m.key], errors[m.key] = pose, records[-1]["rre_deg"]
         if i in picks:

@@ -94,14 +94,9 @@ def score(
         rre_sym, rte_sym = metrics.rre(pose.rotation, rot), metrics.rte(pose.translation, trans)
     # The best of the other poses a caller also gets (`other_poses`; ours only).
     other_rre = min(
-        (
-            metrics.rre(rot, metrics.nearest_symmetric_pose(
-                rot, case.rotation, case.translation, rotation_order, centre
-            )[0])
-            for rot, _ in pose.others
-        ),
+        (metrics.rre_symmetric(rot, case.rotation, rotation_order) for rot, _ in pose.others),
         default=np.inf,
-    )  # fmt: skip
+    )
     values = {
         "rre_deg": rre_sym,
         "rre_other_poses_deg": other_rre,

@@ -25,7 +25,7 @@ from service.registration.geometry import (
 )
 from service.registration.icp import icp_refine
 from service.registration.matching import nn_k_pairs
-from service.registration.ransac import RansacParams, inlier_mask, ransac
+from service.registration.ransac import RansacParams, RansacSearch, inlier_mask
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
 from service.timing import Stopwatch
@@ -204,48 +204,45 @@ class RegistrationEngine:
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
 
-    def _solve(self, query, cad, mapping, pairs, scorer, seed, params, opts, fit):
-        rng = np.random.default_rng(seed)
-        if len(pairs) < 3:
-            none = Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
-            return none, None, False
-        src, dst = cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
-        fit_result = ransac(src, dst, params, rng, fit=fit, deadline=opts.deadline)
-        r, t = fit_result.rotation, fit_result.translation
-        scd = scorer.scd(query.xyz, r, t) if fit_result.found else np.inf
-        n_inliers = fit_result.n_inliers
-        return (
-            Candidate(mapping, fit_result.found, r, t, scd, len(pairs), n_inliers),
-            fit_result.hypotheses if fit_result.found else None,
-            fit_result.timed_out,
-        )
-
     def _solve_all(self, query, cads, jobs, scorers, opts, fit):
         """RANSAC on every (model, set) job: a short screening run each, then the full budget
         for the `finalists` jobs whose screening pose has the lowest SCD, whichever model they
-        belong to. A job keeps its RNG stream across both rounds, so its full run repeats the
-        screening samples and can only do better. Returns each job's best pose, its kept
-        hypotheses (None when it found none) and whether the deadline cut RANSAC short."""
-        p, full = self.params, self.params.ransac
-        timed_out = False
-        pools: list = [None] * len(jobs)
+        belong to. A finalist's run continues its screening run (RansacSearch), so its
+        screening samples count towards the full budget and it can only do better. Returns
+        each job's best pose, its kept hypotheses (None when it found none) and whether the
+        deadline cut RANSAC short."""
+        p, budget = self.params, self.params.ransac.max_iterations
+        searches: list[RansacSearch | None] = [None] * len(jobs)
+        for i, (m, s, _, pairs) in enumerate(jobs):
+            if len(pairs) >= 3:
+                src, dst = cads[m][0].xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
+                rng = np.random.default_rng([opts.seed, m, 1 + s])
+                searches[i] = RansacSearch(src, dst, p.ransac, rng, fit)
 
-        def solve(i, params):
-            nonlocal timed_out
-            m, s, mapping, pairs = jobs[i]
-            seed = [opts.seed, m, 1 + s]
-            cand, pools[i], late = self._solve(
-                query, cads[m][0], mapping, pairs, scorers[m], seed, params, opts, fit
-            )
-            timed_out |= late
-            return cand
+        def solve(i, iterations) -> Candidate:
+            m, _, mapping, pairs = jobs[i]
+            search = searches[i]
+            if search is None:
+                return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
+            search.run(iterations, opts.deadline)
+            fit_result = search.result()
+            r, t = fit_result.rotation, fit_result.translation
+            scd = scorers[m].scd(query.xyz, r, t) if fit_result.found else np.inf
+            return Candidate(mapping, fit_result.found, r, t, scd, len(pairs), fit_result.n_inliers)
 
-        if len(jobs) <= p.finalists or p.screen_iterations >= full.max_iterations:
-            return [solve(i, full) for i in range(len(jobs))], pools, timed_out
-        quick = replace(full, max_iterations=p.screen_iterations)
-        results = [solve(i, quick) for i in range(len(jobs))]
-        for i in sorted(range(len(jobs)), key=lambda i: results[i].scd)[: p.finalists]:
-            results[i] = solve(i, full)
+        everyone = range(len(jobs))
+        if len(jobs) <= p.finalists or p.screen_iterations >= budget:
+            results = [solve(i, budget) for i in everyone]
+        else:
+            results = [solve(i, p.screen_iterations) for i in everyone]
+            finalists = sorted(everyone, key=lambda i: results[i].scd)[: p.finalists]
+            for i in finalists:
+                results[i] = solve(i, budget)
+        pools = [
+            s.result().hypotheses if s is not None and s.result().found else None
+            for s in searches
+        ]  # fmt: skip
+        timed_out = any(s.timed_out for s in searches if s is not None)
         return results, pools, timed_out
 
     def _with_principal_axes(self, query, cads, jobs, pools, up) -> list:

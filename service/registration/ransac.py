@@ -184,42 +184,78 @@ def ransac(
     fit such as yaw-only). `deadline` (a time.perf_counter() value) stops sampling early.
     Deterministic for a given rng state, unless the deadline cuts it short.
     """
-    if len(src) != len(dst) or len(src) < 3:
-        raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
-    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
-    m, thr_sq = len(src), params.distance**2
-    both = np.concatenate([src, dst], axis=1).astype(np.float32)  # for the guided draws
-    subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
-    on_subset, on_all = _Residuals(src[subset], dst[subset]), _Residuals(src, dst)
-    best = (-1, np.eye(3), np.zeros(3))
-    pool = _Pool(params.keep, params.distinct_deg)
-    done, needed, timed_out = 0, float(params.max_iterations), False
-    while done < min(needed, params.max_iterations):
-        if deadline is not None and done > 0 and time.perf_counter() > deadline:
-            timed_out = True
-            break
-        n = min(params.batch, params.max_iterations - done)
-        idx = _draw(both, n, m, rng, params)
-        done += n
-        ok = _valid_samples(src[idx], dst[idx], idx, params)
-        if not ok.any():
-            continue
-        rot, trans = fit(src[idx[ok]], dst[idx[ok]])
-        pre = on_subset.count_inliers(rot, trans, thr_sq)
-        # The best distinct poses of the batch: copies of a strong pose would crowd out the rest.
-        top = _distinct_top(rot, pre, params.rescore_per_batch, pool.cos_min, params.batch // 8)
-        full = on_all.count_inliers(rot[top], trans[top], thr_sq)
-        pool.add(rot[top], trans[top], full)
-        k = int(np.argmax(full))
-        if full[k] > best[0]:
-            best = (int(full[k]), rot[top[k]], trans[top[k]])
-            needed = _iterations_needed(best[0] / m, params.confidence)
-    if best[0] < 3:
-        return RansacResult(False, np.eye(3), np.zeros(3), np.zeros(m, bool), done, timed_out)
-    rot, trans, inliers = _refine(
-        src, dst, on_all, best[1], best[2], thr_sq, params.refine_rounds, fit
-    )
-    return RansacResult(True, rot, trans, inliers, done, timed_out, pool.best())
+    search = RansacSearch(src, dst, params, rng, fit)
+    search.run(params.max_iterations, deadline)
+    return search.result()
+
+
+class RansacSearch:
+    """A RANSAC run that can be continued: `run(n)` samples until n hypotheses in all have been
+    drawn (or the confidence is reached), and `result()` refines the best so far. A short run
+    continued to a larger budget is one run with that budget drawn in two parts, so a screening
+    round's samples are not drawn twice when a set goes on to the full budget."""
+
+    def __init__(self, src, dst, params: RansacParams, rng: np.random.Generator, fit: Fit):
+        if len(src) != len(dst) or len(src) < 3:
+            raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
+        self.src, self.dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+        self.params, self.rng, self.fit = params, rng, fit
+        m = self.m = len(self.src)
+        self.thr_sq = params.distance**2
+        self.both = np.concatenate([self.src, self.dst], axis=1).astype(np.float32)
+        subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
+        self.on_subset = _Residuals(self.src[subset], self.dst[subset])
+        self.on_all = _Residuals(self.src, self.dst)
+        self.best = (-1, np.eye(3), np.zeros(3))
+        self.pool = _Pool(params.keep, params.distinct_deg)
+        self.done, self.needed, self.timed_out = 0, np.inf, False
+        self._result: RansacResult | None = None
+
+    def run(self, max_iterations: int, deadline: float | None = None) -> None:
+        """Sample until `max_iterations` hypotheses in all, the confidence, or the deadline."""
+        p, src, dst = self.params, self.src, self.dst
+        start = self.done
+        while self.done < min(self.needed, max_iterations):
+            if deadline is not None and self.done > start and time.perf_counter() > deadline:
+                self.timed_out = True
+                break
+            n = min(p.batch, max_iterations - self.done)
+            idx = _draw(self.both, n, self.m, self.rng, p)
+            self.done += n
+            self._result = None
+            ok = _valid_samples(src[idx], dst[idx], idx, p)
+            if not ok.any():
+                continue
+            rot, trans = self.fit(src[idx[ok]], dst[idx[ok]])
+            pre = self.on_subset.count_inliers(rot, trans, self.thr_sq)
+            # The best distinct poses of the batch: copies of a strong pose would crowd out the
+            # rest.
+            top = _distinct_top(rot, pre, p.rescore_per_batch, self.pool.cos_min, p.batch // 8)
+            full = self.on_all.count_inliers(rot[top], trans[top], self.thr_sq)
+            self.pool.add(rot[top], trans[top], full)
+            k = int(np.argmax(full))
+            if full[k] > self.best[0]:
+                self.best = (int(full[k]), rot[top[k]], trans[top[k]])
+                self.needed = _iterations_needed(self.best[0] / self.m, p.confidence)
+
+    def result(self) -> RansacResult:
+        """The best hypothesis so far, refined on its inliers, and the kept runners-up."""
+        if self._result is None:
+            self._result = self._finish()
+        return self._result
+
+    def _finish(self) -> RansacResult:
+        m, count, rot, trans = self.m, *self.best
+        if count < 3:
+            none = np.zeros(m, bool)
+            return RansacResult(False, np.eye(3), np.zeros(3), none, self.done, self.timed_out)
+        rounds = self.params.refine_rounds
+        rot, trans, inliers = _refine(
+            self.src, self.dst, self.on_all, rot, trans, self.thr_sq, rounds, self.fit
+        )
+        return RansacResult(
+            True, rot, trans, inliers, self.done, self.timed_out, self.pool.best()
+        )  # fmt: skip
 
 
 def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):

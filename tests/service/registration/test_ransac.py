@@ -13,7 +13,7 @@ from service.registration.geometry import (
     swept_about_axes,
     yaw_poses,
 )
-from service.registration.ransac import RansacParams, ransac
+from service.registration.ransac import RansacParams, RansacSearch, ransac
 
 
 def _pairs(rng, n, outlier_fraction, noise=0.002):
@@ -35,6 +35,47 @@ def test_kabsch_recovers_an_exact_pose_in_batches():
     np.testing.assert_allclose(got_r, rots, atol=1e-9)
     np.testing.assert_allclose(got_t, trans, atol=1e-9)
     assert np.allclose(np.linalg.det(got_r), 1.0)
+
+
+@pytest.mark.parametrize("n", [3, 4, 50, 2000])
+def test_one_point_set_is_fitted_as_the_batched_path_fits_it(n):
+    # The single-set fast path (ICP, RANSAC refinement) computes the covariance differently;
+    # the fit must be the batched one's, reflections and float32 inputs included.
+    rng = np.random.default_rng(n)
+    for trial in range(50):
+        src = rng.normal(size=(n, 3)) * rng.uniform(0.01, 1.0) + rng.normal(size=3)
+        dst = src @ random_rotation(rng).T + rng.normal(size=3)
+        dst += rng.normal(0, rng.uniform(0, 0.3), size=dst.shape)
+        if trial % 3 == 0:
+            dst = -dst  # the best orthogonal map is a reflection
+        if trial % 2 == 0:
+            src = src.astype(np.float32)
+        rot, trans = kabsch(src, dst)
+        batched_rot, batched_trans = kabsch(src[None].astype(np.float64), dst[None])
+        np.testing.assert_allclose(rot, batched_rot[0], atol=1e-8)
+        np.testing.assert_allclose(trans, batched_trans[0], atol=1e-8)
+        assert np.linalg.det(rot) == pytest.approx(1.0)
+
+
+def test_a_continued_search_counts_its_first_samples_and_can_only_gain_inliers():
+    rng = np.random.default_rng(5)
+    src, dst, rot, _, _ = _pairs(rng, 1500, 0.97)
+    params = RansacParams(distance=0.01, max_iterations=2000, confidence=0.999999)
+    search = RansacSearch(src, dst, params, np.random.default_rng(1), kabsch)
+    search.run(250)
+    short = search.result()
+    assert short.iterations == 250
+    search.run(2000)
+    full = search.result()
+    assert full.iterations == 2000  # 250 + 1750: the screening samples are not drawn again
+    assert full.n_inliers >= short.n_inliers
+    assert rotation_error_deg(full.rotation, rot) < 1.0
+    # One run with the whole budget is the plain function, sample for sample.
+    again = RansacSearch(src, dst, params, np.random.default_rng(1), kabsch)
+    again.run(2000)
+    plain = ransac(src, dst, params, np.random.default_rng(1))
+    assert np.array_equal(again.result().rotation, plain.rotation)
+    assert np.array_equal(again.result().inliers, plain.inliers)
 
 
 @pytest.mark.parametrize("outlier_fraction", [0.0, 0.5, 0.8])

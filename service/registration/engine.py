@@ -63,6 +63,9 @@ class Candidate:
     scd: float
     n_correspondences: int
     n_inliers: int
+    # Its screening pose was not among the finalists': no exact SCD and no pose here (found is
+    # False), though its hypotheses were verified with everyone's.
+    screened_out: bool = False
 
 
 @dataclass(frozen=True)
@@ -204,13 +207,20 @@ class RegistrationEngine:
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
 
-    def _solve_all(self, query, cads, jobs, scorers, opts, fit):
+    def _solve_all(self, query, cads, jobs, scorers, opts, fit, sub):
         """RANSAC on every (model, set) job: a short screening run each, then the full budget
-        for the `finalists` jobs whose screening pose has the lowest SCD, whichever model they
+        for the `finalists` jobs whose screening pose fits the query best, whichever model they
         belong to. A finalist's run continues its screening run (RansacSearch), so its
-        screening samples count towards the full budget and it can only do better. Returns
-        each job's best pose, its kept hypotheses (None when it found none) and whether the
-        deadline cut RANSAC short."""
+        screening samples count towards the full budget and it can only do better.
+
+        The screening ranks each set's refined pose by the coarse score verification uses (the
+        truncated SCD of the query subsample `sub`, looked up in the model's distance field):
+        most sets are screened out, and their exact SCDs took about 10% of a table's RANSAC.
+        (Ranking the unrefined poses saved as much again, but lost 1-2 table cases per cell
+        of `corsair eval`.) Only the finalists, and for a model with none of them its best
+        screened set, get the exact SCD; the others are reported as screened out, and their
+        hypotheses still go to verification. Returns each job's candidate, its kept hypotheses
+        (None when it found none) and whether the deadline cut RANSAC short."""
         p, budget = self.params, self.params.ransac.max_iterations
         searches: list[RansacSearch | None] = [None] * len(jobs)
         for i, (m, s, _, pairs) in enumerate(jobs):
@@ -219,31 +229,67 @@ class RegistrationEngine:
                 rng = np.random.default_rng([opts.seed, m, 1 + s])
                 searches[i] = RansacSearch(src, dst, p.ransac, rng, fit)
 
-        def solve(i, iterations) -> Candidate:
+        def finish(i) -> Candidate:
             m, _, mapping, pairs = jobs[i]
             search = searches[i]
-            if search is None:
+            if search is None or not search.found:
                 return Candidate(mapping, False, np.eye(3), np.zeros(3), np.inf, len(pairs), 0)
-            search.run(iterations, opts.deadline)
             fit_result = search.result()
             r, t = fit_result.rotation, fit_result.translation
-            scd = scorers[m].scd(query.xyz, r, t) if fit_result.found else np.inf
-            return Candidate(mapping, fit_result.found, r, t, scd, len(pairs), fit_result.n_inliers)
+            scd = scorers[m].scd(query.xyz, r, t)
+            return Candidate(mapping, True, r, t, scd, len(pairs), fit_result.n_inliers)
+
+        def screen(i) -> float:
+            search = searches[i]
+            if search is None:
+                return np.inf
+            search.run(p.screen_iterations, opts.deadline)
+            if not search.found:
+                return np.inf
+            fit_result = search.result()
+            rot, trans = fit_result.rotation, fit_result.translation
+            field = self.distance_field(cads[jobs[i][0]][0])
+            return float(field.mean_distance(sub, rot[None], trans[None])[0])
 
         everyone = range(len(jobs))
         if len(jobs) <= p.finalists or p.screen_iterations >= budget:
-            results = [solve(i, budget) for i in everyone]
+            for search in searches:
+                if search is not None:
+                    search.run(budget, opts.deadline)
+            results = [finish(i) for i in everyone]
         else:
-            results = [solve(i, p.screen_iterations) for i in everyone]
-            finalists = sorted(everyone, key=lambda i: results[i].scd)[: p.finalists]
+            coarse = [screen(i) for i in everyone]
+            finalists = sorted(everyone, key=lambda i: coarse[i])[: p.finalists]
             for i in finalists:
-                results[i] = solve(i, budget)
-        pools = [
-            s.result().hypotheses if s is not None and s.result().found else None
-            for s in searches
-        ]  # fmt: skip
+                if searches[i] is not None:
+                    searches[i].run(budget, opts.deadline)
+            scored = set(finalists)
+            for m in {jm for jm, *_ in jobs} - {jobs[i][0] for i in finalists}:
+                scored.add(min((i for i in everyone if jobs[i][0] == m), key=lambda i: coarse[i]))
+            results = [
+                finish(i) if i in scored else self._screened_out(jobs[i], searches[i])
+                for i in everyone
+            ]
+        pools = [s.hypotheses() if s is not None and s.found else None for s in searches]
         timed_out = any(s.timed_out for s in searches if s is not None)
         return results, pools, timed_out
+
+    @staticmethod
+    def _screened_out(job, search) -> Candidate:
+        """A set that did not reach the final round: its inliers, no pose or exact SCD."""
+        _, _, mapping, pairs = job
+        n_inliers = 0 if search is None else search.best_inliers
+        nan = np.full(3, np.nan)
+        return Candidate(
+            mapping,
+            False,
+            np.full((3, 3), np.nan),
+            nan,
+            np.inf,
+            len(pairs),
+            n_inliers,
+            screened_out=True,
+        )
 
     def _with_principal_axes(self, query, cads, jobs, pools, up) -> list:
         """Each model's unconstrained set also proposes feature-free poses, so that verification
@@ -272,7 +318,7 @@ class RegistrationEngine:
             pools[j] = (rot, trans, count)
         return pools
 
-    def _verify(self, query, cads, jobs, pools, scorers, opts, fit):
+    def _verify(self, query, cads, jobs, pools, scorers, opts, fit, sub):
         """Geometric verification of the RANSAC hypotheses, one extra candidate per pick.
 
         RANSAC ranks poses by feature inliers. Between different instances that often favours a
@@ -290,8 +336,6 @@ class RegistrationEngine:
             return picks, False
         if opts.deadline is not None and time.perf_counter() > opts.deadline:
             return picks, True  # out of time: RANSAC's own poses only
-        rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
-        sub = query.xyz[rng.choice(len(query.xyz), min(p.verify_points, len(query.xyz)), False)]
         thr_sq = p.ransac.distance**2
         same = p.ransac.distinct_deg  # nearer rotations of one model are one pose
         scored = []  # (coarse SCD, job, hypothesis)
@@ -359,12 +403,16 @@ class RegistrationEngine:
         clock.lap("match")
         # RANSAC on every set; score each pose by the single-direction Chamfer distance.
         scorers = [self._scorer(cad) for cad, _ in cads]
-        candidates, pools, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit)
+        # The query subsample of the coarse scores (screening, verification) and the short ICPs.
+        rng = np.random.default_rng([opts.seed, len(query.xyz), 7])
+        n_sub = min(self.params.verify_points, len(query.xyz))
+        sub = query.xyz[rng.choice(len(query.xyz), n_sub, False)]
+        candidates, pools, timed_out = self._solve_all(query, cads, jobs, scorers, opts, fit, sub)
         clock.lap("ransac")
         if self.params.principal_axes and (opts.up is None or self.params.up_yaws > 0):
             pools = self._with_principal_axes(query, cads, jobs, pools, opts.up)
         # Check the runners-up of every set on the geometry too; the lowest SCD still wins.
-        picks, late = self._verify(query, cads, jobs, pools, scorers, opts, fit)
+        picks, late = self._verify(query, cads, jobs, pools, scorers, opts, fit, sub)
         timed_out |= late
         clock.lap("verify")
         p = self.params

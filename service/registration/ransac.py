@@ -238,6 +238,24 @@ class RansacSearch:
                 self.best = (int(full[k]), rot[top[k]], trans[top[k]])
                 self.needed = _iterations_needed(self.best[0] / self.m, p.confidence)
 
+    @property
+    def found(self) -> bool:
+        """Whether some hypothesis so far has the 3 inliers of a pose."""
+        return self.best[0] >= 3
+
+    @property
+    def best_inliers(self) -> int:
+        """The inliers of the most-inlier hypothesis so far (before refining)."""
+        return max(self.best[0], 0)
+
+    def best_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The most-inlier hypothesis so far, unrefined: (rotation, translation)."""
+        return self.best[1], self.best[2]
+
+    def hypotheses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kept runners-up so far (RansacResult.hypotheses), without refining the best."""
+        return self.pool.best()
+
     def result(self) -> RansacResult:
         """The best hypothesis so far, refined on its inliers, and the kept runners-up."""
         if self._result is None:
@@ -245,8 +263,8 @@ class RansacSearch:
         return self._result
 
     def _finish(self) -> RansacResult:
-        m, count, rot, trans = self.m, *self.best
-        if count < 3:
+        m, (_, rot, trans) = self.m, self.best
+        if not self.found:
             none = np.zeros(m, bool)
             return RansacResult(False, np.eye(3), np.zeros(3), none, self.done, self.timed_out)
         rounds = self.params.refine_rounds

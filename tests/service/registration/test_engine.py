@@ -71,8 +71,32 @@ def test_same_seed_same_pose_and_every_candidate_is_reported():
     assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
     # One unconstrained set plus the 8 cyclic part mappings of G = 4.
     assert len(a.candidates) == 9 and a.candidates[0].mapping is None
+    # The 3 finalists of the screening get a refined pose and an exact SCD; the other 6 sets
+    # are reported as screened out, with their feature inliers and no pose.
+    finalists = [c for c in a.candidates if not c.screened_out]
+    assert len(finalists) == ENGINE.params.finalists
+    assert all(c.found and np.isfinite(c.scd) for c in finalists)
+    out = [c for c in a.candidates if c.screened_out]
+    assert all(not c.found and c.scd == np.inf and c.n_inliers > 0 for c in out)
     # The verified runners-up compete with the sets' own poses: never worse than the best set.
     assert a.scd_before_refine <= min(c.scd for c in a.candidates if c.found)
+
+
+def test_a_model_without_a_finalist_set_still_gets_its_best_screened_pose():
+    # With one finalist over two models, the screening leaves one model none: its best
+    # screened set is refined and scored all the same, so every model has a pose to compare.
+    extractor = ClassicalExtractor()
+    rot, trans = _pose(6)
+    query = extractor.extract(generate("table", 6).sample(4000, seed=1) @ rot.T + trans)
+    cads = [(extractor.extract(generate("table", i).sample(4000, seed=0)), 4) for i in (6, 7)]
+    engine = RegistrationEngine(replace(ENGINE.params, finalists=1))
+    results, _ = engine.register_many(query, cads, seed=0)
+    assert all(r.found and np.isfinite(r.scd) for r in results)
+    scored = [[c for c in r.candidates if not c.screened_out] for r in results]
+    assert sorted(len(s) for s in scored) == [1, 1]  # the finalist, and the other's best
+    # The model the query was sampled from fits it better (the pose is another test's job: one
+    # finalist is a small budget).
+    assert results[0].scd < results[1].scd
 
 
 def _half_turn_ambiguous_chair():

@@ -33,13 +33,15 @@ def test_open3d_baseline_recovers_a_coarse_pose_of_a_resampled_chair(chair, pose
     assert np.linalg.norm(trans_est - trans) < MAX_TRANSLATION
 
 
-def test_open3d_baseline_same_seed_same_pose(chair):
-    # The same inliers and pose, but not always the same bits: Open3D's RANSAC runs on OpenMP
-    # threads, and on a busy machine (a CI run beside it) 5 of 8 repeats gave a pose that was
-    # not bit-identical, with the same 839 inliers. This test failed twice that way.
+def test_open3d_baseline_repeats_a_seed_to_within_its_precision(chair):
+    # Not bit for bit: Open3D's RANSAC runs on OpenMP threads, and on a busy machine repeats of
+    # one seed return different hypotheses with the same or nearly the same inliers. 5 of 8
+    # repeats once gave a pose that was not bit-identical (the same 839 inliers), and a
+    # session-7 run beside other jobs gave two poses 2.6 deg apart with equal inlier counts.
+    # What holds is the pose to within RANSAC's own precision (about 5 deg, the module note).
     cad = chair.sample(3000, seed=1)
     query = chair.sample(3000, seed=2) @ random_rotation(np.random.default_rng(5)).T
     a, b = (register_open3d(query, cad, seed=3, max_iterations=20_000) for _ in range(2))
-    assert a[2] == b[2]
-    assert rotation_error_up_to_symmetry(a[0], b[0], [np.eye(3)]) < 0.1
-    assert np.linalg.norm(a[1] - b[1]) < 1e-3
+    assert abs(a[2] - b[2]) <= 0.02 * max(a[2], b[2])
+    assert rotation_error_up_to_symmetry(a[0], b[0], [np.eye(3)]) < 5.0
+    assert np.linalg.norm(a[1] - b[1]) < 0.045

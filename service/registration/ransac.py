@@ -248,10 +248,6 @@ class RansacSearch:
         """The inliers of the most-inlier hypothesis so far (before refining)."""
         return max(self.best[0], 0)
 
-    def best_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """The most-inlier hypothesis so far, unrefined: (rotation, translation)."""
-        return self.best[1], self.best[2]
-
     def hypotheses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kept runners-up so far (RansacResult.hypotheses), without refining the best."""
         return self.pool.best()

@@ -1,6 +1,7 @@
 """Single-direction Chamfer distance (SCD), the score that picks the best pose."""
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 
@@ -54,7 +55,16 @@ class DistanceField:
         shape = np.ceil((cad_xyz.max(axis=0) + truncate - self.origin) / cell).astype(int) + 1
         axes = [self.origin[i] + cell * np.arange(shape[i]) for i in range(3)]
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        dist, _ = tree.query(nodes, k=1, distance_upper_bound=truncate)
+        # Only nodes near a point can be nearer than `truncate` to one: a point within truncate
+        # of a node has its own nearest node within truncate / cell + 1/2 cells of it on every
+        # axis, so dilating the points' nearest nodes by that many (whole) cells keeps every
+        # such node. The rest are `truncate` without a search (most of a table's box is empty).
+        near = np.zeros(shape, bool)
+        near[tuple(np.rint((cad_xyz - self.origin) / cell).astype(np.intp).T)] = True
+        reach = int(np.floor(truncate / cell + 0.5 + 1e-9))  # (the margin: float rounding)
+        near = ndimage.maximum_filter(near, size=2 * reach + 1, mode="constant").reshape(-1)
+        dist = np.full(len(nodes), np.inf)
+        dist[near], _ = tree.query(nodes[near], k=1, distance_upper_bound=truncate)
         # float16: distances under `truncate` (a few voxels) keep 3 significant digits.
         self.grid = np.minimum(dist, truncate).astype(np.float16).reshape(*shape)
 

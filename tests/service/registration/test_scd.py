@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from model.shapes import generate
 from service.registration.geometry import random_rotation
@@ -30,6 +31,20 @@ def test_distance_field_ranks_poses_like_the_exact_truncated_scd():
     assert np.abs(coarse - exact).max() <= 0.5 * np.sqrt(3) * cell + 1e-6
     assert np.argmin(coarse) == 0
     assert np.corrcoef(coarse, exact)[0, 1] > 0.95
+
+
+@pytest.mark.parametrize("cell,truncate", [(0.03, 0.12), (0.06, 0.12), (0.03, 0.05), (0.07, 0.2)])
+def test_every_grid_node_holds_its_truncated_distance_to_the_nearest_point(cell, truncate):
+    # The field searches only the nodes near a point; the others must still be `truncate`,
+    # and the searched ones the nearest distance, exactly as a search of every node gives.
+    cad = generate("table", 3).sample(3000, seed=0) + np.float32(0.013)
+    field = ChamferScorer(cad).field(cell, truncate)
+    axes = [field.origin[i] + cell * np.arange(n) for i, n in enumerate(field.grid.shape)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    nearest, _ = cKDTree(cad).query(nodes, k=1)  # every node searched
+    expected = np.minimum(nearest, truncate).astype(np.float16).reshape(field.grid.shape)
+    np.testing.assert_array_equal(field.grid, expected)
+    assert (field.grid == np.float16(truncate)).any() and (field.grid < truncate / 2).any()
 
 
 def test_points_off_the_grid_count_as_the_truncation_distance():

@@ -161,6 +161,19 @@ def test_past_the_deadline_verification_is_skipped_and_the_result_says_so():
     assert rotation_error_up_to_symmetry(late.rotation, _pose(7)[0], [np.eye(3)]) > 170.0
 
 
+def test_past_the_deadline_the_screened_sets_still_give_a_pose():
+    # Every set draws one batch before the deadline is checked, in the screening and again in
+    # the final round, so a late request still has poses to pick from (and says it was late).
+    shape = generate("table", 5)
+    extractor = ClassicalExtractor()
+    cad = extractor.extract(shape.sample(4000, seed=0))
+    rot, trans = _pose(5)
+    query = extractor.extract(shape.sample(4000, seed=1) @ rot.T + trans)
+    late = ENGINE.register(query, cad, g=4, seed=9, deadline=time.perf_counter() - 1.0)
+    assert late.found and late.timed_out and np.isfinite(late.scd)
+    assert sum(not c.screened_out for c in late.candidates) == ENGINE.params.finalists
+
+
 def test_principal_axes_poses_register_a_full_view_that_the_features_cannot():
     # Features that are pure noise: no correspondence is right, and RANSAC's few samples
     # (200) find no pose near the truth. No ICP (refine=False), which from a rough pose on

@@ -61,12 +61,18 @@ def test_fpfh_recovers_a_random_pose_of_a_resampled_shape(category, g, seed):
     assert result.scd <= result.scd_before_refine  # ICP is kept only when it helps
 
 
-def test_same_seed_same_pose_and_every_candidate_is_reported():
+def _resampled_table():
+    """FPFH of a generated table (G = 4: 9 correspondence sets) and of a posed resampling."""
     shape = generate("table", 5)
     extractor = ClassicalExtractor()
     cad = extractor.extract(shape.sample(4000, seed=0))
     rot, trans = _pose(5)
     query = extractor.extract(shape.sample(4000, seed=1) @ rot.T + trans)
+    return query, cad
+
+
+def test_same_seed_same_pose_and_every_candidate_is_reported():
+    query, cad = _resampled_table()
     a, b = (ENGINE.register(query, cad, g=4, seed=9) for _ in range(2))
     assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
     # One unconstrained set plus the 8 cyclic part mappings of G = 4.
@@ -164,11 +170,7 @@ def test_past_the_deadline_verification_is_skipped_and_the_result_says_so():
 def test_past_the_deadline_the_screened_sets_still_give_a_pose():
     # Every set draws one batch before the deadline is checked, in the screening and again in
     # the final round, so a late request still has poses to pick from (and says it was late).
-    shape = generate("table", 5)
-    extractor = ClassicalExtractor()
-    cad = extractor.extract(shape.sample(4000, seed=0))
-    rot, trans = _pose(5)
-    query = extractor.extract(shape.sample(4000, seed=1) @ rot.T + trans)
+    query, cad = _resampled_table()
     late = ENGINE.register(query, cad, g=4, seed=9, deadline=time.perf_counter() - 1.0)
     assert late.found and late.timed_out and np.isfinite(late.scd)
     assert sum(not c.screened_out for c in late.candidates) == ENGINE.params.finalists

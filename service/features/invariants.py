@@ -50,13 +50,7 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     """(M, KINDS['invariant'] - 1) float32 rotation- and translation-invariant features."""
     xyz = np.asarray(means, np.float64)
     m = len(xyz)
-    # One neighbour search at the largest radius; each radius keeps its share of the pairs.
-    pairs = cKDTree(xyz).query_pairs(max(RADII_VOXELS) * voxel_size, output_type="ndarray")
-    # Contiguous index arrays and np.take: fancy indexing by the strided columns of `pairs`
-    # costs 3-4x more, and there are tens of thousands of pairs.
-    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
-    gap = np.take(xyz, i, axis=0) - np.take(xyz, j, axis=0)
-    gap2 = np.einsum("ka,ka->k", gap, gap)
+    tree = cKDTree(xyz)
     # Per voxel, the sums over its neighbours of 1, x and the 6 distinct entries of x x^T, by
     # sparse products (x centred on the cloud's centroid, so the raw moments lose no precision
     # in float64: coordinates are O(1), covariances O(r^2)).
@@ -66,9 +60,14 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     columns, normals = [], None
     for radius in RADII_VOXELS:
         r = radius * voxel_size
-        keep = gap2 <= r * r
-        upper = sparse.coo_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(m, m))
-        upper = upper.tocsr()
+        # One search per radius: the smaller one costs half of selecting its pairs from the
+        # larger one's by their lengths. Contiguous index arrays: products by the strided
+        # columns of `pairs` cost more, and there are tens of thousands of pairs.
+        pairs = tree.query_pairs(r, output_type="ndarray")
+        i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+        # COO, not CSR: a product by a COO matrix needs no sorted rows, and the sort was two
+        # thirds of this loop's time.
+        upper = sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(m, m))
         sums = upper @ moments + upper.T @ moments + moments  # each voxel is its own neighbour
         count = sums[:, -1]
         mean = sums[:, :3] / count[:, None]
@@ -76,7 +75,11 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
         second[:, rows, cols] = sums[:, 3:9] / count[:, None]
         second[:, cols, rows] = second[:, rows, cols]
         cov = second - mean[:, :, None] * mean[:, None, :]
-        eigval, eigvec = np.linalg.eigh(cov)  # ascending
+        if normals is None:  # the normals come from the first radius; the rest need no vectors
+            eigval, eigvec = np.linalg.eigh(cov)  # ascending
+            normals = eigvec[:, :, 0]
+        else:
+            eigval = np.linalg.eigvalsh(cov)  # half of eigh's time
         eigval = np.maximum(eigval, 0.0)
         l1 = np.maximum(eigval[:, 2], 1e-12)
         columns += [
@@ -86,8 +89,6 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
             np.linalg.norm(mean - centred, axis=1) / r,
             count / (np.pi * radius**2),
         ]
-        if normals is None:
-            normals = eigvec[:, :, 0]
     dist = np.linalg.norm(centred, axis=1)
     rms = max(float(np.sqrt(np.mean(dist**2))), 1e-12)
     radial = centred / np.maximum(dist, 1e-12)[:, None]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from model.shapes import generate
-from service.features.invariants import KINDS, channels, input_features
+from service.features.invariants import KINDS, RADII_VOXELS, channels, input_features
 from service.features.kernel_maps import voxelise
 from service.registration.geometry import random_rotation
 
@@ -23,6 +23,46 @@ def test_invariant_features_do_not_change_with_the_pose(category, seed):
     after = input_features("invariant", means @ rotation.T + [3.0, -2.0, 0.5], VOXEL)
     assert before.shape == (len(means), KINDS["invariant"]) and before.dtype == np.float32
     np.testing.assert_allclose(after, before, atol=1e-4)
+
+
+def _by_definition(means: np.ndarray) -> np.ndarray:
+    """The module docstring's features, voxel by voxel, from all pairwise distances."""
+    centred = means - means.mean(axis=0)
+    dist = np.linalg.norm(centred[:, None] - centred[None], axis=-1)
+    rows = []
+    for x, near in zip(centred, dist, strict=True):
+        row, normal = [], None
+        for radius in RADII_VOXELS:
+            hood = centred[near <= radius * VOXEL]  # the voxel itself included
+            mean = hood.mean(axis=0)
+            values, vectors = np.linalg.eigh(np.cov(hood.T, bias=True))
+            l3, l2, l1 = np.maximum(values, 0.0)
+            normal = vectors[:, 0] if normal is None else normal
+            fill = len(hood) / (np.pi * radius**2)
+            row += [(l1 - l2) / l1, (l2 - l3) / l1, l3 / l1]
+            row += [np.linalg.norm(mean - x) / (radius * VOXEL), fill]
+        rms = np.sqrt(np.mean(np.sum(centred**2, axis=1)))
+        radial = x / np.linalg.norm(x)
+        rows.append([1.0, *row, np.linalg.norm(x) / rms, abs(normal @ radial)])
+    return np.array(rows)
+
+
+def test_invariant_features_are_their_definitions_voxel_by_voxel():
+    means = _means(generate("table", 5).sample(3000)).astype(np.float64)
+    ours = input_features("invariant", means, VOXEL)
+    expected = _by_definition(means)
+    # The normal's sign is arbitrary, and so is its direction where the two smallest
+    # eigenvalues are (nearly) equal: compare |n . radial| only where the normal is defined.
+    first = RADII_VOXELS[0] * VOXEL
+    centred = means - means.mean(axis=0)
+    defined = np.ones(len(means), bool)
+    for v, x in enumerate(centred):
+        hood = centred[np.linalg.norm(centred - x, axis=1) <= first]
+        l3, l2, _ = np.linalg.eigvalsh(np.cov(hood.T, bias=True))
+        defined[v] = l2 - l3 > 1e-3 * max(l2, 1e-12)
+    assert defined.mean() > 0.5
+    np.testing.assert_allclose(ours[:, :-1], expected[:, :-1], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(ours[defined, -1], expected[defined, -1], atol=1e-4)
 
 
 def test_features_tell_flat_regions_from_edges_and_follow_the_voxel_order():

@@ -24,7 +24,7 @@ from service.registration.geometry import (
     yaw_poses,
 )
 from service.registration.icp import icp_refine
-from service.registration.matching import nn_k_pairs
+from service.registration.matching import knn, nn_k_pairs
 from service.registration.ransac import RansacParams, RansacSearch, inlier_mask
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
@@ -186,23 +186,25 @@ class RegistrationEngine:
         query_segmentation: the query's split into g parts, when the caller has it already.
         """
         k = self.params.k
-        sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [
-            (None, nn_k_pairs(query.local, cad.local, k))
-        ]
         if not self.params.use_symmetry or g < 2:
-            return sets
+            return [(None, nn_k_pairs(query.local, cad.local, k))]
         seg_q = query_segmentation or self._segment(query, g, rng)
         seg_c = self._cad_segment(cad, g)
         q_parts = [np.flatnonzero(seg_q.labels == i) for i in range(g)]
         c_parts = [np.flatnonzero(seg_c.labels == i) for i in range(g)]
-        # A (query part, CAD part) pair recurs across mappings (twice for G = 4): search it once.
+        # Every query point's k nearest in each CAD part, one search per part: a (query part,
+        # CAD part) pair recurs across mappings, and 16 small searches (G = 4) cost twice as
+        # much as 4 of every query point.
+        in_part = [c[knn(query.local, cad.local[c], k)] for c in c_parts]
+        sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [
+            (None, nn_k_pairs(query.local, cad.local, k))
+        ]
         part_pairs: dict[tuple[int, int], np.ndarray] = {}
         for m in part_mappings(seg_q.centres, seg_c.centres):
             for i in range(g):
                 if (i, m[i]) not in part_pairs:
-                    part_pairs[i, m[i]] = nn_k_pairs(
-                        query.local, cad.local, k, q_parts[i], c_parts[m[i]]
-                    )
+                    rows = q_parts[i]
+                    part_pairs[i, m[i]] = _pairs(rows, in_part[m[i]][rows])
             pairs = [part_pairs[i, m[i]] for i in range(g)]
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
@@ -472,6 +474,11 @@ def _best_of(
         best.mapping is not None, g, best.n_correspondences, best.n_inliers, candidates,
         False, timed_out, other_poses=others,
     )  # fmt: skip
+
+
+def _pairs(rows: np.ndarray, nearest: np.ndarray) -> np.ndarray:
+    """(query index, CAD index) pairs (P, 2) of query rows and their nearest CAD points."""
+    return np.stack([np.repeat(rows, nearest.shape[1]), nearest.ravel()], axis=1)
 
 
 def _failed(candidates, g, reason, timed_out, timing_ms) -> RegistrationResult:

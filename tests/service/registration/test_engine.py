@@ -18,6 +18,7 @@ from service.registration.geometry import (
     rotation_between,
     rotation_error_up_to_symmetry,
 )
+from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams
 
 ENGINE = RegistrationEngine(EngineParams(ransac=RansacParams(distance=0.045)))
@@ -86,6 +87,26 @@ def test_same_seed_same_pose_and_every_candidate_is_reported():
     assert all(not c.found and c.scd == np.inf and c.n_inliers > 0 for c in out)
     # The verified runners-up compete with the sets' own poses: never worse than the best set.
     assert a.scd_before_refine <= min(c.scd for c in a.candidates if c.found)
+
+
+def test_each_constrained_set_is_nn_k_within_its_part_pairs():
+    # The symmetry-aided matching searches each CAD part once for every query point; a set
+    # must still be exactly nn_K of each query part within the CAD part it is mapped to.
+    query, cad = _resampled_table()
+    seg_q = ENGINE._segment(query, 4, np.random.default_rng(0))
+    sets = ENGINE.correspondence_sets(query, cad, 4, None, seg_q)
+    seg_c = ENGINE._cad_segment(cad, 4)
+    k = ENGINE.params.k
+    np.testing.assert_array_equal(sets[0][1], nn_k_pairs(query.local, cad.local, k))
+    for mapping, pairs in sets[1:]:
+        expected = [
+            nn_k_pairs(
+                query.local, cad.local, k,
+                np.flatnonzero(seg_q.labels == i), np.flatnonzero(seg_c.labels == j),
+            )
+            for i, j in enumerate(mapping)
+        ]  # fmt: skip
+        np.testing.assert_array_equal(pairs, np.concatenate(expected))
 
 
 def test_a_model_without_a_finalist_set_still_gets_its_best_screened_pose():

@@ -13,6 +13,13 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     if src.ndim == 2:
         return _kabsch_one(src, dst)
+    if src.ndim == 3 and src.shape[1] == 3:
+        return _kabsch_triangles(src, dst)
+    return _kabsch_svd(src, dst)
+
+
+def _kabsch_svd(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """kabsch by the SVD of each covariance (numpy solves them one LAPACK call at a time)."""
     src_mean = src.mean(axis=-2, keepdims=True)
     dst_mean = dst.mean(axis=-2, keepdims=True)
     cov = np.swapaxes(src - src_mean, -1, -2) @ (dst - dst_mean)
@@ -42,6 +49,55 @@ def _kabsch_one(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarra
         vt[2] = -vt[2]
         rot = vt.T @ u.T
     return rot, dst_mean - rot @ src_mean
+
+
+def _kabsch_triangles(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """kabsch for many 3-point sets (n, 3, 3) in closed form: RANSAC's minimal samples, whose
+    batched SVD was a third of its time (numpy calls LAPACK once per 3x3 matrix).
+
+    Three centred points span a plane, so the covariance has rank 2, and the least-squares
+    rotation maps the source triangle's plane onto the destination's (no rotation out of it can
+    add to trace(R H), whose third singular value is 0): with orthonormal frames (e1 along an
+    edge, e3 the normal) of the two triangles, R = F_dst Rz(theta) F_src^T, theta the 2-D
+    Procrustes angle of the in-plane coordinates. The same rotation as the SVD's, to rounding
+    (a test); collinear triples, whose pose is not defined, go to the SVD. Written on (n,)
+    component arrays: numpy's overhead on arrays of 3-vectors was most of the cost.
+    """
+    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+    src_mean, dst_mean = src.mean(axis=1), dst.mean(axis=1)
+    frames, coords, degenerate = [], [], np.zeros(len(src), bool)
+    for tri, mean in ((src, src_mean), (dst, dst_mean)):
+        p = np.ascontiguousarray((tri - mean[:, None]).transpose(1, 2, 0))  # p[point][axis]: (n,)
+        e1 = [p[1][i] - p[0][i] for i in range(3)]
+        f = [p[2][i] - p[0][i] for i in range(3)]
+        e3 = [e1[1] * f[2] - e1[2] * f[1], e1[2] * f[0] - e1[0] * f[2], e1[0] * f[1] - e1[1] * f[0]]
+        len1_sq = e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]
+        len3 = np.sqrt(e3[0] * e3[0] + e3[1] * e3[1] + e3[2] * e3[2])
+        degenerate |= len3 <= 1e-9 * len1_sq  # collinear: no plane, no pose
+        inv1, inv3 = 1.0 / np.sqrt(np.maximum(len1_sq, 1e-300)), 1.0 / np.maximum(len3, 1e-300)
+        e1 = [c * inv1 for c in e1]
+        e3 = [c * inv3 for c in e3]
+        e2 = [e3[1] * e1[2] - e3[2] * e1[1], e3[2] * e1[0] - e3[0] * e1[2], e3[0] * e1[1] - e3[1] * e1[0]]
+        frames.append((e1, e2, e3))
+        coords.append([(sum(q[i] * e1[i] for i in range(3)), sum(q[i] * e2[i] for i in range(3))) for q in p])
+    # The best turn maximises sum_k (u, v)_k . Rz (x, y)_k.
+    cos = sum(x * u + y * v for (x, y), (u, v) in zip(*coords, strict=True))
+    sin = sum(x * v - y * u for (x, y), (u, v) in zip(*coords, strict=True))
+    norm = np.sqrt(cos * cos + sin * sin)
+    degenerate |= norm == 0
+    cos, sin = cos / np.maximum(norm, 1e-300), sin / np.maximum(norm, 1e-300)
+    (s1, s2, s3), (d1, d2, d3) = frames
+    # R = F_dst Rz F_src^T = (cos d1 + sin d2) s1^T + (cos d2 - sin d1) s2^T + d3 s3^T
+    g1 = [cos * d1[i] + sin * d2[i] for i in range(3)]
+    g2 = [cos * d2[i] - sin * d1[i] for i in range(3)]
+    rot = np.empty((len(src), 3, 3))
+    for i in range(3):
+        for j in range(3):
+            rot[:, i, j] = g1[i] * s1[j] + g2[i] * s2[j] + d3[i] * s3[j]
+    if degenerate.any():
+        rot[degenerate] = _kabsch_svd(src[degenerate], dst[degenerate])[0]
+    trans = dst_mean - np.einsum("nij,nj->ni", rot, src_mean)
+    return rot, trans
 
 
 def _det3(m: np.ndarray) -> float:

@@ -57,6 +57,26 @@ def test_one_point_set_is_fitted_as_the_batched_path_fits_it(n):
         assert np.linalg.det(rot) == pytest.approx(1.0)
 
 
+def test_minimal_samples_are_fitted_in_closed_form_as_the_svd_fits_them():
+    # RANSAC's 3-point fits are solved in closed form; they must be the SVD's least-squares
+    # rotations: noisy, mirrored, tiny and huge triangles, and collinear ones (no plane).
+    from service.registration.geometry import _kabsch_svd
+
+    rng = np.random.default_rng(3)
+    n = 600
+    src = rng.normal(size=(n, 3, 3)) * rng.uniform(1e-3, 1e3, size=(n, 1, 1))
+    rot = np.stack([random_rotation(rng) for _ in range(n)])
+    dst = np.einsum("nij,nkj->nki", rot, src) + rng.normal(size=(n, 1, 3))
+    dst += rng.normal(size=dst.shape) * rng.uniform(0, 0.3, size=(n, 1, 1)) * np.abs(src).max()
+    dst[::5] = -dst[::5]  # mirror images: the best rotation is not an exact fit
+    src[1::50, 2] = 3 * src[1::50, 1] - 2 * src[1::50, 0]  # collinear
+    got_r, got_t = kabsch(src, dst)
+    want_r, want_t = _kabsch_svd(src, dst)
+    np.testing.assert_allclose(got_r, want_r, atol=1e-9)
+    np.testing.assert_allclose(got_t, want_t, atol=1e-9 * np.abs(dst).max())
+    np.testing.assert_allclose(np.linalg.det(got_r), 1.0, atol=1e-12)
+
+
 def test_a_continued_search_counts_its_first_samples_and_can_only_gain_inliers():
     rng = np.random.default_rng(5)
     src, dst, rot, _, _ = _pairs(rng, 1500, 0.97)

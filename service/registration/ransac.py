@@ -80,10 +80,12 @@ def _compatible(fixed, drawn, p: RansacParams):
     """Whether correspondences can both be right: the edge between them has the same length on
     both sides (to edge_similarity) and is not short. fixed and drawn are broadcastable arrays
     of correspondences as rows (src xyz, dst xyz), (..., 6). Squared lengths, so no square
-    roots in the inner loop."""
+    roots in the inner loop; summed by components, a third of an einsum's time over the
+    strided halves of a row."""
     gap = fixed - drawn
-    src_sq = np.einsum("...k,...k->...", gap[..., :3], gap[..., :3])
-    dst_sq = np.einsum("...k,...k->...", gap[..., 3:], gap[..., 3:])
+    gap *= gap
+    src_sq = gap[..., 0] + gap[..., 1] + gap[..., 2]
+    dst_sq = gap[..., 3] + gap[..., 4] + gap[..., 5]
     similar = np.minimum(src_sq, dst_sq) >= p.edge_similarity**2 * np.maximum(src_sq, dst_sq)
     return similar & (dst_sq >= (p.min_edge * p.distance) ** 2)
 
@@ -92,10 +94,11 @@ def _first_compatible(both, fixed, n, m, rng, p):
     """For each row of `fixed` (n, f) drawn indices, the first of `guided_tries` uniform draws
     compatible with all of them, and whether one was found. both: (m, 6) src and dst xyz."""
     draws = rng.integers(0, m, size=(n, p.guided_tries))
-    drawn = both[draws]  # gathered once for all the fixed columns
+    # Gathered once for all the fixed columns; np.take, a fifth of fancy indexing's time.
+    drawn = np.take(both, draws, axis=0)
     ok = np.ones(draws.shape, bool)
     for col in fixed.T:
-        ok &= _compatible(both[col][:, None], drawn, p)
+        ok &= _compatible(np.take(both, col, axis=0)[:, None], drawn, p)
     first = ok.argmax(axis=1)
     rows = np.arange(n)
     return draws[rows, first], ok[rows, first]
@@ -223,10 +226,11 @@ class RansacSearch:
             idx = _draw(self.both, n, self.m, self.rng, p)
             self.done += n
             self._result = None
-            ok = _valid_samples(src[idx], dst[idx], idx, p)
+            src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
+            ok = _valid_samples(src_tri, dst_tri, idx, p)
             if not ok.any():
                 continue
-            rot, trans = self.fit(src[idx[ok]], dst[idx[ok]])
+            rot, trans = self.fit(src_tri[ok], dst_tri[ok])
             pre = self.on_subset.count_inliers(rot, trans, self.thr_sq)
             # The best distinct poses of the batch: copies of a strong pose would crowd out the
             # rest.

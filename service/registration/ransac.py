@@ -62,18 +62,23 @@ class RansacResult:
 
 
 def _valid_samples(src_tri: np.ndarray, dst_tri: np.ndarray, idx: np.ndarray, p: RansacParams):
-    """Mask of samples with distinct indices, similar edge lengths and a non-degenerate triangle."""
+    """Mask of samples with distinct indices, similar edge lengths and a non-degenerate triangle.
+    On (n,) component arrays: numpy's overhead on arrays of 3-vectors was most of the cost."""
     distinct = (idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])
-    a, b = [0, 0, 1], [1, 2, 2]
-    src_edges = np.linalg.norm(src_tri[:, a] - src_tri[:, b], axis=-1)
-    dst_edges = np.linalg.norm(dst_tri[:, a] - dst_tri[:, b], axis=-1)
-    similar = np.minimum(src_edges, dst_edges) >= p.edge_similarity * np.maximum(
-        src_edges, dst_edges
-    )
-    area = np.linalg.norm(
-        np.cross(src_tri[:, 1] - src_tri[:, 0], src_tri[:, 2] - src_tri[:, 0]), axis=-1
-    )
-    return distinct & similar.all(axis=1) & (area > 0.01 * p.distance**2)
+    s, d = (np.ascontiguousarray(tri.transpose(1, 2, 0)) for tri in (src_tri, dst_tri))
+    ok = distinct
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        src_edge, dst_edge = (
+            _length(t[i][0] - t[j][0], t[i][1] - t[j][1], t[i][2] - t[j][2]) for t in (s, d)
+        )
+        ok &= np.minimum(src_edge, dst_edge) >= p.edge_similarity * np.maximum(src_edge, dst_edge)
+    e, f = [s[1][k] - s[0][k] for k in range(3)], [s[2][k] - s[0][k] for k in range(3)]
+    area = _length(e[1] * f[2] - e[2] * f[1], e[2] * f[0] - e[0] * f[2], e[0] * f[1] - e[1] * f[0])
+    return ok & (area > 0.01 * p.distance**2)
+
+
+def _length(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    return np.sqrt(x * x + y * y + z * z)
 
 
 def _compatible(fixed, drawn, p: RansacParams):
@@ -284,7 +289,10 @@ def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):
         new_inliers = residuals.inlier_mask(new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
             break
+        same = np.array_equal(new_inliers, inliers)
         rot, trans, inliers = new_rot, new_trans, new_inliers
+        if same:  # the next round would fit the same inliers again: the same pose
+            break
     return rot, trans, inliers
 
 
@@ -295,12 +303,15 @@ def _distinct_top(rot, score, k: int, cos_min: float, look: int) -> np.ndarray:
     # cos of the angle between two rotations: (trace(Ra^T Rb) - 1) / 2, for all pairs at once
     flat = rot[order].reshape(len(order), 9)
     near = (flat @ flat.T - 1.0) / 2.0 > cos_min
+    # Greedy, one kept pose at a time: the next is the best one near none kept so far (a few
+    # vector steps instead of a Python step per candidate, most of them copies of a kept one).
     kept: list[int] = []
-    for i in range(len(order)):
-        if not near[i, kept].any():
-            kept.append(i)
-            if len(kept) == k:
-                break
+    free = np.ones(len(order), bool)
+    while free.any() and len(kept) < k:
+        i = int(np.argmax(free))
+        kept.append(i)
+        free &= ~near[:, i]  # as the candidates see it: near[j, i], j a candidate
+        free[i] = False
     return order[kept].astype(np.int64)
 
 

@@ -29,12 +29,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from service.features.base import Features
 from service.registration.engine import ModelCache
 from service.registration.geometry import principal_axes_poses, principal_frame, yaw_poses
-from service.registration.scd import DistanceField
+from service.registration.scd import DistanceField, NearestPoint
 
 QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per request, so coarse
 # At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the
@@ -110,7 +109,7 @@ class ShapeReranker:
         cell, truncate = fields[0].cell, fields[0].truncate
         volume = np.prod(np.ptp(query.xyz, axis=0) + 2 * truncate)
         cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
-        query_field = DistanceField(query.xyz, cKDTree(query.xyz), cell, truncate)
+        query_field = DistanceField(query.xyz, NearestPoint(query.xyz), cell, truncate)
         frame = principal_frame(query.xyz)
         query_sub = spread_subsample(query.xyz, self.params.points)
 

@@ -1,8 +1,26 @@
 """Single-direction Chamfer distance (SCD), the score that picks the best pose."""
 
 import numpy as np
+from pykdtree.kdtree import KDTree
 from scipy import ndimage
-from scipy.spatial import cKDTree
+
+
+class NearestPoint:
+    """Exact nearest-neighbour search in a fixed 3-D point set (pykdtree).
+
+    Why not scipy's cKDTree: the same answers at about half its time per query point (twice
+    that again on 2 OpenMP threads), and these searches (every ICP step, every exact SCD) were
+    the largest single cost of a registration.
+    """
+
+    def __init__(self, xyz: np.ndarray):
+        self._tree = KDTree(np.ascontiguousarray(xyz, np.float64))
+
+    def query(self, points: np.ndarray, bound: float = np.inf):
+        """Distances (N,) and indices (N,) of each point's nearest; none within `bound` gives
+        distance inf and index len(xyz), as cKDTree's distance_upper_bound."""
+        points = np.ascontiguousarray(points, np.float64)
+        return self._tree.query(points, 1, distance_upper_bound=None if bound == np.inf else bound)
 
 
 class ChamferScorer:
@@ -15,7 +33,7 @@ class ChamferScorer:
     """
 
     def __init__(self, cad_xyz: np.ndarray):
-        self._tree = cKDTree(cad_xyz)
+        self._tree = NearestPoint(cad_xyz)
         self._xyz = cad_xyz
         self._field: tuple[tuple[float, float], DistanceField] | None = None
 
@@ -24,7 +42,7 @@ class ChamferScorer:
         Points with none within `bound` get distance inf (and index N): the search stops early,
         which is what makes ICP from a poor pose cheap."""
         in_cad_frame = (query_xyz - trans) @ rot
-        return self._tree.query(in_cad_frame, k=1, distance_upper_bound=bound)
+        return self._tree.query(in_cad_frame, bound)
 
     def scd(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> float:
         dist, _ = self.nearest(query_xyz, rot, trans)
@@ -47,7 +65,7 @@ class DistanceField:
     Points beyond the grid, which covers the model plus `truncate`, count as `truncate`.
     """
 
-    def __init__(self, cad_xyz: np.ndarray, tree: cKDTree, cell: float, truncate: float):
+    def __init__(self, cad_xyz: np.ndarray, tree: NearestPoint, cell: float, truncate: float):
         if cell <= 0 or truncate <= 0:
             raise ValueError(f"cell and truncate must be positive; got {cell}, {truncate}")
         self.cell, self.truncate = float(cell), float(truncate)
@@ -64,7 +82,7 @@ class DistanceField:
         reach = int(np.floor(truncate / cell + 0.5 + 1e-9))  # (the margin: float rounding)
         near = ndimage.maximum_filter(near, size=2 * reach + 1, mode="constant").reshape(-1)
         dist = np.full(len(nodes), np.inf)
-        dist[near], _ = tree.query(nodes[near], k=1, distance_upper_bound=truncate)
+        dist[near], _ = tree.query(nodes[near], truncate)
         # float16: distances under `truncate` (a few voxels) keep 3 significant digits.
         self.grid = np.minimum(dist, truncate).astype(np.float16).reshape(*shape)
 

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 from model.shapes import generate
 from service.errors import InvalidRequest
@@ -14,7 +13,7 @@ from service.registration.geometry import (
     random_rotation,
     rotation_about,
 )
-from service.registration.scd import DistanceField
+from service.registration.scd import DistanceField, NearestPoint
 from service.rerank import RerankParams, ShapeReranker, aligned_chamfer, spread_subsample
 
 VOXEL, TRUNCATE = 0.03, 0.12
@@ -29,7 +28,7 @@ def _features(xyz):
 
 
 def _field(xyz):
-    return DistanceField(xyz, cKDTree(xyz), VOXEL, TRUNCATE)
+    return DistanceField(xyz, NearestPoint(xyz), VOXEL, TRUNCATE)
 
 
 def _posed(xyz, seed):
@@ -41,7 +40,7 @@ def _posed(xyz, seed):
 def test_a_posed_resampled_copy_is_nearer_than_other_chairs(seed):
     cad = _cloud("chair", 3)
     query = _posed(_cloud("chair", 3, sample_seed=seed + 10), seed)
-    q_field = DistanceField(query, cKDTree(query), 2 * VOXEL, TRUNCATE)
+    q_field = DistanceField(query, NearestPoint(query), 2 * VOXEL, TRUNCATE)
     frame = principal_frame(query)
 
     def chamfer(cad):

@@ -4,7 +4,7 @@ from scipy.spatial import cKDTree
 
 from model.shapes import generate
 from service.registration.geometry import random_rotation
-from service.registration.scd import ChamferScorer
+from service.registration.scd import ChamferScorer, NearestPoint
 
 
 def _poses(rng, n):
@@ -65,3 +65,18 @@ def test_field_parameters_must_be_positive():
     scorer = ChamferScorer(np.zeros((10, 3)))
     with pytest.raises(ValueError, match="cell and truncate must be positive"):
         scorer.field(0.0, 0.1)
+
+
+def test_nearest_point_answers_as_scipys_kd_tree():
+    # The scorer's search (pykdtree) must give cKDTree's answers: the nearest distance and
+    # index, and past a bound distance inf and index N.
+    rng = np.random.default_rng(4)
+    cad = generate("chair", 4).sample(2500, seed=0).astype(np.float32)
+    queries = np.concatenate([cad[:300] + rng.normal(0, 0.02, (300, 3)), rng.normal(0, 2, (50, 3))])
+    search, reference = NearestPoint(cad), cKDTree(cad)
+    for bound in (np.inf, 0.05):
+        dist, idx = search.query(queries, bound)
+        want_dist, want_idx = reference.query(queries, k=1, distance_upper_bound=bound)
+        np.testing.assert_allclose(dist, want_dist, rtol=1e-12)
+        np.testing.assert_array_equal(idx, want_idx)
+    assert np.isinf(dist).sum() >= 50 and (idx[np.isinf(dist)] == len(cad)).all()

@@ -24,7 +24,7 @@ from service.registration.geometry import (
     yaw_poses,
 )
 from service.registration.icp import icp_refine
-from service.registration.matching import knn, nn_k_pairs
+from service.registration.matching import knn_with_distances, merge_nearest, nn_k_pairs
 from service.registration.ransac import RansacParams, RansacSearch, inlier_mask
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
@@ -194,10 +194,13 @@ class RegistrationEngine:
         c_parts = [np.flatnonzero(seg_c.labels == i) for i in range(g)]
         # Every query point's k nearest in each CAD part, one search per part: a (query part,
         # CAD part) pair recurs across mappings, and 16 small searches (G = 4) cost twice as
-        # much as 4 of every query point.
-        in_part = [c[knn(query.local, cad.local[c], k)] for c in c_parts]
+        # much as 4 of every query point. The parts cover the model, so its k nearest overall
+        # (the unconstrained set) are the k nearest of the parts' k nearest: no search of it.
+        found = [knn_with_distances(query.local, cad.local[c], k) for c in c_parts]
+        in_part = [c[idx] for c, (idx, _) in zip(c_parts, found, strict=True)]
+        everywhere = merge_nearest(in_part, [dist for _, dist in found], k)
         sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [
-            (None, nn_k_pairs(query.local, cad.local, k))
+            (None, _pairs(np.arange(len(query.local)), everywhere))
         ]
         part_pairs: dict[tuple[int, int], np.ndarray] = {}
         for m in part_mappings(seg_q.centres, seg_c.centres):

@@ -9,6 +9,13 @@ _MAX_BLOCK_ENTRIES = 16_000_000  # float32 distances held at once (64 MB)
 
 def knn(query_feats: np.ndarray, base_feats: np.ndarray, k: int) -> np.ndarray:
     """Indices (N, k) of each query feature's k nearest base features (L2, exact), nearest first.
+    (knn_with_distances without the distances.)"""
+    return knn_with_distances(query_feats, base_feats, k)[0]
+
+
+def knn_with_distances(query_feats: np.ndarray, base_feats: np.ndarray, k: int):
+    """Indices (N, k) of each query feature's k nearest base features (L2, exact), nearest
+    first, and their squared distances less |query feature|^2 (N, k), which order them.
 
     Why not FAISS's flat index: at the sizes of one registration (about 1,000 x 1,000 features)
     its selection, not its distances, is the cost (about 7 ms, of which the matrix product is 1),
@@ -21,13 +28,14 @@ def knn(query_feats: np.ndarray, base_feats: np.ndarray, k: int) -> np.ndarray:
     n, m = len(query_feats), len(base_feats)
     k = min(k, m)
     if n == 0 or k == 0:
-        return np.zeros((n, k), np.int64)
+        return np.zeros((n, k), np.int64), np.zeros((n, k), np.float32)
     q = np.asarray(query_feats, np.float32)
     b = np.asarray(base_feats, np.float32)
     # Rows in blocks, so that a huge query never holds more than about 64 MB of distances.
     chunk = max(1, _MAX_BLOCK_ENTRIES // (_BLOCK * -(-m // _BLOCK)))
     if n > chunk:
-        return np.concatenate([knn(q[i : i + chunk], b, k) for i in range(0, n, chunk)])
+        parts = [knn_with_distances(q[i : i + chunk], b, k) for i in range(0, n, chunk)]
+        return tuple(np.concatenate(x) for x in zip(*parts, strict=True))
     # Block j holds the columns j, j + width, j + 2 width, ... (padded with infinitely far ones),
     # so that the blocks' minima are one reduction over the middle axis of a (N, _BLOCK, width)
     # view: numpy reduces a middle axis at full speed, a short last one slowly.
@@ -43,25 +51,34 @@ def knn(query_feats: np.ndarray, base_feats: np.ndarray, k: int) -> np.ndarray:
     if width <= k:  # too few columns for blocks to save anything
         return _k_smallest(dist[:, :m], np.arange(m), k)
     blocked = dist.reshape(n, _BLOCK, width)
-    nearest_blocks = _k_smallest(blocked.min(axis=1), np.arange(width), k)  # (N, k)
+    nearest_blocks, _ = _k_smallest(blocked.min(axis=1), np.arange(width), k)  # (N, k)
     rows = np.arange(n)[:, None]
     cand = blocked[rows, :, nearest_blocks].reshape(n, k * _BLOCK)  # (N, k, _BLOCK) flattened
     cols = (nearest_blocks[:, :, None] + width * np.arange(_BLOCK)).reshape(n, k * _BLOCK)
     return _k_smallest(cand, cols, k)
 
 
-def _k_smallest(dist: np.ndarray, cols: np.ndarray, k: int) -> np.ndarray:
-    """Of each row of dist (n, c) the columns (from cols, (c,) or (n, c)) of the k smallest,
-    smallest first, by k argmins over the rows (k is small; dist is overwritten)."""
+def _k_smallest(dist: np.ndarray, cols: np.ndarray, k: int):
+    """Of each row of dist (n, c) the columns (from cols, (c,) or (n, c)) of the k smallest and
+    their values (n, k), smallest first, by k argmins over the rows (k is small)."""
     dist = np.array(dist, np.float32)  # a copy: the chosen entries are struck out below
     cols = np.broadcast_to(cols, dist.shape)
     rows = np.arange(len(dist))
-    out = np.empty((len(dist), k), np.int64)
+    out, values = np.empty((len(dist), k), np.int64), np.empty((len(dist), k), np.float32)
     for i in range(k):
         j = dist.argmin(axis=1)
-        out[:, i] = cols[rows, j]
+        out[:, i], values[:, i] = cols[rows, j], dist[rows, j]
         dist[rows, j] = np.inf
-    return out
+    return out, values
+
+
+def merge_nearest(indices: list[np.ndarray], distances: list[np.ndarray], k: int) -> np.ndarray:
+    """The k nearest (N, k) of each row among several knn_with_distances answers over disjoint
+    parts of one base (indices into the whole base), nearest first: the k nearest of the whole
+    base when the parts cover it, since each of them is among its own part's k nearest."""
+    idx, dist = np.concatenate(indices, axis=1), np.concatenate(distances, axis=1)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(idx, order, axis=1)
 
 
 def nn_k_pairs(

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service.registration.matching import knn, nn_k_pairs
+from service.registration.matching import knn, knn_with_distances, merge_nearest, nn_k_pairs
 
 
 def brute_force_knn(query, base, k):
@@ -57,3 +57,23 @@ def test_knn_of_a_query_larger_than_one_block_of_rows(monkeypatch):
     monkeypatch.setattr(matching, "_MAX_BLOCK_ENTRIES", 1000)  # 10 rows of 96 columns a block
     np.testing.assert_array_equal(knn(query, base, 5), whole)
     np.testing.assert_array_equal(whole, brute_force_knn(query, base, 5))
+
+
+@pytest.mark.parametrize("parts, k", [(4, 5), (2, 5), (3, 1), (5, 12)])
+def test_the_k_nearest_of_the_parts_k_nearest_are_the_k_nearest_of_the_whole(parts, k):
+    # The symmetry-aided matching searches each CAD part; the parts cover the model, so its
+    # unconstrained nn_K is merged from them instead of searched again. Parts may be tiny or
+    # smaller than k.
+    rng = np.random.default_rng([parts, k])
+    query = rng.normal(size=(120, 32)).astype(np.float32)
+    base = rng.normal(size=(300, 32)).astype(np.float32)
+    labels = rng.integers(0, parts, size=len(base))
+    labels[:parts] = np.arange(parts)
+    labels[parts : parts + 3] = parts  # one more part of 3 points, fewer than k when k > 3
+    indices, distances = [], []
+    for i in range(parts + 1):
+        members = np.flatnonzero(labels == i)
+        idx, dist = knn_with_distances(query, base[members], k)
+        indices.append(members[idx])
+        distances.append(dist)
+    np.testing.assert_array_equal(merge_nearest(indices, distances, k), knn(query, base, k))

@@ -353,31 +353,44 @@ def time_load(
 # ------------------------------------------------------------------------------------------------
 
 
-def time_method(solve: Callable[[Pair], np.ndarray], pairs: list[Pair], repeats: int) -> dict:
-    """Median wall ms of solve(pair) -> R (3, 3) over pairs x repeats (overall and per
-    category), and the accuracy of the first repeat: fraction with RRE <= SUCCESS_DEG, median
-    RRE in degrees."""
-    solve(pairs[0])  # warm-up, not timed: first-call imports and allocations
-    times, errors, categories = [], [], []
+def time_methods(
+    solvers: dict[str, Callable[[Pair], np.ndarray]], pairs: list[Pair], repeats: int
+) -> dict[str, dict]:
+    """Per method, the median wall ms of solve(pair) -> R (3, 3) over pairs x repeats (overall
+    and per category), and the accuracy of the first repeat: fraction with RRE <= SUCCESS_DEG,
+    median RRE in degrees. The methods take turns on each pair (the first one alternating), so
+    a machine whose speed drifts during the run slows them alike and their ratio holds."""
+    names = list(solvers)
+    for name in names:  # warm-up, not timed: first-call imports and allocations
+        solvers[name](pairs[0])
+    times: dict[str, list[float]] = {name: [] for name in names}
+    errors: dict[str, list[float]] = {name: [] for name in names}
+    categories = []
     for rep in range(repeats):
-        for pair in pairs:
-            start = time.perf_counter()
-            rot = solve(pair)
-            times.append(1000 * (time.perf_counter() - start))
+        for i, pair in enumerate(pairs):
             categories.append(pair.category)
-            if rep == 0:
-                errors.append(rotation_error(pair, rot))
+            shift = (rep + i) % len(names)
+            for name in names[shift:] + names[:shift]:
+                start = time.perf_counter()
+                rot = solvers[name](pair)
+                times[name].append(1000 * (time.perf_counter() - start))
+                if rep == 0:
+                    errors[name].append(rotation_error(pair, rot))
     return {
-        "median_ms": percentile_ms(times, 50),
-        "median_ms_by_category": by_category(times, categories),
-        "success_rate": round(float(np.mean(np.array(errors) <= SUCCESS_DEG)), 3),
-        "median_rre_deg": round(float(np.median(errors)), 2),
+        name: {
+            "median_ms": percentile_ms(times[name], 50),
+            "median_ms_by_category": by_category(times[name], categories),
+            "success_rate": round(float(np.mean(np.array(errors[name]) <= SUCCESS_DEG)), 3),
+            "median_rre_deg": round(float(np.median(errors[name])), 2),
+        }
+        for name in names
     }
 
 
 def compare_in_process(pipeline: Pipeline, pairs: list[Pair], repeats: int) -> dict[str, dict]:
     """Our pipeline (query encoding + symmetry-aided registration against the indexed model) and
-    Open3D (FPFH of both clouds + RANSAC), each told which CAD model to register."""
+    Open3D (FPFH of both clouds + RANSAC), each told which CAD model to register, taking turns
+    on each pair."""
 
     def ours(pair: Pair) -> np.ndarray:
         return pipeline.register(pair.query, pair.category, cad_id=pair.cad_id).best.result.rotation
@@ -385,10 +398,7 @@ def compare_in_process(pipeline: Pipeline, pairs: list[Pair], repeats: int) -> d
     def open3d(pair: Pair) -> np.ndarray:
         return register_open3d(pair.query, pair.cad, seed=0)[0]
 
-    return {
-        "corsair": time_method(ours, pairs, repeats),
-        "open3d": time_method(open3d, pairs, repeats),
-    }
+    return time_methods({"corsair": ours, "open3d": open3d}, pairs, repeats)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -617,7 +627,8 @@ def markdown(report: dict) -> str:
         )
     lines += [
         "",
-        f"Time ratio corsair / Open3D: {report['ratio_ours_over_open3d']:.2f}. Both times include "
+        f"Time ratio corsair / Open3D: {report['ratio_ours_over_open3d']:.2f} (the two take "
+        "turns on each pair). Both times include "
         "the query's features (corsair: its category's extractor; Open3D: FPFH); Open3D's also "
         "the CAD model's (corsair reads them from the index), and Open3D's pose is RANSAC only, "
         "corsair's is ICP-polished.",

@@ -326,3 +326,29 @@ def test_medians_by_category_split_the_groups():
     """Chairs and tables take different times; the median over both sits between them."""
     values, cats = [10.0, 11.0, 12.0, 30.0, 31.0, 32.0], ["chair"] * 3 + ["table"] * 3
     assert bench.by_category(values, cats) == {"chair": 11.0, "table": 31.0}
+
+
+def test_methods_take_turns_on_each_pair_and_are_summarised_apart():
+    # Side by side: each pair is solved by every method before the next pair, the first method
+    # alternating, so that a machine whose speed drifts slows them alike.
+    pairs = bench.make_pairs(3, 200)  # chair, table, chair
+    calls = []
+
+    def solver(name, turn):
+        def solve(pair):
+            calls.append((name, pair.cad_id))
+            return pair.rot @ turn
+
+        return solve
+
+    off = np.diag([1.0, -1.0, -1.0])  # a half turn about x: the up axis upside down
+    out = bench.time_methods({"a": solver("a", np.eye(3)), "b": solver("b", off)}, pairs, 2)
+    timed = calls[2:]  # after one warm-up call each
+    assert len(timed) == 2 * 2 * len(pairs)
+    for step in range(0, len(timed), 2):
+        assert {timed[step][0], timed[step + 1][0]} == {"a", "b"}  # both on one pair in turn
+        assert timed[step][1] == timed[step + 1][1]
+    assert [timed[s][0] for s in range(0, len(timed), 2)] == ["a", "b", "a", "b", "a", "b"]
+    assert out["a"]["success_rate"] == 1.0 and out["b"]["success_rate"] == 0.0
+    assert out["b"]["median_rre_deg"] == pytest.approx(180.0)
+    assert set(out["a"]["median_ms_by_category"]) == {"chair", "table"}

@@ -1,0 +1,36 @@
+"""service/bench_ab.py: two pipelines registering the same pairs in turn. No timing is asserted:
+only which rows there are, and that one version against itself gives the same answers."""
+
+import pytest
+
+from service import bench, bench_ab
+from service.pipeline import Pipeline
+
+
+@pytest.mark.parametrize("top_k", [0, 1])
+def test_two_versions_register_every_pair_in_turn_and_each_stage_is_compared(settings, top_k):
+    base, new = Pipeline.from_settings(settings), Pipeline.from_settings(settings)
+    pairs = [p for p in bench.make_pairs(4, 1500) if p.cad_id in base.category(p.category)]
+    assert pairs, "the small index holds the first generated models"
+    report = bench_ab.compare(base, new, pairs, top_k=top_k, passes=1)
+    stages = {(category, stage) for category, stage, *_ in report["rows"]}
+    for category in {p.category for p in pairs}:
+        assert {(category, s) for s in ("encode", "match", "ransac", "verify", "wall")} <= stages
+    assert all(b > 0 and n > 0 and ratio > 0 for *_, b, n, ratio in report["rows"])
+    # The same code and seed on both sides: the same answers.
+    assert report["largest_pose_difference"] == 0.0 and report["other_model"] == 0
+    text = bench_ab.markdown(report, "HEAD", top_k, 1, len(pairs))
+    assert "| category | stage | base ms | new ms |" in text
+
+
+@pytest.mark.parametrize(
+    "argv", [["--base", "HEAD", "--passes", "0"], ["--base", "HEAD", "--top-k", "-1"]]
+)
+def test_main_refuses_options_out_of_range(argv, small_index):
+    with pytest.raises(SystemExit):
+        bench_ab.main([*argv, "--index", str(small_index)])
+
+
+def test_main_needs_an_index(tmp_path):
+    with pytest.raises(SystemExit):
+        bench_ab.main(["--base", "HEAD", "--index", str(tmp_path)])

@@ -10,12 +10,17 @@ modules, and register every demo pair in turn (which one goes first alternates),
 same machine. What is compared is the median, per category and stage, of the ratio new / base
 on the same pair: the drift cancels in each ratio. Both use the same index, settings and seed;
 the answers are compared too (the largest difference of R and p between the two).
+
+OpenMP runs one thread (OMP_NUM_THREADS=1, unless set): two versions' OpenMP runtimes in one
+process (FAISS's, pykdtree's) would otherwise wait for each other's spinning threads, which a
+service running one version does not do.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import subprocess
 import sys
 import tempfile
@@ -90,7 +95,8 @@ def markdown(report: dict, base_ref: str, top_k: int, passes: int, n_pairs: int)
     mode = "the model named (cad_id)" if top_k == 0 else f"top_k={top_k}"
     lines = [
         f"{n_pairs} demo pairs, {mode}, {passes} passes, each pair registered by both in turn; "
-        f"base = {base_ref}, new = the working tree",
+        f"base = {base_ref}, new = the working tree; OMP_NUM_THREADS="
+        f"{os.environ.get('OMP_NUM_THREADS')}",
         "",
         "| category | stage | base ms | new ms | new / base (median of paired ratios) |",
         "|---|---|---:|---:|---:|",
@@ -114,6 +120,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--top-k", type=int, default=0, help="0: name the model (cad_id)")
     parser.add_argument("--passes", type=int, default=6, help="timed passes over the pairs")
     args = parser.parse_args(argv)
+    # Before the first pipeline loads an OpenMP runtime (none is loaded yet by `python -m`).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.pairs < 1 or args.passes < 1 or args.top_k < 0:
         parser.error("--pairs and --passes must be >= 1, --top-k >= 0")
     if not (args.index / "manifest.json").is_file():

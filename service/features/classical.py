@@ -36,7 +36,11 @@ def _fpfh(xyz: np.ndarray, voxel: float, normal_radius: float, feature_radius: f
 
 
 def _histogram(values: np.ndarray, bins: np.ndarray) -> np.ndarray:
-    hist, _ = np.histogram(np.clip(values, bins[0], bins[-1] - 1e-9), bins=bins)
+    """Normalised counts of values in the equal-width bins (edges `bins`, a linspace), the
+    outliers in the end bins. By bin count and range: numpy then bins by arithmetic (and
+    corrects it to the same edges) instead of a binary search per value."""
+    clipped = np.clip(values, bins[0], bins[-1] - 1e-9)
+    hist, _ = np.histogram(clipped, bins=len(bins) - 1, range=(bins[0], bins[-1]))
     return hist / max(hist.sum(), 1)
 
 
@@ -49,7 +53,8 @@ def shape_distribution(xyz: np.ndarray) -> np.ndarray:
     """
     rng = np.random.default_rng(0)
     i, j = rng.integers(0, len(xyz), size=(2, _D2_PAIRS))
-    d2 = _histogram(np.linalg.norm(xyz[i] - xyz[j], axis=1), _D2_BINS)
+    gap = np.take(xyz, i, axis=0) - np.take(xyz, j, axis=0)  # np.take: a fifth of xyz[i]'s time
+    d2 = _histogram(np.sqrt(np.einsum("ij,ij->i", gap, gap)), _D2_BINS)
     centred = xyz - xyz.mean(0)
     radial = _histogram(np.linalg.norm(centred, axis=1), _RADIAL_BINS)
     extents = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(centred.T))[::-1], 0.0))

@@ -20,6 +20,8 @@ class NearestPoint:
         """Distances (N,) and indices (N,) of each point's nearest; none within `bound` gives
         distance inf and index len(xyz), as cKDTree's distance_upper_bound."""
         points = np.ascontiguousarray(points, np.float64)
+        if not np.isfinite(points).all():  # pykdtree would answer them with garbage indices
+            raise ValueError("nearest-point queries must be finite; got NaN or inf coordinates")
         return self._tree.query(points, 1, distance_upper_bound=None if bound == np.inf else bound)
 
 

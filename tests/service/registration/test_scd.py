@@ -80,3 +80,11 @@ def test_nearest_point_answers_as_scipys_kd_tree():
         np.testing.assert_allclose(dist, want_dist, rtol=1e-12)
         np.testing.assert_array_equal(idx, want_idx)
     assert np.isinf(dist).sum() >= 50 and (idx[np.isinf(dist)] == len(cad)).all()
+
+
+def test_nearest_point_refuses_points_that_are_not_finite():
+    # As cKDTree did: a NaN pose must fail loudly, not come back with a garbage index.
+    search = NearestPoint(generate("table", 2).sample(500, seed=0))
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="must be finite"):
+            search.query(np.array([[0.0, 0.0, 0.0], [bad, 0.0, 0.0]]))

@@ -230,7 +230,7 @@ class RegistrationEngine:
         searches: list[RansacSearch | None] = [None] * len(jobs)
         for i, (m, s, _, pairs) in enumerate(jobs):
             if len(pairs) >= 3:
-                src, dst = cads[m][0].xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
+                src, dst = _paired(cads[m][0].xyz, query.xyz, pairs)
                 rng = np.random.default_rng([opts.seed, m, 1 + s])
                 searches[i] = RansacSearch(src, dst, p.ransac, rng, fit)
 
@@ -363,7 +363,7 @@ class RegistrationEngine:
             kept.append((m, rot))
             cad, scorer = cads[m][0], scorers[m]
             if count < 0:  # a principal-axes pose: its feature inliers, for the report
-                src, dst = cad.xyz[pairs[:, 1]], query.xyz[pairs[:, 0]]
+                src, dst = _paired(cad.xyz, query.xyz, pairs)
                 count = int(inlier_mask(src, dst, rot, trans, thr_sq).sum())
             if refine:
                 rot, trans = icp_refine(
@@ -477,6 +477,12 @@ def _best_of(
         best.mapping is not None, g, best.n_correspondences, best.n_inliers, candidates,
         False, timed_out, other_poses=others,
     )  # fmt: skip
+
+
+def _paired(cad_xyz: np.ndarray, query_xyz: np.ndarray, pairs: np.ndarray):
+    """The CAD and query points (P, 3) of the correspondences `pairs` (P, 2) of (query, CAD)
+    indices; np.take, a quarter of fancy indexing's time at a table's 6,000 pairs."""
+    return np.take(cad_xyz, pairs[:, 1], axis=0), np.take(query_xyz, pairs[:, 0], axis=0)
 
 
 def _pairs(rows: np.ndarray, nearest: np.ndarray) -> np.ndarray:

@@ -24,7 +24,12 @@ from service.registration.geometry import (
     yaw_poses,
 )
 from service.registration.icp import icp_refine
-from service.registration.matching import knn_with_distances, merge_nearest, nn_k_pairs
+from service.registration.matching import (
+    knn_with_distances,
+    merge_nearest,
+    nn_k_pairs,
+    pairs_of,
+)
 from service.registration.ransac import RansacParams, RansacSearch, inlier_mask
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
@@ -200,14 +205,14 @@ class RegistrationEngine:
         in_part = [c[idx] for c, (idx, _) in zip(c_parts, found, strict=True)]
         everywhere = merge_nearest(in_part, [dist for _, dist in found], k)
         sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [
-            (None, _pairs(np.arange(len(query.local)), everywhere))
+            (None, pairs_of(np.arange(len(query.local)), everywhere))
         ]
         part_pairs: dict[tuple[int, int], np.ndarray] = {}
         for m in part_mappings(seg_q.centres, seg_c.centres):
             for i in range(g):
                 if (i, m[i]) not in part_pairs:
                     rows = q_parts[i]
-                    part_pairs[i, m[i]] = _pairs(rows, in_part[m[i]][rows])
+                    part_pairs[i, m[i]] = pairs_of(rows, in_part[m[i]][rows])
             pairs = [part_pairs[i, m[i]] for i in range(g)]
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
@@ -483,11 +488,6 @@ def _paired(cad_xyz: np.ndarray, query_xyz: np.ndarray, pairs: np.ndarray):
     """The CAD and query points (P, 3) of the correspondences `pairs` (P, 2) of (query, CAD)
     indices; np.take, a quarter of fancy indexing's time at a table's 6,000 pairs."""
     return np.take(cad_xyz, pairs[:, 1], axis=0), np.take(query_xyz, pairs[:, 0], axis=0)
-
-
-def _pairs(rows: np.ndarray, nearest: np.ndarray) -> np.ndarray:
-    """(query index, CAD index) pairs (P, 2) of query rows and their nearest CAD points."""
-    return np.stack([np.repeat(rows, nearest.shape[1]), nearest.ravel()], axis=1)
 
 
 def _failed(candidates, g, reason, timed_out, timing_ms) -> RegistrationResult:

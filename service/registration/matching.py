@@ -99,5 +99,10 @@ def nn_k_pairs(
     if len(q_idx) == 0 or len(c_idx) == 0:
         return np.zeros((0, 2), np.int64)
     nearest = knn(query_feats[q_idx], cad_feats[c_idx], k)
-    pairs = np.stack([np.repeat(q_idx, nearest.shape[1]), c_idx[nearest.ravel()]], axis=1)
-    return pairs.astype(np.int64)
+    return pairs_of(q_idx, c_idx[nearest]).astype(np.int64)
+
+
+def pairs_of(rows: np.ndarray, nearest: np.ndarray) -> np.ndarray:
+    """(query index, CAD index) pairs (P, 2) of query rows (R,) and their nearest CAD indices
+    (R, k), row by row."""
+    return np.stack([np.repeat(rows, nearest.shape[1]), nearest.ravel()], axis=1)

@@ -69,15 +69,15 @@ def _kabsch_triangles(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.
     for tri, mean in ((src, src_mean), (dst, dst_mean)):
         p = np.ascontiguousarray((tri - mean[:, None]).transpose(1, 2, 0))  # p[point][axis]: (n,)
         e1 = [p[1][i] - p[0][i] for i in range(3)]
-        e3 = _cross(e1, [p[2][i] - p[0][i] for i in range(3)])
-        len1_sq, len3 = _dot(e1, e1), np.sqrt(_dot(e3, e3))
+        e3 = cross3(e1, [p[2][i] - p[0][i] for i in range(3)])
+        len1_sq, len3 = dot3(e1, e1), np.sqrt(dot3(e3, e3))
         degenerate |= len3 <= 1e-9 * len1_sq  # collinear: no plane, no pose
         inv1, inv3 = 1.0 / np.sqrt(np.maximum(len1_sq, 1e-300)), 1.0 / np.maximum(len3, 1e-300)
         e1 = [c * inv1 for c in e1]
         e3 = [c * inv3 for c in e3]
-        e2 = _cross(e3, e1)
+        e2 = cross3(e3, e1)
         frames.append((e1, e2, e3))
-        coords.append([(_dot(q, e1), _dot(q, e2)) for q in p])
+        coords.append([(dot3(q, e1), dot3(q, e2)) for q in p])
     # The best turn maximises sum_k (u, v)_k . Rz (x, y)_k.
     cos = sum(x * u + y * v for (x, y), (u, v) in zip(*coords, strict=True))
     sin = sum(x * v - y * u for (x, y), (u, v) in zip(*coords, strict=True))
@@ -98,12 +98,12 @@ def _kabsch_triangles(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.
     return rot, trans
 
 
-def _dot(a, b):
-    """a . b of vectors given as 3 component arrays each."""
+def dot3(a, b):
+    """a . b of vectors given as 3 component arrays each (numpy arrays of any one shape)."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _cross(a, b):
+def cross3(a, b):
     """a x b of vectors given as 3 component arrays each."""
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.registration.geometry import kabsch, transform
+from service.registration.geometry import cross3, dot3, kabsch, transform
 
 
 @dataclass(frozen=True)
@@ -66,19 +66,16 @@ def _valid_samples(src_tri: np.ndarray, dst_tri: np.ndarray, idx: np.ndarray, p:
     On (n,) component arrays: numpy's overhead on arrays of 3-vectors was most of the cost."""
     distinct = (idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])
     s, d = (np.ascontiguousarray(tri.transpose(1, 2, 0)) for tri in (src_tri, dst_tri))
+
+    def edge(t, i, j):  # vertex i - vertex j, by components
+        return [t[i][k] - t[j][k] for k in range(3)]
+
     ok = distinct
     for i, j in ((0, 1), (0, 2), (1, 2)):
-        src_edge, dst_edge = (
-            _length(t[i][0] - t[j][0], t[i][1] - t[j][1], t[i][2] - t[j][2]) for t in (s, d)
-        )
+        src_edge, dst_edge = (np.sqrt(dot3(e, e)) for e in (edge(s, i, j), edge(d, i, j)))
         ok &= np.minimum(src_edge, dst_edge) >= p.edge_similarity * np.maximum(src_edge, dst_edge)
-    e, f = [s[1][k] - s[0][k] for k in range(3)], [s[2][k] - s[0][k] for k in range(3)]
-    area = _length(e[1] * f[2] - e[2] * f[1], e[2] * f[0] - e[0] * f[2], e[0] * f[1] - e[1] * f[0])
-    return ok & (area > 0.01 * p.distance**2)
-
-
-def _length(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    return np.sqrt(x * x + y * y + z * z)
+    normal = cross3(edge(s, 1, 0), edge(s, 2, 0))
+    return ok & (np.sqrt(dot3(normal, normal)) > 0.01 * p.distance**2)
 
 
 def _compatible(fixed, drawn, p: RansacParams):

@@ -8,8 +8,8 @@ from scipy import ndimage
 class NearestPoint:
     """Exact nearest-neighbour search in a fixed 3-D point set (pykdtree).
 
-    Why not scipy's cKDTree: the same answers at about half its time per query point (twice
-    that again on 2 OpenMP threads), and these searches (every ICP step, every exact SCD) were
+    Why not scipy's cKDTree: the same answers at about half its time per query point (less
+    again on 2 OpenMP threads), and these searches (every ICP step, every exact SCD) were
     the largest single cost of a registration.
     """
 

@@ -30,7 +30,7 @@ from service.registration.matching import (
     nn_k_pairs,
     pairs_of,
 )
-from service.registration.ransac import RansacParams, RansacSearch, inlier_mask
+from service.registration.ransac import RansacParams, RansacSearch, inlier_mask, run_together
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
 from service.timing import Stopwatch
@@ -249,12 +249,9 @@ class RegistrationEngine:
             scd = scorers[m].scd(query.xyz, r, t)
             return Candidate(mapping, True, r, t, scd, len(pairs), fit_result.n_inliers)
 
-        def screen(i) -> float:
+        def screen(i) -> float:  # after the screening round ran (run_together)
             search = searches[i]
-            if search is None:
-                return np.inf
-            search.run(p.screen_iterations, opts.deadline)
-            if not search.found:
+            if search is None or not search.found:
                 return np.inf
             fit_result = search.result()
             rot, trans = fit_result.rotation, fit_result.translation
@@ -268,6 +265,7 @@ class RegistrationEngine:
                     search.run(budget, opts.deadline)
             results = [finish(i) for i in everyone]
         else:
+            run_together([s for s in searches if s is not None], p.screen_iterations, opts.deadline)
             coarse = [screen(i) for i in everyone]
             finalists = sorted(everyone, key=lambda i: coarse[i])[: p.finalists]
             for i in finalists:

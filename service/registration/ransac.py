@@ -92,17 +92,16 @@ def _compatible(fixed, drawn, p: RansacParams):
     return similar & (dst_sq >= (p.min_edge * p.distance) ** 2)
 
 
-def _first_compatible(both, fixed, n, m, rng, p):
-    """For each row of `fixed` (n, f) drawn indices, the first of `guided_tries` uniform draws
+def _first_compatible(both, fixed, draws, p):
+    """For each row of `fixed` (n, f) drawn indices, the first of its row of `draws` (n, tries)
     compatible with all of them, and whether one was found. both: (m, 6) src and dst xyz."""
-    draws = rng.integers(0, m, size=(n, p.guided_tries))
     # Gathered once for all the fixed columns; np.take, a fifth of fancy indexing's time.
     drawn = np.take(both, draws, axis=0)
     ok = np.ones(draws.shape, bool)
     for col in fixed.T:
         ok &= _compatible(np.take(both, col, axis=0)[:, None], drawn, p)
     first = ok.argmax(axis=1)
-    rows = np.arange(n)
+    rows = np.arange(len(draws))
     return draws[rows, first], ok[rows, first]
 
 
@@ -112,9 +111,16 @@ def _draw(both, n, m, rng, p: RansacParams) -> np.ndarray:
     if p.guided_tries <= 0:
         return rng.integers(0, m, size=(n, 3))
     first = rng.integers(0, m, size=(n, 1))
-    second, found2 = _first_compatible(both, first, n, m, rng, p)
+    tries = [rng.integers(0, m, size=(n, p.guided_tries)) for _ in range(2)]
+    return _guided(both, first, *tries, p)
+
+
+def _guided(both, first, second_tries, third_tries, p: RansacParams) -> np.ndarray:
+    """_draw's guided triples from its random numbers: the first index (n, 1) of each and the
+    uniform tries (n, guided_tries) for the second and the third."""
+    second, found2 = _first_compatible(both, first, second_tries, p)
     pair = np.concatenate([first, second[:, None]], axis=1)
-    third, found3 = _first_compatible(both, pair, n, m, rng, p)
+    third, found3 = _first_compatible(both, pair, third_tries, p)
     idx = np.concatenate([pair, third[:, None]], axis=1)
     idx[~(found2 & found3), 1:] = idx[~(found2 & found3), :1]
     return idx
@@ -232,23 +238,29 @@ class RansacSearch:
                 break
             n = min(p.batch, max_iterations - self.done)
             idx = _draw(self.both, n, self.m, self.rng, p)
-            self.done += n
-            self._result = None
             src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
             ok = _valid_samples(src_tri, dst_tri, idx, p)
-            if not ok.any():
-                continue
-            rot, trans = self.fit(src_tri[ok], dst_tri[ok])
-            pre = self.on_subset.count_inliers(rot, trans, self.thr_sq)
-            # The best distinct poses of the batch: copies of a strong pose would crowd out the
-            # rest.
-            top = _distinct_top(rot, pre, p.rescore_per_batch, self.pool.cos_min, p.batch // 8)
-            full = self.on_all.count_inliers(rot[top], trans[top], self.thr_sq)
-            self.pool.add(rot[top], trans[top], full)
-            k = int(np.argmax(full))
-            if full[k] > self.best[0]:
-                self.best = (int(full[k]), rot[top[k]], trans[top[k]])
-                self.needed = _iterations_needed(self.best[0] / self.m, p.confidence)
+            fitted = self.fit(src_tri[ok], dst_tri[ok]) if ok.any() else None
+            self._count(n, fitted)
+
+    def _count(self, n: int, fitted) -> None:
+        """Take in a batch of n samples whose valid ones gave the hypotheses `fitted` (rot
+        (H, 3, 3), trans (H, 3); None when none was valid)."""
+        p = self.params
+        self.done += n
+        self._result = None
+        if fitted is None:
+            return
+        rot, trans = fitted
+        pre = self.on_subset.count_inliers(rot, trans, self.thr_sq)
+        # The best distinct poses of the batch: copies of a strong pose would crowd out the rest.
+        top = _distinct_top(rot, pre, p.rescore_per_batch, self.pool.cos_min, p.batch // 8)
+        full = self.on_all.count_inliers(rot[top], trans[top], self.thr_sq)
+        self.pool.add(rot[top], trans[top], full)
+        k = int(np.argmax(full))
+        if full[k] > self.best[0]:
+            self.best = (int(full[k]), rot[top[k]], trans[top[k]])
+            self.needed = _iterations_needed(self.best[0] / self.m, p.confidence)
 
     @property
     def found(self) -> bool:
@@ -282,6 +294,48 @@ class RansacSearch:
         return RansacResult(
             True, rot, trans, inliers, self.done, self.timed_out, self.pool.best()
         )  # fmt: skip
+
+
+def run_together(
+    searches: list[RansacSearch], max_iterations: int, deadline: float | None = None
+) -> None:
+    """search.run(max_iterations, deadline) for each of `searches`, with the same samples and
+    poses (a test). When every search is fresh and that run is one batch (the screening round
+    of the engine: 250 samples a set), their draws, checks and fits are one vectorised pass over
+    all of them: per batch, numpy's fixed overhead was about 2 ms, and a table screens 9 sets (27
+    with top_k=3). Each search still draws its random numbers from its own generator, in the
+    order run() does, and scores its own hypotheses."""
+    if not searches:
+        return
+    p, fit = searches[0].params, searches[0].fit
+    together = (
+        0 < max_iterations <= p.batch
+        and p.guided_tries > 0
+        and all(s.done == 0 and s.params == p and s.fit is fit for s in searches)
+    )
+    if not together:
+        for s in searches:
+            s.run(max_iterations, deadline)
+        return
+    n = max_iterations
+    offsets = np.cumsum([0] + [s.m for s in searches[:-1]])
+    both = np.concatenate([s.both for s in searches])
+    src = np.concatenate([s.src for s in searches])
+    dst = np.concatenate([s.dst for s in searches])
+    # _draw's random numbers, search by search from each one's generator (run()'s order), as
+    # indices into the concatenated correspondences.
+    draws = [
+        [s.rng.integers(0, s.m, size=(n, cols)) + o for cols in (1, p.guided_tries, p.guided_tries)]
+        for s, o in zip(searches, offsets, strict=True)
+    ]
+    idx = _guided(both, *(np.concatenate(part) for part in zip(*draws, strict=True)), p)
+    src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
+    ok = _valid_samples(src_tri, dst_tri, idx, p)
+    rot, trans = fit(src_tri[ok], dst_tri[ok]) if ok.any() else (None, None)
+    # Each search's rows are its n samples; its hypotheses are its valid ones, in order.
+    ends = np.cumsum(ok.reshape(len(searches), n).sum(axis=1))
+    for s, end, count in zip(searches, ends, ok.reshape(len(searches), n).sum(axis=1), strict=True):
+        s._count(n, None if count == 0 else (rot[end - count : end], trans[end - count : end]))
 
 
 def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):

@@ -13,7 +13,7 @@ from service.registration.geometry import (
     swept_about_axes,
     yaw_poses,
 )
-from service.registration.ransac import RansacParams, RansacSearch, ransac
+from service.registration.ransac import RansacParams, RansacSearch, ransac, run_together
 
 
 def _pairs(rng, n, outlier_fraction, noise=0.002):
@@ -96,6 +96,55 @@ def test_a_continued_search_counts_its_first_samples_and_can_only_gain_inliers()
     plain = ransac(src, dst, params, np.random.default_rng(1))
     assert np.array_equal(again.result().rotation, plain.rotation)
     assert np.array_equal(again.result().inliers, plain.inliers)
+
+
+def _searches(seed: int):
+    """Searches over sets of different sizes and outlier rates; one (all on a line) gives no
+    valid sample at all."""
+    rng = np.random.default_rng(seed)
+    sets = [_pairs(rng, n, f)[:2] for n, f in ((900, 0.9), (40, 0.5), (2500, 0.97), (300, 0.0))]
+    line = np.linspace(0, 1, 50)[:, None] * np.ones(3)
+    sets.append((line, line + 0.1))
+    params = RansacParams(distance=0.01)
+    return [
+        RansacSearch(src, dst, params, np.random.default_rng([seed, i]), kabsch)
+        for i, (src, dst) in enumerate(sets)
+    ]
+
+
+@pytest.mark.parametrize("n", [250, 1000])
+def test_searches_run_together_draw_and_find_what_they_find_one_by_one(n):
+    # The engine's screening runs every set's first batch in one vectorised pass; each set must
+    # end with the samples, hypotheses and pose of its own run, bit for bit.
+    alone, together = _searches(3), _searches(3)
+    for search in alone:
+        search.run(n)
+    run_together(together, n)
+    for a, b in zip(alone, together, strict=True):
+        assert a.done == b.done == n and a.best[0] == b.best[0]
+        for x, y in zip(a.hypotheses(), b.hypotheses(), strict=True):
+            np.testing.assert_array_equal(x, y)
+        ra, rb = a.result(), b.result()
+        assert ra.found == rb.found
+        np.testing.assert_array_equal(ra.rotation, rb.rotation)
+        np.testing.assert_array_equal(ra.inliers, rb.inliers)
+    assert not together[-1].found  # the collinear set: no valid sample
+    # Continued afterwards (the finalists), they stay equal too.
+    alone[2].run(2000)
+    together[2].run(2000)
+    np.testing.assert_array_equal(alone[2].result().rotation, together[2].result().rotation)
+
+
+def test_searches_that_are_not_fresh_run_one_by_one():
+    alone, together = _searches(4), _searches(4)
+    for searches in (alone, together):
+        searches[0].run(100)
+    for search in alone:
+        search.run(1500)  # more than a batch: no vectorised pass
+    run_together(together, 1500)
+    for a, b in zip(alone, together, strict=True):
+        assert a.done == b.done
+        np.testing.assert_array_equal(a.result().rotation, b.result().rotation)
 
 
 @pytest.mark.parametrize("outlier_fraction", [0.0, 0.5, 0.8])

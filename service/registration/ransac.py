@@ -333,8 +333,8 @@ def run_together(
     ok = _valid_samples(src_tri, dst_tri, idx, p)
     rot, trans = fit(src_tri[ok], dst_tri[ok]) if ok.any() else (None, None)
     # Each search's rows are its n samples; its hypotheses are its valid ones, in order.
-    ends = np.cumsum(ok.reshape(len(searches), n).sum(axis=1))
-    for s, end, count in zip(searches, ends, ok.reshape(len(searches), n).sum(axis=1), strict=True):
+    counts = ok.reshape(len(searches), n).sum(axis=1)
+    for s, end, count in zip(searches, np.cumsum(counts), counts, strict=True):
         s._count(n, None if count == 0 else (rot[end - count : end], trans[end - count : end]))
 
 

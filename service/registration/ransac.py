@@ -111,8 +111,9 @@ def _draw(both, n, m, rng, p: RansacParams) -> np.ndarray:
     if p.guided_tries <= 0:
         return rng.integers(0, m, size=(n, 3))
     first = rng.integers(0, m, size=(n, 1))
-    tries = [rng.integers(0, m, size=(n, p.guided_tries)) for _ in range(2)]
-    return _guided(both, first, *tries, p)
+    second_tries = rng.integers(0, m, size=(n, p.guided_tries))
+    third_tries = rng.integers(0, m, size=(n, p.guided_tries))
+    return _guided(both, first, second_tries, third_tries, p)
 
 
 def _guided(both, first, second_tries, third_tries, p: RansacParams) -> np.ndarray:
@@ -328,10 +329,15 @@ def run_together(
         [s.rng.integers(0, s.m, size=(n, cols)) + o for cols in (1, p.guided_tries, p.guided_tries)]
         for s, o in zip(searches, offsets, strict=True)
     ]
-    idx = _guided(both, *(np.concatenate(part) for part in zip(*draws, strict=True)), p)
+    first, second_tries, third_tries = (np.concatenate(part) for part in zip(*draws, strict=True))
+    idx = _guided(both, first, second_tries, third_tries, p)
     src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
     ok = _valid_samples(src_tri, dst_tri, idx, p)
-    rot, trans = fit(src_tri[ok], dst_tri[ok]) if ok.any() else (None, None)
+    if not ok.any():
+        for s in searches:
+            s._count(n, None)
+        return
+    rot, trans = fit(src_tri[ok], dst_tri[ok])
     # Each search's rows are its n samples; its hypotheses are its valid ones, in order.
     counts = ok.reshape(len(searches), n).sum(axis=1)
     for s, end, count in zip(searches, np.cumsum(counts), counts, strict=True):

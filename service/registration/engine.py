@@ -260,17 +260,14 @@ class RegistrationEngine:
 
         everyone = range(len(jobs))
         if len(jobs) <= p.finalists or p.screen_iterations >= budget:
-            for search in searches:
-                if search is not None:
-                    search.run(budget, opts.deadline)
+            run_together([s for s in searches if s is not None], budget, opts.deadline)
             results = [finish(i) for i in everyone]
         else:
             run_together([s for s in searches if s is not None], p.screen_iterations, opts.deadline)
             coarse = [screen(i) for i in everyone]
             finalists = sorted(everyone, key=lambda i: coarse[i])[: p.finalists]
-            for i in finalists:
-                if searches[i] is not None:
-                    searches[i].run(budget, opts.deadline)
+            going_on = [searches[i] for i in finalists if searches[i] is not None]
+            run_together(going_on, budget, opts.deadline)
             scored = set(finalists)
             for m in {jm for jm, *_ in jobs} - {jobs[i][0] for i in finalists}:
                 scored.add(min((i for i in everyone if jobs[i][0] == m), key=lambda i: coarse[i]))

@@ -301,46 +301,49 @@ def run_together(
     searches: list[RansacSearch], max_iterations: int, deadline: float | None = None
 ) -> None:
     """search.run(max_iterations, deadline) for each of `searches`, with the same samples and
-    poses (a test). When every search is fresh and that run is one batch (the screening round
-    of the engine: 250 samples a set), their draws, checks and fits are one vectorised pass over
-    all of them: per batch, numpy's fixed overhead was about 2 ms, and a table screens 9 sets (27
-    with top_k=3). Each search still draws its random numbers from its own generator, in the
-    order run() does, and scores its own hypotheses."""
+    poses (a test). When what is left of each run is at most one batch (the engine's screening
+    round, its finalists' rest, a chair's three sets), their draws, checks and fits are one
+    vectorised pass over all of them: per batch, numpy's fixed overhead was 1-2 ms, and a table
+    screens 9 sets (27 with top_k=3). Each search still draws its random numbers from its own
+    generator, in the order run() does, and scores its own hypotheses. (run() checks the
+    deadline only between batches, so one batch never looks at it.)"""
     if not searches:
         return
     p, fit = searches[0].params, searches[0].fit
-    together = (
-        0 < max_iterations <= p.batch
-        and p.guided_tries > 0
-        and all(s.done == 0 and s.params == p and s.fit is fit for s in searches)
+    together = p.guided_tries > 0 and all(
+        s.params == p and s.fit is fit and max_iterations - s.done <= p.batch for s in searches
     )
     if not together:
         for s in searches:
             s.run(max_iterations, deadline)
         return
-    n = max_iterations
-    offsets = np.cumsum([0] + [s.m for s in searches[:-1]])
-    both = np.concatenate([s.both for s in searches])
-    src = np.concatenate([s.src for s in searches])
-    dst = np.concatenate([s.dst for s in searches])
+    # The samples each run would draw in its one batch (none when it is done or confident).
+    running = [s for s in searches if s.done < min(s.needed, max_iterations)]
+    if not running:
+        return
+    sizes = [max_iterations - s.done for s in running]
+    offsets = np.cumsum([0] + [s.m for s in running[:-1]])
+    both = np.concatenate([s.both for s in running])
+    src = np.concatenate([s.src for s in running])
+    dst = np.concatenate([s.dst for s in running])
     # _draw's random numbers, search by search from each one's generator (run()'s order), as
     # indices into the concatenated correspondences.
     draws = [
         [s.rng.integers(0, s.m, size=(n, cols)) + o for cols in (1, p.guided_tries, p.guided_tries)]
-        for s, o in zip(searches, offsets, strict=True)
+        for s, n, o in zip(running, sizes, offsets, strict=True)
     ]
     first, second_tries, third_tries = (np.concatenate(part) for part in zip(*draws, strict=True))
     idx = _guided(both, first, second_tries, third_tries, p)
     src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
     ok = _valid_samples(src_tri, dst_tri, idx, p)
     if not ok.any():
-        for s in searches:
+        for s, n in zip(running, sizes, strict=True):
             s._count(n, None)
         return
     rot, trans = fit(src_tri[ok], dst_tri[ok])
-    # Each search's rows are its n samples; its hypotheses are its valid ones, in order.
-    counts = ok.reshape(len(searches), n).sum(axis=1)
-    for s, end, count in zip(searches, np.cumsum(counts), counts, strict=True):
+    # Each search's rows are its samples; its hypotheses are its valid ones, in order.
+    counts = np.add.reduceat(ok, np.cumsum([0] + sizes[:-1]))
+    for s, n, end, count in zip(running, sizes, np.cumsum(counts), counts, strict=True):
         s._count(n, None if count == 0 else (rot[end - count : end], trans[end - count : end]))
 
 

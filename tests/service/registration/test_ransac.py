@@ -135,7 +135,26 @@ def test_searches_run_together_draw_and_find_what_they_find_one_by_one(n):
     np.testing.assert_array_equal(alone[2].result().rotation, together[2].result().rotation)
 
 
-def test_searches_that_are_not_fresh_run_one_by_one():
+def test_searches_continued_together_find_what_they_find_one_by_one():
+    # The finalists go on from their screening together: one batch each, from where each is.
+    alone, together = _searches(5), _searches(5)
+    for search in alone:
+        search.run(250)
+    run_together(together, 250)
+    picked = [0, 2, 3]
+    for i in picked:
+        alone[i].run(1000)
+    run_together([together[i] for i in picked], 1000)
+    for i in picked:
+        a, b = alone[i], together[i]
+        assert a.done == b.done and a.best[0] == b.best[0]
+        np.testing.assert_array_equal(a.result().rotation, b.result().rotation)
+        np.testing.assert_array_equal(a.hypotheses()[0], b.hypotheses()[0])
+    # The outlier-free set was confident after its screening: neither way draws again.
+    assert alone[3].done == together[3].done == 250
+
+
+def test_searches_with_more_than_a_batch_left_run_one_by_one():
     alone, together = _searches(4), _searches(4)
     for searches in (alone, together):
         searches[0].run(100)

@@ -110,10 +110,15 @@ def _draw(both, n, m, rng, p: RansacParams) -> np.ndarray:
     are dropped by _valid_samples). both: (m, 6) src and dst xyz of the correspondences."""
     if p.guided_tries <= 0:
         return rng.integers(0, m, size=(n, 3))
-    first = rng.integers(0, m, size=(n, 1))
-    second_tries = rng.integers(0, m, size=(n, p.guided_tries))
-    third_tries = rng.integers(0, m, size=(n, p.guided_tries))
+    first, second_tries, third_tries = _guided_numbers(rng, n, m, p)
     return _guided(both, first, second_tries, third_tries, p)
+
+
+def _guided_numbers(rng, n: int, m: int, p: RansacParams):
+    """The random numbers of n guided triples among m correspondences, in the order they are
+    drawn: each triple's first index (n, 1), then the uniform tries (n, guided_tries) for the
+    second and for the third."""
+    return tuple(rng.integers(0, m, size=(n, cols)) for cols in (1, p.guided_tries, p.guided_tries))
 
 
 def _guided(both, first, second_tries, third_tries, p: RansacParams) -> np.ndarray:
@@ -239,10 +244,7 @@ class RansacSearch:
                 break
             n = min(p.batch, max_iterations - self.done)
             idx = _draw(self.both, n, self.m, self.rng, p)
-            src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
-            ok = _valid_samples(src_tri, dst_tri, idx, p)
-            fitted = self.fit(src_tri[ok], dst_tri[ok]) if ok.any() else None
-            self._count(n, fitted)
+            self._count(n, _fit_valid(src, dst, idx, p, self.fit)[1])
 
     def _count(self, n: int, fitted) -> None:
         """Take in a batch of n samples whose valid ones gave the hypotheses `fitted` (rot
@@ -326,25 +328,32 @@ def run_together(
     both = np.concatenate([s.both for s in running])
     src = np.concatenate([s.src for s in running])
     dst = np.concatenate([s.dst for s in running])
-    # _draw's random numbers, search by search from each one's generator (run()'s order), as
-    # indices into the concatenated correspondences.
+    # Each search's random numbers from its own generator, as _draw draws them, as indices into
+    # the concatenated correspondences.
     draws = [
-        [s.rng.integers(0, s.m, size=(n, cols)) + o for cols in (1, p.guided_tries, p.guided_tries)]
+        [part + o for part in _guided_numbers(s.rng, n, s.m, p)]
         for s, n, o in zip(running, sizes, offsets, strict=True)
     ]
     first, second_tries, third_tries = (np.concatenate(part) for part in zip(*draws, strict=True))
     idx = _guided(both, first, second_tries, third_tries, p)
-    src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
-    ok = _valid_samples(src_tri, dst_tri, idx, p)
-    if not ok.any():
+    ok, fitted = _fit_valid(src, dst, idx, p, fit)
+    if fitted is None:
         for s, n in zip(running, sizes, strict=True):
             s._count(n, None)
         return
-    rot, trans = fit(src_tri[ok], dst_tri[ok])
+    rot, trans = fitted
     # Each search's rows are its samples; its hypotheses are its valid ones, in order.
     counts = np.add.reduceat(ok, np.cumsum([0] + sizes[:-1]))
     for s, n, end, count in zip(running, sizes, np.cumsum(counts), counts, strict=True):
         s._count(n, None if count == 0 else (rot[end - count : end], trans[end - count : end]))
+
+
+def _fit_valid(src, dst, idx, p: RansacParams, fit: Fit):
+    """The valid samples (mask) among the index triples idx (n, 3) of src <-> dst, and their
+    fitted poses (rot (H, 3, 3), trans (H, 3); None when none is valid)."""
+    src_tri, dst_tri = np.take(src, idx, axis=0), np.take(dst, idx, axis=0)
+    ok = _valid_samples(src_tri, dst_tri, idx, p)
+    return ok, (fit(src_tri[ok], dst_tri[ok]) if ok.any() else None)
 
 
 def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):

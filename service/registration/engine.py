@@ -258,12 +258,12 @@ class RegistrationEngine:
             field = self.distance_field(cads[jobs[i][0]][0])
             return float(field.mean_distance(sub, rot[None], trans[None])[0])
 
-        everyone = range(len(jobs))
+        everyone, live = range(len(jobs)), [s for s in searches if s is not None]
         if len(jobs) <= p.finalists or p.screen_iterations >= budget:
-            run_together([s for s in searches if s is not None], budget, opts.deadline)
+            run_together(live, budget, opts.deadline)
             results = [finish(i) for i in everyone]
         else:
-            run_together([s for s in searches if s is not None], p.screen_iterations, opts.deadline)
+            run_together(live, p.screen_iterations, opts.deadline)
             coarse = [screen(i) for i in everyone]
             finalists = sorted(everyone, key=lambda i: coarse[i])[: p.finalists]
             going_on = [searches[i] for i in finalists if searches[i] is not None]
@@ -276,7 +276,7 @@ class RegistrationEngine:
                 for i in everyone
             ]
         pools = [s.hypotheses() if s is not None and s.found else None for s in searches]
-        timed_out = any(s.timed_out for s in searches if s is not None)
+        timed_out = any(s.timed_out for s in live)
         return results, pools, timed_out
 
     @staticmethod

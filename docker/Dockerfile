@@ -33,6 +33,10 @@ RUN apt-get update \
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
     pip install --no-cache-dir --no-index --find-links=/wheels corsair \
     && python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
+# RANSAC's compiled kernels (service/registration/kernels.py), compiled once here, as root,
+# into site-packages' __pycache__: the service user reads them there at start-up instead of
+# compiling them (seconds) in every new container.
+RUN python -c "import service.registration.kernels"
 # Every encoder of the build context reached the image, where the service looks for them.
 RUN --mount=type=bind,from=build,source=/src/model,target=/tmp/model \
     python -c "from pathlib import Path; from service.settings import shipped_models as m; \

@@ -5,6 +5,8 @@ Pose convention everywhere: ``query ≈ R @ cad + p`` (R, p place the CAD model 
 
 import numpy as np
 
+from service.registration import kernels
+
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rigid fit ``dst ≈ R @ src + p`` for batched point sets.
@@ -59,50 +61,16 @@ def _kabsch_triangles(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.
     rotation maps the source triangle's plane onto the destination's (no rotation out of it can
     add to trace(R H), whose third singular value is 0): with orthonormal frames (e1 along an
     edge, e3 the normal) of the two triangles, R = F_dst Rz(theta) F_src^T, theta the 2-D
-    Procrustes angle of the in-plane coordinates. The same rotation as the SVD's, to rounding
-    (a test); collinear triples, whose pose is not defined, go to the SVD. Written on (3, n)
-    arrays of components: numpy's overhead on arrays of 3-vectors was most of the cost.
+    Procrustes angle of the in-plane coordinates (kernels.fit_triangles, compiled). The same
+    rotation as the SVD's, to rounding (a test); collinear triples, whose pose is not defined,
+    go to the SVD.
     """
-    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
-    src_mean, dst_mean = src.mean(axis=1), dst.mean(axis=1)
-    frames, coords, degenerate = [], [], np.zeros(len(src), bool)
-    for tri, mean in ((src, src_mean), (dst, dst_mean)):
-        # p[point] is a (3, n) array of components, axis by axis: whole vectors per operation
-        p = np.ascontiguousarray((tri - mean[:, None]).transpose(1, 2, 0))
-        e1 = p[1] - p[0]
-        e3 = np.stack(cross3(e1, p[2] - p[0]))
-        len1_sq, len3 = dot3(e1, e1), np.sqrt(dot3(e3, e3))
-        degenerate |= len3 <= 1e-9 * len1_sq  # collinear: no plane, no pose
-        e1 = e1 * (1.0 / np.sqrt(np.maximum(len1_sq, 1e-300)))
-        e3 = e3 * (1.0 / np.maximum(len3, 1e-300))
-        e2 = np.stack(cross3(e3, e1))
-        frames.append((e1, e2, e3))
-        coords.append(((p * e1).sum(axis=1), (p * e2).sum(axis=1)))  # (3 points, n) each
-    # The best turn maximises sum_k (u, v)_k . Rz (x, y)_k.
-    (x, y), (u, v) = coords
-    cos, sin = (x * u + y * v).sum(axis=0), (x * v - y * u).sum(axis=0)
-    norm = np.sqrt(cos * cos + sin * sin)
-    degenerate |= norm == 0
-    cos, sin = cos / np.maximum(norm, 1e-300), sin / np.maximum(norm, 1e-300)
-    (s1, s2, s3), (d1, d2, d3) = frames
-    # R = F_dst Rz F_src^T = (cos d1 + sin d2) s1^T + (cos d2 - sin d1) s2^T + d3 s3^T
-    g1, g2 = cos * d1 + sin * d2, cos * d2 - sin * d1
-    outer = g1[:, None] * s1[None] + g2[:, None] * s2[None] + d3[:, None] * s3[None]
-    rot = np.ascontiguousarray(outer.transpose(2, 0, 1))  # (3, 3, n) -> (n, 3, 3)
+    src = np.ascontiguousarray(src, np.float64)
+    dst = np.ascontiguousarray(dst, np.float64)
+    rot, trans, degenerate = kernels.fit_triangles(src, dst)
     if degenerate.any():
-        rot[degenerate] = _kabsch_svd(src[degenerate], dst[degenerate])[0]
-    trans = dst_mean - np.einsum("nij,nj->ni", rot, src_mean)
+        rot[degenerate], trans[degenerate] = _kabsch_svd(src[degenerate], dst[degenerate])
     return rot, trans
-
-
-def dot3(a, b):
-    """a . b of vectors given as 3 component arrays each (numpy arrays of any one shape)."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def cross3(a, b):
-    """a x b of vectors given as 3 component arrays each."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def _det3(m: np.ndarray) -> float:

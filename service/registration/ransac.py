@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.registration.geometry import cross3, dot3, kabsch, transform
+from service.registration import kernels
+from service.registration.geometry import kabsch
 
 
 @dataclass(frozen=True)
@@ -62,47 +63,8 @@ class RansacResult:
 
 
 def _valid_samples(src_tri: np.ndarray, dst_tri: np.ndarray, idx: np.ndarray, p: RansacParams):
-    """Mask of samples with distinct indices, similar edge lengths and a non-degenerate triangle.
-    On (n,) component arrays: numpy's overhead on arrays of 3-vectors was most of the cost."""
-    distinct = (idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])
-    s, d = (np.ascontiguousarray(tri.transpose(1, 2, 0)) for tri in (src_tri, dst_tri))
-
-    def edge(t, i, j):  # vertex i - vertex j, by components
-        return [t[i][k] - t[j][k] for k in range(3)]
-
-    ok = distinct
-    for i, j in ((0, 1), (0, 2), (1, 2)):
-        src_edge, dst_edge = (np.sqrt(dot3(e, e)) for e in (edge(s, i, j), edge(d, i, j)))
-        ok &= np.minimum(src_edge, dst_edge) >= p.edge_similarity * np.maximum(src_edge, dst_edge)
-    normal = cross3(edge(s, 1, 0), edge(s, 2, 0))
-    return ok & (np.sqrt(dot3(normal, normal)) > 0.01 * p.distance**2)
-
-
-def _compatible(fixed, drawn, p: RansacParams):
-    """Whether correspondences can both be right: the edge between them has the same length on
-    both sides (to edge_similarity) and is not short. fixed and drawn are broadcastable arrays
-    of correspondences as rows (src xyz, dst xyz), (..., 6). Squared lengths, so no square
-    roots in the inner loop; summed by components, a third of an einsum's time over the
-    strided halves of a row."""
-    gap = fixed - drawn
-    gap *= gap
-    src_sq = gap[..., 0] + gap[..., 1] + gap[..., 2]
-    dst_sq = gap[..., 3] + gap[..., 4] + gap[..., 5]
-    similar = np.minimum(src_sq, dst_sq) >= p.edge_similarity**2 * np.maximum(src_sq, dst_sq)
-    return similar & (dst_sq >= (p.min_edge * p.distance) ** 2)
-
-
-def _first_compatible(both, fixed, draws, p):
-    """For each row of `fixed` (n, f) drawn indices, the first of its row of `draws` (n, tries)
-    compatible with all of them, and whether one was found. both: (m, 6) src and dst xyz."""
-    # Gathered once for all the fixed columns; np.take, a fifth of fancy indexing's time.
-    drawn = np.take(both, draws, axis=0)
-    ok = np.ones(draws.shape, bool)
-    for col in fixed.T:
-        ok &= _compatible(np.take(both, col, axis=0)[:, None], drawn, p)
-    first = ok.argmax(axis=1)
-    rows = np.arange(len(draws))
-    return draws[rows, first], ok[rows, first]
+    """Mask of samples with distinct indices, similar edge lengths and a non-degenerate triangle."""
+    return kernels.valid_samples(src_tri, dst_tri, idx, p.edge_similarity, 0.01 * p.distance**2)
 
 
 def _draw(both, n, m, rng, p: RansacParams) -> np.ndarray:
@@ -123,55 +85,32 @@ def _guided_numbers(rng, n: int, m: int, p: RansacParams):
 
 def _guided(both, first, second_tries, third_tries, p: RansacParams) -> np.ndarray:
     """_draw's guided triples from its random numbers: the first index (n, 1) of each and the
-    uniform tries (n, guided_tries) for the second and the third."""
-    second, found2 = _first_compatible(both, first, second_tries, p)
-    pair = np.concatenate([first, second[:, None]], axis=1)
-    third, found3 = _first_compatible(both, pair, third_tries, p)
-    idx = np.concatenate([pair, third[:, None]], axis=1)
-    idx[~(found2 & found3), 1:] = idx[~(found2 & found3), :1]
-    return idx
+    uniform tries (n, guided_tries) for the second and the third. A correspondence pair is
+    compatible when the edge between them has the same length on both sides (to
+    edge_similarity) and is not short (min_edge); in float32, as `both` holds them."""
+    return kernels.guided_triples(
+        both, first, second_tries, third_tries,
+        np.float32(p.edge_similarity**2), np.float32((p.min_edge * p.distance) ** 2),
+    )  # fmt: skip
 
 
-class _Residuals:
-    """Squared residuals |R s + p - d|^2 of many hypotheses on fixed pairs s <-> d, as one matrix
-    product: expanded, the residual is |s|^2 + |d|^2 + |p|^2 + 2 (R^T p).s - 2 p.d - 2 R : d s^T,
-    linear in 16 terms of the pair and 16 of the hypothesis. That is 10-20x faster than applying
-    H poses to S points (an (H, 3, S) array), which was RANSAC's inner loop. In float64, so the
-    expansion's cancellation stays far below any inlier threshold."""
+class _Pairs:
+    """Correspondences src[i] <-> dst[i] (S, 3) on which hypotheses' inliers are counted."""
 
     def __init__(self, src: np.ndarray, dst: np.ndarray):
-        # Filled column by column: broadcasting (S, 3, 1) * (S, 1, 3) and concatenating took
-        # twice as long, for every correspondence set of every request.
-        rows = np.empty((len(src), 16))
-        for i in range(3):
-            for j in range(3):
-                np.multiply(dst[:, i], src[:, j], out=rows[:, 3 * i + j])  # d_i s_j, as R_ij
-        rows[:, 9:12], rows[:, 12:15], rows[:, 15] = src, dst, 1.0
-        self.terms = rows.T
-        self.base = np.einsum("si,si->s", src, src) + np.einsum("si,si->s", dst, dst)
+        # As (3, S) component rows, so that the kernels' loops over pairs are SIMD loops.
+        self.src = np.ascontiguousarray(np.asarray(src, np.float64).T)
+        self.dst = np.ascontiguousarray(np.asarray(dst, np.float64).T)
 
     def count_inliers(self, rot: np.ndarray, trans: np.ndarray, threshold_sq: float):
         """Inlier counts (H,) of H hypotheses rot (H, 3, 3), trans (H, 3)."""
-        return (self.squared(rot, trans) < threshold_sq).sum(axis=1)
+        rot, trans = np.ascontiguousarray(rot, np.float64), np.ascontiguousarray(trans, np.float64)
+        return kernels.count_inliers(self.src, self.dst, rot, trans, threshold_sq)
 
     def inlier_mask(self, rot: np.ndarray, trans: np.ndarray, threshold_sq: float):
         """Which pairs (S,) one pose rot (3, 3), trans (3,) maps within the threshold."""
-        return self.squared(rot[None], trans[None])[0] < threshold_sq
-
-    def squared(self, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
-        """(H, S) squared residuals of H hypotheses."""
-        coef = np.concatenate(
-            [
-                -2.0 * rot.reshape(-1, 9),
-                2.0 * np.einsum("hji,hj->hi", rot, trans),
-                -2.0 * trans,
-                np.einsum("hi,hi->h", trans, trans)[:, None],
-            ],
-            axis=1,
-        )
-        squared = coef @ self.terms
-        squared += self.base
-        return squared
+        rot, trans = np.ascontiguousarray(rot, np.float64), np.ascontiguousarray(trans, np.float64)
+        return kernels.inlier_mask(self.src, self.dst, rot, trans, threshold_sq)
 
 
 def _iterations_needed(inlier_ratio: float, confidence: float) -> float:
@@ -186,8 +125,7 @@ def _iterations_needed(inlier_ratio: float, confidence: float) -> float:
 
 def inlier_mask(src, dst, rot, trans, threshold_sq):
     """Which pairs (S,) one pose rot (3, 3), trans (3,) maps within the threshold."""
-    residual = transform(src, rot, trans) - dst
-    return np.einsum("si,si->s", residual, residual) < threshold_sq
+    return _Pairs(src, dst).inlier_mask(rot, trans, threshold_sq)
 
 
 Fit = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -227,8 +165,8 @@ class RansacSearch:
         self.thr_sq = params.distance**2
         self.both = np.concatenate([self.src, self.dst], axis=1).astype(np.float32)
         subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
-        self.on_subset = _Residuals(self.src[subset], self.dst[subset])
-        self.on_all = _Residuals(self.src, self.dst)
+        self.on_subset = _Pairs(self.src[subset], self.dst[subset])
+        self.on_all = _Pairs(self.src, self.dst)
         self.best = (-1, np.eye(3), np.zeros(3))
         self.pool = _Pool(params.keep, params.distinct_deg)
         self.done, self.needed, self.timed_out = 0, np.inf, False
@@ -356,7 +294,7 @@ def _fit_valid(src, dst, idx, p: RansacParams, fit: Fit):
     return ok, (fit(src_tri[ok], dst_tri[ok]) if ok.any() else None)
 
 
-def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):
+def _refine(src, dst, residuals: _Pairs, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
     inliers = residuals.inlier_mask(rot, trans, thr_sq)
     for _ in range(rounds):
@@ -374,20 +312,7 @@ def _refine(src, dst, residuals: _Residuals, rot, trans, thr_sq, rounds, fit):
 def _distinct_top(rot, score, k: int, cos_min: float, look: int) -> np.ndarray:
     """Indices of up to k highest-scoring rotations, each farther than arccos(cos_min) from
     every higher-scoring one kept (greedy; among the `look` best only)."""
-    order = np.argsort(-score, kind="stable")[:look]
-    # cos of the angle between two rotations: (trace(Ra^T Rb) - 1) / 2, for all pairs at once
-    flat = rot[order].reshape(len(order), 9)
-    near = (flat @ flat.T - 1.0) / 2.0 > cos_min
-    # Greedy, one kept pose at a time: the next is the best one near none kept so far (a few
-    # vector steps instead of a Python step per candidate, most of them copies of a kept one).
-    kept: list[int] = []
-    free = np.ones(len(order), bool)
-    while free.any() and len(kept) < k:
-        i = int(np.argmax(free))
-        kept.append(i)
-        free &= ~near[:, i]  # as the candidates see it: near[j, i], j a candidate
-        free[i] = False
-    return order[kept].astype(np.int64)
+    return kernels.distinct_top(np.ascontiguousarray(rot), score, k, cos_min, look)
 
 
 class _Pool:

@@ -22,16 +22,19 @@ def test_knn_is_exact_and_nearest_first(n, m, k):
     np.testing.assert_array_equal(got, brute_force_knn(query, base, k))
 
 
-def test_knn_finds_neighbours_crowded_into_one_block():
-    """All of a row's nearest columns in one block of the two-stage selection (every 8th
-    column from the same start): the first stage must still return all of them."""
+def test_knn_breaks_ties_by_the_lower_index_and_returns_the_ordering_distances():
+    """Duplicate CAD features (repeated points of a model) are equally near: the lower index
+    comes first, as a stable sort of the distances puts it."""
     rng = np.random.default_rng(0)
-    base = rng.normal(size=(400, 8)).astype(np.float32) * 10
-    width = -(-len(base) // 8)  # columns j, j + width, ... share a block
-    query = np.zeros((1, 8), np.float32)
-    crowd = [3 + width * i for i in range(5)]
-    base[crowd] = rng.normal(size=(5, 8)).astype(np.float32) * 0.01
-    assert set(knn(query, base, 5)[0]) == set(crowd)
+    base = rng.normal(size=(400, 8)).astype(np.float32)
+    base[[7, 150, 399]] = base[300]  # four copies of one feature
+    query = base[[300, 5]] + rng.normal(0, 1e-3, size=(2, 8)).astype(np.float32)
+    idx, dist = knn_with_distances(query, base, 5)
+    assert idx[0, :4].tolist() == [7, 150, 300, 399]
+    np.testing.assert_array_equal(idx, brute_force_knn(query, base, 5))
+    expected = (base[idx] ** 2).sum(axis=-1) - 2 * np.einsum("nc,nkc->nk", query, base[idx])
+    np.testing.assert_allclose(dist, expected, rtol=1e-5, atol=1e-5)
+    assert (np.diff(dist, axis=1) >= 0).all()
 
 
 def test_nn_k_pairs_index_the_full_arrays():
@@ -54,7 +57,7 @@ def test_knn_of_a_query_larger_than_one_block_of_rows(monkeypatch):
     query = rng.normal(size=(301, 16)).astype(np.float32)
     base = rng.normal(size=(90, 16)).astype(np.float32)
     whole = knn(query, base, 5)
-    monkeypatch.setattr(matching, "_MAX_BLOCK_ENTRIES", 1000)  # 10 rows of 96 columns a block
+    monkeypatch.setattr(matching, "_MAX_ENTRIES", 1000)  # 11 rows of 90 columns a chunk
     np.testing.assert_array_equal(knn(query, base, 5), whole)
     np.testing.assert_array_equal(whole, brute_force_knn(query, base, 5))
 

@@ -319,20 +319,3 @@ def test_yaw_poses_stand_the_model_upright_and_sweep_every_yaw():
     assert min(errors) < 5.0 + 1e-9  # the nearest of the 10-degree steps
     assert sorted(np.round(errors))[:2] == [3.0, 7.0]
     assert np.allclose(np.einsum("hij,j->hi", rots, cad.mean(0)) + ts, query.mean(0))
-
-
-def test_expanded_residuals_count_what_applying_the_poses_counts():
-    """RANSAC counts inliers by one matrix product of an expanded residual; it must agree with
-    applying each pose, also for pairs near the threshold."""
-    from service.registration.ransac import _Residuals
-
-    rng = np.random.default_rng(3)
-    src = rng.uniform(-1, 1, size=(500, 3)) * 3
-    rot = np.stack([random_rotation(rng) for _ in range(40)])
-    trans = rng.uniform(-2, 2, size=(40, 3))
-    dst = src @ rot[0].T + trans[0] + rng.normal(0, 0.03, size=src.shape)  # many near 0.045
-    residual = np.einsum("hij,sj->hsi", rot, src) + trans[:, None] - dst[None]
-    direct = ((residual**2).sum(axis=-1) < 0.045**2).sum(axis=1)
-    counted = _Residuals(src, dst).count_inliers(rot, trans, 0.045**2)
-    assert direct[0] > 100
-    np.testing.assert_array_equal(counted, direct)

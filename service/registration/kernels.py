@@ -1,0 +1,272 @@
+"""The registration engine's inner loops, compiled (numba): RANSAC's guided draws, sample checks,
+3-point fits and inlier counts, and the k-nearest selection of feature matching.
+
+Why compiled: in numpy each of these was a few dozen whole-array operations per batch, and at
+RANSAC's sizes (250-1,000 samples, 256-6,000 correspondences) numpy's fixed cost per operation
+and its temporaries were most of the time: a table's RANSAC was 40% of its request. A loop per
+sample also stops at the first compatible draw instead of checking all of them, and a pass per
+row of feature distances keeps its k smallest without sorting or striking out.
+
+Each kernel does what the numpy code it replaced did, in the same floating-point type and
+order where that decides a comparison (the edge checks in float32, as the correspondences are
+gathered), so a seed draws the same samples. The inlier counts are direct residuals
+|R s + p - d|^2, which are more accurate than the expanded matrix product they replace.
+
+The public kernels have explicit signatures, so they are compiled when this module is imported
+(the service's start-up), never inside a request and its time budget, and an array of another
+type or layout is an error instead of a silent second compilation. The compiled code is cached
+beside this file (numba's `cache=True`: seconds to compile once, a fraction of a second to load
+after that; NUMBA_CACHE_DIR moves the cache where the source folder is read-only). `nogil`:
+concurrent requests run them on separate cores.
+"""
+
+import numpy as np
+from numba import njit
+
+
+def _compiled(signature: str | None = None):
+    """numba.njit with this module's options: cached, and without the GIL."""
+    if signature is None:
+        return njit(cache=True, nogil=True)
+    return njit(signature, cache=True, nogil=True)
+
+
+@_compiled()
+def _compatible(both, a, b, sim_sq, min_edge_sq):
+    """Whether correspondences a and b (rows of both: src xyz, dst xyz) can both be right: the
+    edge between them has the same length on both sides (to sqrt(sim_sq)) and is not short.
+    float32 throughout, as the numpy check on the float32 rows was."""
+    g0 = both[a, 0] - both[b, 0]
+    g1 = both[a, 1] - both[b, 1]
+    g2 = both[a, 2] - both[b, 2]
+    g3 = both[a, 3] - both[b, 3]
+    g4 = both[a, 4] - both[b, 4]
+    g5 = both[a, 5] - both[b, 5]
+    src_sq = g0 * g0 + g1 * g1 + g2 * g2
+    dst_sq = g3 * g3 + g4 * g4 + g5 * g5
+    return min(src_sq, dst_sq) >= sim_sq * max(src_sq, dst_sq) and dst_sq >= min_edge_sq
+
+
+@_compiled("i8[:, ::1](f4[:, ::1], i8[:, ::1], i8[:, ::1], i8[:, ::1], f4, f4)")
+def guided_triples(both, first, second_tries, third_tries, sim_sq, min_edge_sq):
+    """Index triples (n, 3) of guided samples: each row's first index, the first of its second
+    tries compatible with it, and the first of its third tries compatible with both. A row
+    where either finds none repeats its first index (the sample check drops it).
+
+    both: (m, 6) float32 rows; first: (n, 1) int64; *_tries: (n, tries) int64; sim_sq and
+    min_edge_sq: float32 (the squared edge-length ratio and shortest edge)."""
+    n, tries = second_tries.shape
+    idx = np.empty((n, 3), np.int64)
+    for r in range(n):
+        a = first[r, 0]
+        b = -1
+        for t in range(tries):
+            if _compatible(both, a, second_tries[r, t], sim_sq, min_edge_sq):
+                b = second_tries[r, t]
+                break
+        c = -1
+        if b >= 0:
+            for t in range(tries):
+                d = third_tries[r, t]
+                if _compatible(both, a, d, sim_sq, min_edge_sq) and _compatible(
+                    both, b, d, sim_sq, min_edge_sq
+                ):
+                    c = d
+                    break
+        if c >= 0:
+            idx[r, 0], idx[r, 1], idx[r, 2] = a, b, c
+        else:
+            idx[r, 0], idx[r, 1], idx[r, 2] = a, a, a
+    return idx
+
+
+@_compiled()
+def _edge(p, r, i, j):
+    """|vertex i - vertex j| of sample r of p (n, 3, 3)."""
+    x = p[r, i, 0] - p[r, j, 0]
+    y = p[r, i, 1] - p[r, j, 1]
+    z = p[r, i, 2] - p[r, j, 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+@_compiled("b1[::1](f8[:, :, ::1], f8[:, :, ::1], i8[:, ::1], f8, f8)")
+def valid_samples(src_tri, dst_tri, idx, similarity, min_area2):
+    """Mask (n,) of samples with distinct indices, every edge of the same length on both sides
+    (to `similarity`) and a source triangle whose doubled area exceeds min_area2.
+    src_tri, dst_tri: (n, 3, 3) float64, the samples' points; idx: (n, 3) their indices."""
+    n = idx.shape[0]
+    ok = np.empty(n, np.bool_)
+    for r in range(n):
+        i0, i1, i2 = idx[r, 0], idx[r, 1], idx[r, 2]
+        good = i0 != i1 and i0 != i2 and i1 != i2
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            s, d = _edge(src_tri, r, i, j), _edge(dst_tri, r, i, j)
+            good = good and min(s, d) >= similarity * max(s, d)
+        ax = src_tri[r, 1, 0] - src_tri[r, 0, 0]
+        ay = src_tri[r, 1, 1] - src_tri[r, 0, 1]
+        az = src_tri[r, 1, 2] - src_tri[r, 0, 2]
+        bx = src_tri[r, 2, 0] - src_tri[r, 0, 0]
+        by = src_tri[r, 2, 1] - src_tri[r, 0, 1]
+        bz = src_tri[r, 2, 2] - src_tri[r, 0, 2]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        ok[r] = good and np.sqrt(nx * nx + ny * ny + nz * nz) > min_area2
+    return ok
+
+
+@_compiled()
+def _triangle_frame(tri, r, mean, frame, coords):
+    """Orthonormal frame of centred sample r of tri (n, 3, 3) into frame (3, 3) (rows e1 along
+    the first edge, e2, e3 the normal) and its points' in-plane coordinates into coords (2, 3).
+    Returns whether the points are collinear. Scalars and caller's buffers: an allocation per
+    sample would cost more than the arithmetic."""
+    p0x, p0y, p0z = tri[r, 0, 0] - mean[0], tri[r, 0, 1] - mean[1], tri[r, 0, 2] - mean[2]
+    ax, ay, az = (
+        tri[r, 1, 0] - mean[0] - p0x,
+        tri[r, 1, 1] - mean[1] - p0y,
+        tri[r, 1, 2] - mean[2] - p0z,
+    )
+    bx, by, bz = (
+        tri[r, 2, 0] - mean[0] - p0x,
+        tri[r, 2, 1] - mean[1] - p0y,
+        tri[r, 2, 2] - mean[2] - p0z,
+    )
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    len1_sq = ax * ax + ay * ay + az * az
+    len3 = np.sqrt(nx * nx + ny * ny + nz * nz)
+    inv1, inv3 = 1.0 / np.sqrt(max(len1_sq, 1e-300)), 1.0 / max(len3, 1e-300)
+    ax, ay, az = ax * inv1, ay * inv1, az * inv1
+    nx, ny, nz = nx * inv3, ny * inv3, nz * inv3
+    frame[0, 0], frame[0, 1], frame[0, 2] = ax, ay, az
+    frame[1, 0], frame[1, 1], frame[1, 2] = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+    frame[2, 0], frame[2, 1], frame[2, 2] = nx, ny, nz
+    for k in range(3):
+        px, py, pz = tri[r, k, 0] - mean[0], tri[r, k, 1] - mean[1], tri[r, k, 2] - mean[2]
+        coords[0, k] = px * frame[0, 0] + py * frame[0, 1] + pz * frame[0, 2]
+        coords[1, k] = px * frame[1, 0] + py * frame[1, 1] + pz * frame[1, 2]
+    return len3 <= 1e-9 * len1_sq
+
+
+@_compiled("Tuple((f8[:, :, ::1], f8[:, ::1], b1[::1]))(f8[:, :, ::1], f8[:, :, ::1])")
+def fit_triangles(src_tri, dst_tri):
+    """Least-squares rigid fits dst ≈ R src + p of many 3-point samples (n, 3, 3) in closed
+    form (geometry.kabsch's triangles): R (n, 3, 3), p (n, 3), and which samples are
+    degenerate (collinear: no pose; their R is left for an SVD to fill)."""
+    n = src_tri.shape[0]
+    rot, trans = np.empty((n, 3, 3)), np.empty((n, 3))
+    degenerate = np.zeros(n, np.bool_)
+    fs, fd, xy, uv = np.empty((3, 3)), np.empty((3, 3)), np.empty((2, 3)), np.empty((2, 3))
+    ms, md = np.empty(3), np.empty(3)
+    for r in range(n):
+        for a in range(3):
+            ms[a] = (src_tri[r, 0, a] + src_tri[r, 1, a] + src_tri[r, 2, a]) / 3.0
+            md[a] = (dst_tri[r, 0, a] + dst_tri[r, 1, a] + dst_tri[r, 2, a]) / 3.0
+        bad_s = _triangle_frame(src_tri, r, ms, fs, xy)
+        bad_d = _triangle_frame(dst_tri, r, md, fd, uv)
+        # The best turn in the plane maximises sum_k (u, v)_k . Rz (x, y)_k.
+        cos = xy[0, 0] * uv[0, 0] + xy[1, 0] * uv[1, 0]
+        sin = xy[0, 0] * uv[1, 0] - xy[1, 0] * uv[0, 0]
+        for k in range(1, 3):
+            cos += xy[0, k] * uv[0, k] + xy[1, k] * uv[1, k]
+            sin += xy[0, k] * uv[1, k] - xy[1, k] * uv[0, k]
+        norm = np.sqrt(cos * cos + sin * sin)
+        degenerate[r] = bad_s or bad_d or norm == 0.0
+        cos, sin = cos / max(norm, 1e-300), sin / max(norm, 1e-300)
+        # R = F_dst Rz F_src^T = (cos d1 + sin d2) s1^T + (cos d2 - sin d1) s2^T + d3 s3^T
+        for i in range(3):
+            g1 = cos * fd[0, i] + sin * fd[1, i]
+            g2 = cos * fd[1, i] - sin * fd[0, i]
+            for j in range(3):
+                rot[r, i, j] = g1 * fs[0, j] + g2 * fs[1, j] + fd[2, i] * fs[2, j]
+        for i in range(3):
+            trans[r, i] = md[i] - (
+                rot[r, i, 0] * ms[0] + rot[r, i, 1] * ms[1] + rot[r, i, 2] * ms[2]
+            )
+    return rot, trans, degenerate
+
+
+@_compiled("i8[::1](f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8)")
+def count_inliers(src, dst, rot, trans, thr_sq):
+    """Inlier counts (H,) of poses rot (H, 3, 3), trans (H, 3) on the pairs src <-> dst, given
+    as (3, S) component rows: the loop over pairs then runs on contiguous vectors (SIMD)."""
+    counts = np.zeros(rot.shape[0], np.int64)
+    for h in range(rot.shape[0]):
+        r00, r01, r02 = rot[h, 0, 0], rot[h, 0, 1], rot[h, 0, 2]
+        r10, r11, r12 = rot[h, 1, 0], rot[h, 1, 1], rot[h, 1, 2]
+        r20, r21, r22 = rot[h, 2, 0], rot[h, 2, 1], rot[h, 2, 2]
+        tx, ty, tz = trans[h, 0], trans[h, 1], trans[h, 2]
+        c = 0
+        for s in range(src.shape[1]):
+            x, y, z = src[0, s], src[1, s], src[2, s]
+            rx = r00 * x + r01 * y + r02 * z + tx - dst[0, s]
+            ry = r10 * x + r11 * y + r12 * z + ty - dst[1, s]
+            rz = r20 * x + r21 * y + r22 * z + tz - dst[2, s]
+            c += rx * rx + ry * ry + rz * rz < thr_sq
+        counts[h] = c
+    return counts
+
+
+@_compiled("b1[::1](f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8)")
+def inlier_mask(src, dst, rot, trans, thr_sq):
+    """Which pairs (S,) the pose rot (3, 3), trans (3,) maps within the threshold; src, dst as
+    (3, S) component rows."""
+    mask = np.empty(src.shape[1], np.bool_)
+    for s in range(src.shape[1]):
+        x, y, z = src[0, s], src[1, s], src[2, s]
+        rx = rot[0, 0] * x + rot[0, 1] * y + rot[0, 2] * z + trans[0] - dst[0, s]
+        ry = rot[1, 0] * x + rot[1, 1] * y + rot[1, 2] * z + trans[1] - dst[1, s]
+        rz = rot[2, 0] * x + rot[2, 1] * y + rot[2, 2] * z + trans[2] - dst[2, s]
+        mask[s] = rx * rx + ry * ry + rz * rz < thr_sq
+    return mask
+
+
+@_compiled("i8[::1](f8[:, :, ::1], i8[::1], i8, f8, i8)")
+def distinct_top(rot, score, k, cos_min, look):
+    """Indices of up to k highest-scoring rotations (n, 3, 3), each farther than
+    arccos(cos_min) from every higher-scoring one kept: greedy in score order (ties by index),
+    among the `look` best only."""
+    order = np.argsort(-score, kind="mergesort")[:look]
+    kept = np.empty(min(k, len(order)), np.int64)
+    n_kept = 0
+    for c in order:
+        if n_kept >= k:
+            break
+        free = True
+        for q in range(n_kept):
+            o = kept[q]
+            trace = 0.0
+            for i in range(3):
+                for j in range(3):
+                    trace += rot[c, i, j] * rot[o, i, j]
+            if (trace - 1.0) / 2.0 > cos_min:  # cos of the angle between the two rotations
+                free = False
+                break
+        if free:
+            kept[n_kept] = c
+            n_kept += 1
+    return kept[:n_kept]
+
+
+@_compiled("Tuple((i8[:, ::1], f4[:, ::1]))(f4[:, ::1], f4[::1], i8)")
+def k_smallest_distances(products, base_sq, k):
+    """Of each row i, the k columns j with the smallest |b_j|^2 - 2 q_i.b_j (the squared
+    distance less |q_i|^2) and those values, smallest first, ties to the lower column.
+    products: (n, m) float32 q_i.b_j (one matrix product); base_sq: (m,) |b_j|^2. float32
+    arithmetic, as numpy's `products * -2 + base_sq` on the same arrays. One pass per row,
+    keeping the k best in order: a compare per entry, almost never more."""
+    n, m = products.shape
+    idx = np.empty((n, k), np.int64)
+    best = np.empty((n, k), np.float32)
+    minus_two = np.float32(-2.0)
+    for r in range(n):
+        filled = 0
+        for j in range(m):
+            v = minus_two * products[r, j] + base_sq[j]
+            if filled == k and not v < best[r, k - 1]:
+                continue
+            slot = filled if filled < k else k - 1
+            while slot > 0 and v < best[r, slot - 1]:  # shift the larger ones down
+                best[r, slot], idx[r, slot] = best[r, slot - 1], idx[r, slot - 1]
+                slot -= 1
+            best[r, slot], idx[r, slot] = v, j
+            filled = min(filled + 1, k)
+    return idx, best

@@ -45,6 +45,12 @@ def _kabsch_one(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarra
     weights = np.full(n, 1.0 / n)
     src_mean, dst_mean = weights @ src, weights @ dst
     cov = src.T @ dst - n * np.outer(src_mean, dst_mean)
+    return kabsch_from_moments(src_mean, dst_mean, cov)
+
+
+def kabsch_from_moments(src_mean: np.ndarray, dst_mean: np.ndarray, cov: np.ndarray):
+    """kabsch's R, p from the two point sets' means (3,) and cross-covariance
+    sum (s - s̄)(d - d̄)^T (3, 3)."""
     u, _, vt = np.linalg.svd(cov)
     rot = vt.T @ u.T
     if _det3(rot) < 0:  # the best orthogonal map is a reflection: flip the last axis

@@ -270,3 +270,30 @@ def k_smallest_distances(products, base_sq, k):
             best[r, slot], idx[r, slot] = v, j
             filled = min(filled + 1, k)
     return idx, best
+
+
+@_compiled("Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], b1[::1])")
+def masked_moments(src, dst, mask):
+    """The count n, means (3,) and cross-covariance sum_i (s_i - s̄)(d_i - d̄)^T (3, 3) of the
+    pairs src <-> dst ((3, S) component rows) where mask is set: a rigid fit's inputs, without
+    gathering the pairs. Centred in a second pass (not sum s d^T - n s̄ d̄^T), for accuracy."""
+    n = 0
+    src_mean, dst_mean = np.zeros(3), np.zeros(3)
+    for s in range(src.shape[1]):
+        if mask[s]:
+            n += 1
+            for a in range(3):
+                src_mean[a] += src[a, s]
+                dst_mean[a] += dst[a, s]
+    cov = np.zeros((3, 3))
+    if n == 0:
+        return n, src_mean, dst_mean, cov
+    src_mean /= n
+    dst_mean /= n
+    for s in range(src.shape[1]):
+        if mask[s]:
+            for a in range(3):
+                sa = src[a, s] - src_mean[a]
+                for b in range(3):
+                    cov[a, b] += sa * (dst[b, s] - dst_mean[b])
+    return n, src_mean, dst_mean, cov

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.registration import kernels
-from service.registration.geometry import kabsch
+from service.registration.geometry import kabsch, kabsch_from_moments
 
 
 @dataclass(frozen=True)
@@ -294,12 +294,19 @@ def _fit_valid(src, dst, idx, p: RansacParams, fit: Fit):
     return ok, (fit(src_tri[ok], dst_tri[ok]) if ok.any() else None)
 
 
-def _refine(src, dst, residuals: _Pairs, rot, trans, thr_sq, rounds, fit):
+def _refine(src, dst, pairs: _Pairs, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
-    inliers = residuals.inlier_mask(rot, trans, thr_sq)
+
+    def refit(inliers):
+        if fit is kabsch:  # from the inliers' moments, without gathering them
+            _, src_mean, dst_mean, cov = kernels.masked_moments(pairs.src, pairs.dst, inliers)
+            return kabsch_from_moments(src_mean, dst_mean, cov)
+        return fit(src[inliers], dst[inliers])
+
+    inliers = pairs.inlier_mask(rot, trans, thr_sq)
     for _ in range(rounds):
-        new_rot, new_trans = fit(src[inliers], dst[inliers])
-        new_inliers = residuals.inlier_mask(new_rot, new_trans, thr_sq)
+        new_rot, new_trans = refit(inliers)
+        new_inliers = pairs.inlier_mask(new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
             break
         same = np.array_equal(new_inliers, inliers)

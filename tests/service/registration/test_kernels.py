@@ -112,3 +112,20 @@ def test_kernels_refuse_arrays_of_another_type_or_layout():
         kernels.count_inliers(rows.astype(np.float32), rows, rot, trans, THR_SQ)
     with pytest.raises(TypeError):
         kernels.count_inliers(np.zeros((10, 3)).T, rows, rot, trans, THR_SQ)  # not C-ordered
+
+
+def test_masked_moments_fit_what_kabsch_fits_on_the_gathered_pairs():
+    from service.registration.geometry import kabsch, kabsch_from_moments
+
+    rng = np.random.default_rng(5)
+    src, dst = _correspondences(rng, m=500)
+    mask = rng.random(500) < 0.4
+    rows = [np.ascontiguousarray(x.T) for x in (src, dst)]
+    n, src_mean, dst_mean, cov = kernels.masked_moments(*rows, mask)
+    s, d = src[mask], dst[mask]
+    assert n == mask.sum()
+    np.testing.assert_allclose(src_mean, s.mean(0), atol=1e-12)
+    np.testing.assert_allclose(cov, (s - s.mean(0)).T @ (d - d.mean(0)), atol=1e-10)
+    for got, want in zip(kabsch_from_moments(src_mean, dst_mean, cov), kabsch(s, d), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-10)
+    assert kernels.masked_moments(*rows, np.zeros(500, bool))[0] == 0

@@ -297,3 +297,44 @@ def masked_moments(src, dst, mask):
                 for b in range(3):
                     cov[a, b] += sa * (dst[b, s] - dst_mean[b])
     return n, src_mean, dst_mean, cov
+
+
+# float16 -> float64 for every bit pattern: the distance fields are stored as float16, which
+# compiled code reads as uint16 bits and converts by table.
+HALF_TO_FLOAT = (
+    np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16).astype(np.float64)
+)
+
+
+@_compiled(
+    "f8[::1](u2[:, :, ::1], f8[::1], f8, f8, f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[::1])"
+)
+def field_mean_distance(grid, origin, inv_cell, truncate, points, rot, trans, half):
+    """The mean (H,) over the points (S, 3) of a truncated distance field's value at the grid
+    node nearest to x' = R^T (x - p), for each pose rot (H, 3, 3), trans (H, 3) (scd.
+    DistanceField.mean_distance). grid: the field's float16 values as bits; half: HALF_TO_FLOAT.
+    Points off the grid count as `truncate`."""
+    nx, ny, nz = grid.shape
+    out = np.empty(rot.shape[0])
+    for h in range(rot.shape[0]):
+        total = 0.0
+        for s in range(points.shape[0]):
+            dx = points[s, 0] - trans[h, 0]
+            dy = points[s, 1] - trans[h, 1]
+            dz = points[s, 2] - trans[h, 2]
+            # (x - p) @ R, the row form of R^T (x - p), in grid units
+            fi = np.rint(
+                (dx * rot[h, 0, 0] + dy * rot[h, 1, 0] + dz * rot[h, 2, 0] - origin[0]) * inv_cell
+            )
+            fj = np.rint(
+                (dx * rot[h, 0, 1] + dy * rot[h, 1, 1] + dz * rot[h, 2, 1] - origin[1]) * inv_cell
+            )
+            fk = np.rint(
+                (dx * rot[h, 0, 2] + dy * rot[h, 1, 2] + dz * rot[h, 2, 2] - origin[2]) * inv_cell
+            )
+            if 0.0 <= fi < nx and 0.0 <= fj < ny and 0.0 <= fk < nz:
+                total += half[grid[int(fi), int(fj), int(fk)]]
+            else:
+                total += truncate
+        out[h] = total / points.shape[0]
+    return out

@@ -4,6 +4,8 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 from scipy import ndimage
 
+from service.registration import kernels
+
 
 class NearestPoint:
     """Exact nearest-neighbour search in a fixed 3-D point set (pykdtree).
@@ -87,22 +89,18 @@ class DistanceField:
         dist[near], _ = tree.query(nodes[near], truncate)
         # float16: distances under `truncate` (a few voxels) keep 3 significant digits.
         self.grid = np.minimum(dist, truncate).astype(np.float16).reshape(*shape)
+        # As the compiled lookup reads them: float16 bits, a float64 origin.
+        self._bits, self._origin = self.grid.view(np.uint16), self.origin.astype(np.float64)
 
     def mean_distance(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray):
-        """Truncated SCD (H,) of H poses rot (H, 3, 3), trans (H, 3) for query points (S, 3)."""
-        # x' = R^T (x - p) for every pose, as rows: (x - p) @ R, (H, S, 3)
-        in_cad_frame = np.matmul(query_xyz[None] - trans[:, None], rot)
-        ijk = np.rint((in_cad_frame - self.origin) * (1.0 / self.cell)).astype(np.intp)
-        shape = self.grid.shape
-        # 0 <= i < n as one unsigned comparison per axis (a negative index wraps to a huge
-        # one): a quarter of the time of comparing both bounds and reducing the short last axis.
-        unsigned = ijk.view(np.uintp)
-        inside = unsigned[..., 0] < shape[0]
-        inside &= unsigned[..., 1] < shape[1]
-        inside &= unsigned[..., 2] < shape[2]
-        flat = (ijk[..., 0] * shape[1] + ijk[..., 1]) * shape[2] + ijk[..., 2]
-        dist = self.grid.reshape(-1)[np.where(inside, flat, 0)].astype(np.float64)
-        return np.where(inside, dist, self.truncate).mean(axis=1)
+        """Truncated SCD (H,) of H poses rot (H, 3, 3), trans (H, 3) for query points (S, 3):
+        one compiled pass (kernels.field_mean_distance), 20 x 24 poses of 256 points in a
+        re-ranking."""
+        return kernels.field_mean_distance(
+            self._bits, self._origin, 1.0 / self.cell, self.truncate,
+            np.ascontiguousarray(query_xyz, np.float64), np.ascontiguousarray(rot, np.float64),
+            np.ascontiguousarray(trans, np.float64), kernels.HALF_TO_FLOAT,
+        )  # fmt: skip
 
     @property
     def nbytes(self) -> int:

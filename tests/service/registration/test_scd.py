@@ -47,6 +47,25 @@ def test_every_grid_node_holds_its_truncated_distance_to_the_nearest_point(cell,
     assert (field.grid == np.float16(truncate)).any() and (field.grid < truncate / 2).any()
 
 
+def test_a_lookup_reads_the_grid_node_nearest_to_each_posed_point():
+    """mean_distance by its definition: x' = R^T (x - p), the node at round((x' - origin) /
+    cell), its float16 value, or `truncate` off the grid; points on every side of the grid."""
+    cad = generate("chair", 4).sample(2000, seed=0)
+    field = ChamferScorer(cad).field(0.03, 0.12)
+    rng = np.random.default_rng(7)
+    rots, trans = _poses(rng, 12)
+    query = rng.uniform(-0.8, 0.8, size=(300, 3))  # many beyond the grid's box
+    expected = []
+    for r, t in zip(rots, trans, strict=True):
+        ijk = np.rint(((query - t) @ r - field.origin) / field.cell).astype(int)
+        inside = ((ijk >= 0) & (ijk < field.grid.shape)).all(axis=1)
+        values = np.full(len(query), field.truncate)
+        values[inside] = field.grid[tuple(ijk[inside].T)].astype(np.float64)
+        expected.append(values.mean())
+        assert 0 < inside.sum() < len(query)
+    np.testing.assert_allclose(field.mean_distance(query, rots, trans), expected, rtol=1e-12)
+
+
 def test_points_off_the_grid_count_as_the_truncation_distance():
     cad = generate("table", 1).sample(1000, seed=0)
     field = ChamferScorer(cad).field(0.03, 0.1)

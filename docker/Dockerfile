@@ -33,10 +33,6 @@ RUN apt-get update \
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
     pip install --no-cache-dir --no-index --find-links=/wheels corsair \
     && python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
-# RANSAC's compiled kernels (service/registration/kernels.py), compiled once here, as root,
-# into site-packages' __pycache__: the service user reads them there at start-up instead of
-# compiling them (seconds) in every new container.
-RUN python -c "import service.registration.kernels"
 # Every encoder of the build context reached the image, where the service looks for them.
 RUN --mount=type=bind,from=build,source=/src/model,target=/tmp/model \
     python -c "from pathlib import Path; from service.settings import shipped_models as m; \
@@ -56,12 +52,17 @@ ENV CORSAIR_INDEX_DIR=/data/index \
     CORSAIR_LIMITS__MAX_CONCURRENT=2 \
     CORSAIR_FEATURES__ONNX_THREADS=2 \
     OMP_NUM_THREADS=2 \
+    NUMBA_CACHE_DIR=/home/corsair/.cache/numba \
     OPENBLAS_NUM_THREADS=1 \
     MKL_NUM_THREADS=1 \
     PYTHONUNBUFFERED=1
 
 USER corsair
 WORKDIR /home/corsair
+# The registration engine's compiled kernels (service/registration/kernels.py), compiled once
+# here into NUMBA_CACHE_DIR: containers load them at start-up instead of compiling them (about
+# 7 s). As the service user: numba uses a cache folder only where it can write.
+RUN python -c "import service.registration.kernels"
 # The demo CAD catalog, built by the project's own command at image build time (~12 s).
 RUN corsair index demo --out /data/index
 

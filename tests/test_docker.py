@@ -106,6 +106,18 @@ def test_the_runtime_stage_has_no_torch_and_no_compilers():
     assert re.fullmatch(r"python:3\.11-slim(-\w+)? AS runtime", stage("runtime")[0][1])
 
 
+def test_the_compiled_kernels_are_cached_where_the_service_user_can_write():
+    """numba uses a cache folder only where it can write: compiled as root into site-packages,
+    the kernels would be compiled again by every container."""
+    runtime = stage("runtime")
+    user = runtime.index(("USER", "corsair"))
+    (compile_step,) = [
+        i for i, (k, a) in enumerate(runtime) if k == "RUN" and "service.registration.kernels" in a
+    ]
+    assert compile_step > user
+    assert image_env()["NUMBA_CACHE_DIR"].startswith("/home/corsair/")
+
+
 def test_the_healthcheck_asks_for_readiness_on_the_served_port():
     (check,) = [a for k, a in stage("runtime") if k == "HEALTHCHECK"]
     url = re.search(r"http://127\.0\.0\.1:(\d+)(/\w+)", check)
@@ -120,7 +132,7 @@ def test_every_variable_of_the_image_and_compose_is_a_setting():
     names = set(image_env()) | {
         v for s in COMPOSE["services"].values() for v in s.get("environment", {})
     }
-    for name in sorted(names - THREAD_VARIABLES - {"PYTHONUNBUFFERED"}):
+    for name in sorted(names - THREAD_VARIABLES - {"PYTHONUNBUFFERED", "NUMBA_CACHE_DIR"}):
         assert _is_setting(name) or name in cli_vars, f"{name} is neither a setting nor an option"
 
 

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from service.registration.geometry import kabsch
+from service.registration import kernels
+from service.registration.geometry import kabsch, kabsch_from_moments
 from service.registration.scd import ChamferScorer
 
 
@@ -22,12 +23,24 @@ def icp_refine(
     parts of a similar-but-not-identical CAD model do not pull the pose. `fit` is the same
     solver RANSAC used (e.g. yaw-only), so a constraint holds after the polish too.
     """
+    # float64 once, for the compiled moments of each step's pairs (the default fit's inputs)
+    query64 = np.ascontiguousarray(query_xyz, np.float64)
+    cad64 = np.ascontiguousarray(cad_xyz, np.float64)
     for _ in range(iterations):
         dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)
-        close = dist < max_distance
-        if close.sum() < 3:
-            break
-        new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])
+        if fit is kabsch:  # from the pairs' moments, without gathering them
+            nearest = nearest.astype(np.int64)
+            n, cad_mean, query_mean, cov = kernels.matched_moments(
+                cad64, query64, nearest, dist, max_distance
+            )
+            if n < 3:
+                break
+            new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
+        else:
+            close = dist < max_distance
+            if close.sum() < 3:
+                break
+            new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])
         converged = _close(new_rot, rot, 1e-5) and _close(new_trans, trans, 1e-6)
         rot, trans = new_rot, new_trans
         if converged:

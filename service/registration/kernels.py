@@ -338,3 +338,103 @@ def field_mean_distance(grid, origin, inv_cell, truncate, points, rot, trans, ha
                 total += truncate
         out[h] = total / points.shape[0]
     return out
+
+
+@_compiled(
+    "Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], i8[::1], f8[::1], f8)"
+)
+def matched_moments(src, dst, nearest, dist, max_distance):
+    """masked_moments of an ICP step's pairs src[nearest[i]] <-> dst[i] (src (M, 3), dst
+    (N, 3)), those with dist[i] < max_distance: the fit's inputs without gathering the pairs."""
+    n = 0
+    src_mean, dst_mean = np.zeros(3), np.zeros(3)
+    for i in range(dst.shape[0]):
+        if dist[i] < max_distance:
+            n += 1
+            for a in range(3):
+                src_mean[a] += src[nearest[i], a]
+                dst_mean[a] += dst[i, a]
+    cov = np.zeros((3, 3))
+    if n == 0:
+        return n, src_mean, dst_mean, cov
+    src_mean /= n
+    dst_mean /= n
+    for i in range(dst.shape[0]):
+        if dist[i] < max_distance:
+            j = nearest[i]
+            for a in range(3):
+                sa = src[j, a] - src_mean[a]
+                for b in range(3):
+                    cov[a, b] += sa * (dst[i, b] - dst_mean[b])
+    return n, src_mean, dst_mean, cov
+
+
+@_compiled()
+def _nearest_in_cell(x, y, z, cell_xyz, starts, c, best, best_j):
+    """The nearer of (best, best_j) and the points of cell c to (x, y, z): (squared, slot)."""
+    for k in range(starts[c], starts[c + 1]):
+        dx = x - cell_xyz[k, 0]
+        dy = y - cell_xyz[k, 1]
+        dz = z - cell_xyz[k, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best, best_j = d2, k
+    return best, best_j
+
+
+@_compiled()
+def _gap(v, low, cell):
+    """The distance from v to the interval [low, low + cell] (0 inside it)."""
+    return max(low - v, 0.0, v - low - cell)
+
+
+@_compiled(
+    "Tuple((f8[::1], i8[::1]))"
+    "(f8[:, ::1], f8[:, ::1], i8[::1], i8[::1], f8[::1], f8, i8, i8, i8, f8)"
+)
+def grid_nearest(points, cell_xyz, cell_index, starts, origin, cell, nx, ny, nz, bound):
+    """Each point's nearest (N,) among a point set sorted by cell, if nearer than `bound`
+    (scd.BoundedNearest): distance and index, or inf and `missing` = len(cell_xyz).
+
+    cell_xyz (M, 3): the set's points in cell order; cell_index (M,): their indices in the
+    set; starts (nx * ny * nz + 1,): where each cell's points begin; cells of side `cell` >=
+    bound from `origin`, so the 27 cells around a point's own hold every point within `bound`
+    of it. The point's own cell is searched first, and a neighbouring cell only when its box
+    is nearer than the nearest point so far (most are not, once ICP is close). Ties go to the
+    point found first."""
+    n, missing = points.shape[0], cell_xyz.shape[0]
+    dist = np.empty(n)
+    idx = np.empty(n, np.int64)
+    inv = 1.0 / cell
+    for i in range(n):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        # The point's cell, clamped to just outside the grid (far points find nothing).
+        cx = int(min(max(np.floor((x - origin[0]) * inv), -2.0), nx + 1.0))
+        cy = int(min(max(np.floor((y - origin[1]) * inv), -2.0), ny + 1.0))
+        cz = int(min(max(np.floor((z - origin[2]) * inv), -2.0), nz + 1.0))
+        best, best_j = bound * bound, -1
+        own = -1
+        if 0 <= cx < nx and 0 <= cy < ny and 0 <= cz < nz:
+            own = (cx * ny + cy) * nz + cz
+            best, best_j = _nearest_in_cell(x, y, z, cell_xyz, starts, own, best, best_j)
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            gap_x = _gap(x, origin[0] + gx * cell, cell)
+            gap_x *= gap_x
+            if gap_x >= best:
+                continue
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                gap_y = _gap(y, origin[1] + gy * cell, cell)
+                gap_xy = gap_x + gap_y * gap_y
+                if gap_xy >= best:
+                    continue
+                for gz in range(max(cz - 1, 0), min(cz + 2, nz)):
+                    c = (gx * ny + gy) * nz + gz
+                    gap_z = _gap(z, origin[2] + gz * cell, cell)
+                    if c == own or gap_xy + gap_z * gap_z >= best:
+                        continue
+                    best, best_j = _nearest_in_cell(x, y, z, cell_xyz, starts, c, best, best_j)
+        if best_j < 0:
+            dist[i], idx[i] = np.inf, missing
+        else:
+            dist[i], idx[i] = np.sqrt(best), cell_index[best_j]
+    return dist, idx

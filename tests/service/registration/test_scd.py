@@ -4,7 +4,7 @@ from scipy.spatial import cKDTree
 
 from model.shapes import generate
 from service.registration.geometry import random_rotation
-from service.registration.scd import ChamferScorer, NearestPoint
+from service.registration.scd import BoundedNearest, ChamferScorer, NearestPoint
 
 
 def _poses(rng, n):
@@ -107,3 +107,30 @@ def test_nearest_point_refuses_points_that_are_not_finite():
     for bad in (np.nan, np.inf):
         with pytest.raises(ValueError, match="must be finite"):
             search.query(np.array([[0.0, 0.0, 0.0], [bad, 0.0, 0.0]]))
+
+
+@pytest.mark.parametrize("bound, scale", [(0.06, 1.0), (0.02, 1.0), (0.3, 1.0), (0.06, 40.0)])
+def test_the_bounded_search_answers_as_the_kd_tree_within_its_bound(bound, scale):
+    """The ICP steps' grid search: the nearest within the bound, else inf and index N, for
+    points near the model, far from it and beyond the grid; and a model far larger than the
+    bound (scale 40) gets larger cells, not millions of them."""
+    rng = np.random.default_rng(5)
+    cad = generate("table", 2).sample(3000, seed=0).astype(np.float32) * np.float32(scale)
+    near = cad[:400] + rng.normal(0, bound, (400, 3))
+    queries = np.concatenate([near, rng.normal(0, 2 * scale, (100, 3)), np.full((3, 3), 1e9)])
+    grid = BoundedNearest(cad, bound)
+    assert np.prod(grid.shape) <= (BoundedNearest.CELLS_PER_AXIS + 2) ** 3
+    dist, idx = grid.query(queries)
+    want_dist, want_idx = NearestPoint(cad).query(queries, bound)
+    np.testing.assert_allclose(dist, want_dist, rtol=1e-12)
+    np.testing.assert_array_equal(idx, want_idx)
+    assert np.isfinite(dist).sum() > 50 and np.isinf(dist).sum() > 50
+
+
+def test_the_bounded_search_refuses_bad_bounds_and_points():
+    cad = generate("chair", 1).sample(500, seed=0)
+    for bound in (0.0, -1.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match="the bound must be positive and finite"):
+            BoundedNearest(cad, bound)
+    with pytest.raises(ValueError, match="must be finite"):
+        BoundedNearest(cad, 0.05).query(np.array([[0.0, np.nan, 0.0]]))

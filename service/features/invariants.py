@@ -23,8 +23,8 @@ training with random rotations does the rest. The same function runs in training
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
-from scipy.spatial import cKDTree
+
+from service.cellgrid import CellGrid
 
 RADII_VOXELS = (2.5, 5.0)
 KINDS = {"ones": 1, "invariant": 1 + 5 * len(RADII_VOXELS) + 2}
@@ -50,25 +50,20 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     """(M, KINDS['invariant'] - 1) float32 rotation- and translation-invariant features."""
     xyz = np.asarray(means, np.float64)
     m = len(xyz)
-    tree = cKDTree(xyz)
-    # Per voxel, the sums over its neighbours of 1, x and the 6 distinct entries of x x^T, by
-    # sparse products (x centred on the cloud's centroid, so the raw moments lose no precision
-    # in float64: coordinates are O(1), covariances O(r^2)).
+    # Per voxel, the sums over its neighbours of 1, x and the 6 distinct entries of x x^T, in
+    # one compiled pass over a cell grid per radius (service/cellgrid.py; cKDTree's pair search
+    # and sparse products over the pairs took three times as long). x is centred on the
+    # cloud's centroid, so the raw moments lose no precision in float64: coordinates are O(1),
+    # covariances O(r^2).
     centred = xyz - xyz.mean(axis=0)
     rows, cols = np.triu_indices(3)
     moments = np.column_stack([centred, centred[:, rows] * centred[:, cols], np.ones(m)])
     columns, normals = [], None
     for radius in RADII_VOXELS:
         r = radius * voxel_size
-        # One search per radius: the smaller one costs half of selecting its pairs from the
-        # larger one's by their lengths. Contiguous index arrays: products by the strided
-        # columns of `pairs` cost more, and there are tens of thousands of pairs.
-        pairs = tree.query_pairs(r, output_type="ndarray")
-        i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
-        # COO, not CSR: a product by a COO matrix needs no sorted rows, and the sort was two
-        # thirds of this loop's time.
-        upper = sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(m, m))
-        sums = upper @ moments + upper.T @ moments + moments  # each voxel is its own neighbour
+        # Neighbours by the distances between the voxels themselves, not between the centred
+        # ones: centring rounds by the mean, whose rounding depends on the voxels' order.
+        sums = CellGrid(xyz, r).neighbour_sums(moments)  # each voxel is its own neighbour
         count = sums[:, -1]
         mean = sums[:, :3] / count[:, None]
         second = np.empty((m, 3, 3))

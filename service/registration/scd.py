@@ -4,6 +4,7 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 from scipy import ndimage
 
+from service.cellgrid import CellGrid
 from service.registration import kernels
 
 
@@ -27,47 +28,21 @@ class NearestPoint:
         return self._tree.query(points, 1, distance_upper_bound=None if bound == np.inf else bound)
 
 
-class BoundedNearest:
+class BoundedNearest(CellGrid):
     """Exact nearest-neighbour search within a fixed bound, by a grid of cells no smaller than
-    the bound: a point's neighbours within it lie in the 27 cells around its own, so a search
-    reads a few dozen points (kernels.grid_nearest). The ICP steps ask only for pairs within
-    their distance; for those it answered in about a third of the KD-tree's time (scratch).
+    the bound (service/cellgrid.py): the ICP steps ask only for pairs within their distance.
     The same answers as NearestPoint.query(points, bound), ties aside (a test)."""
-
-    CELLS_PER_AXIS = 64  # at most: a model far larger than the bound gets larger cells
 
     def __init__(self, xyz: np.ndarray, bound: float):
         if not bound > 0 or not np.isfinite(bound):
             raise ValueError(f"the bound must be positive and finite; got {bound}")
-        xyz = np.ascontiguousarray(xyz, np.float64)
-        low, high = xyz.min(axis=0), xyz.max(axis=0)
-        self.bound = float(bound)
-        self.cell = max(self.bound, float((high - low).max()) / self.CELLS_PER_AXIS)
-        self.origin = low - self.cell
-        self.shape = tuple(int(n) for n in np.floor((high - self.origin) / self.cell) + 2)
-        ijk = np.floor((xyz - self.origin) * (1.0 / self.cell)).astype(np.int64)
-        keys = (ijk[:, 0] * self.shape[1] + ijk[:, 1]) * self.shape[2] + ijk[:, 2]
-        order = np.argsort(keys, kind="stable")
-        self._starts = np.searchsorted(keys[order], np.arange(np.prod(self.shape) + 1)).astype(
-            np.int64
-        )
-        self._xyz = np.ascontiguousarray(xyz[order])
-        self._index = order.astype(np.int64)
+        super().__init__(xyz, bound)
+        self.bound = self.radius
 
     def query(self, points: np.ndarray):
         """Distances (N,) and indices (N,) of each point's nearest within the bound; none gives
         distance inf and index len(xyz), as NearestPoint.query."""
-        points = np.ascontiguousarray(points, np.float64)
-        if not np.isfinite(points).all():
-            raise ValueError("nearest-point queries must be finite; got NaN or inf coordinates")
-        return kernels.grid_nearest(
-            points, self._xyz, self._index, self._starts, self.origin,
-            self.cell, *self.shape, self.bound,
-        )  # fmt: skip
-
-    @property
-    def nbytes(self) -> int:
-        return self._xyz.nbytes + self._index.nbytes + self._starts.nbytes
+        return self.nearest(points)
 
 
 class ChamferScorer:

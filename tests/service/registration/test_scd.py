@@ -119,7 +119,7 @@ def test_the_bounded_search_answers_as_the_kd_tree_within_its_bound(bound, scale
     near = cad[:400] + rng.normal(0, bound, (400, 3))
     queries = np.concatenate([near, rng.normal(0, 2 * scale, (100, 3)), np.full((3, 3), 1e9)])
     grid = BoundedNearest(cad, bound)
-    assert np.prod(grid.shape) <= (BoundedNearest.CELLS_PER_AXIS + 2) ** 3
+    assert max(grid.shape) <= BoundedNearest.CELLS_PER_AXIS + 3
     dist, idx = grid.query(queries)
     want_dist, want_idx = NearestPoint(cad).query(queries, bound)
     np.testing.assert_allclose(dist, want_dist, rtol=1e-12)

@@ -1,0 +1,172 @@
+"""Points sorted into a regular grid of cells, for exact searches within a fixed radius.
+
+With cells no smaller than the radius, a point's neighbours within it lie in the 27 cells
+around its own, so a search reads a few dozen points, in a compiled loop, instead of walking a
+tree from Python. Two searches use it:
+- the ICP steps' nearest point within their distance (registration/scd.BoundedNearest), in
+  about half of pykdtree's time per point on a demo table (scratch);
+- the encoder's neighbourhood moments (features/invariants.py): every point's sums over its
+  neighbours within a radius, without listing the pairs (cKDTree's pair search and the sparse
+  products over the pairs were most of the encoder's input time).
+
+Compiled with numba like registration/kernels.py: explicit signatures (compiled at import, never
+in a request), cached, without the GIL.
+"""
+
+import numpy as np
+from numba import njit
+
+
+class CellGrid:
+    """The points xyz (N, 3) sorted into cubic cells of side at least `radius` (CSR: each
+    cell's points are contiguous), over their bounding box plus one cell."""
+
+    CELLS_PER_AXIS = 64  # at most: a cloud far larger than the radius gets larger cells
+
+    def __init__(self, xyz: np.ndarray, radius: float):
+        if not radius > 0 or not np.isfinite(radius):
+            raise ValueError(f"the radius must be positive and finite; got {radius}")
+        xyz = np.ascontiguousarray(xyz, np.float64)
+        if len(xyz) == 0 or not np.isfinite(xyz).all():
+            raise ValueError("a cell grid needs at least one point, all of them finite")
+        low, high = xyz.min(axis=0), xyz.max(axis=0)
+        self.radius = float(radius)
+        self.cell = max(self.radius, float((high - low).max()) / self.CELLS_PER_AXIS)
+        self.origin = low - self.cell
+        self.shape = tuple(int(n) for n in np.floor((high - self.origin) / self.cell) + 2)
+        ijk = np.floor((xyz - self.origin) * (1.0 / self.cell)).astype(np.int64)
+        keys = (ijk[:, 0] * self.shape[1] + ijk[:, 1]) * self.shape[2] + ijk[:, 2]
+        self.order = np.argsort(keys, kind="stable").astype(np.int64)
+        cells = np.arange(np.prod(self.shape) + 1)
+        self.starts = np.searchsorted(keys[self.order], cells).astype(np.int64)
+        self.sorted_xyz = np.ascontiguousarray(xyz[self.order])
+
+    def nearest(self, points: np.ndarray):
+        """Distances (P,) and indices (P,) of each point's nearest within the radius; none gives
+        distance inf and index N (as cKDTree's distance_upper_bound)."""
+        points = np.ascontiguousarray(points, np.float64)
+        if not np.isfinite(points).all():
+            raise ValueError("nearest-point queries must be finite; got NaN or inf coordinates")
+        return grid_nearest(
+            points, self.sorted_xyz, self.order, self.starts, self.origin, self.cell,
+            *self.shape, self.radius,
+        )  # fmt: skip
+
+    def neighbour_sums(self, values: np.ndarray) -> np.ndarray:
+        """For each point i, the sum (C,) of values[j] (N, C) over the points j within the radius
+        of it, itself included."""
+        values = np.ascontiguousarray(np.asarray(values, np.float64)[self.order])
+        return grid_neighbour_sums(
+            self.sorted_xyz, self.order, self.starts, self.origin, self.cell, *self.shape,
+            self.radius, values,
+        )  # fmt: skip
+
+    @property
+    def nbytes(self) -> int:
+        return self.sorted_xyz.nbytes + self.order.nbytes + self.starts.nbytes
+
+
+def _compiled(signature: str | None = None):
+    """numba.njit cached and without the GIL, as in registration/kernels.py."""
+    if signature is None:
+        return njit(cache=True, nogil=True)
+    return njit(signature, cache=True, nogil=True)
+
+
+@_compiled()
+def _nearest_in_cell(x, y, z, cell_xyz, starts, c, best, best_j):
+    """The nearer of (best, best_j) and the points of cell c to (x, y, z): (squared, slot)."""
+    for k in range(starts[c], starts[c + 1]):
+        dx = x - cell_xyz[k, 0]
+        dy = y - cell_xyz[k, 1]
+        dz = z - cell_xyz[k, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best, best_j = d2, k
+    return best, best_j
+
+
+@_compiled()
+def _gap(v, low, cell):
+    """The distance from v to the interval [low, low + cell] (0 inside it)."""
+    return max(low - v, 0.0, v - low - cell)
+
+
+@_compiled(
+    "Tuple((f8[::1], i8[::1]))"
+    "(f8[:, ::1], f8[:, ::1], i8[::1], i8[::1], f8[::1], f8, i8, i8, i8, f8)"
+)
+def grid_nearest(points, cell_xyz, cell_index, starts, origin, cell, nx, ny, nz, bound):
+    """Each point's nearest (N,) among a point set sorted by cell, if nearer than `bound`
+    (CellGrid.nearest): distance and index, or inf and `missing` = len(cell_xyz).
+
+    cell_xyz (M, 3): the set's points in cell order; cell_index (M,): their indices in the
+    set; starts (nx * ny * nz + 1,): where each cell's points begin; cells of side `cell` >=
+    bound from `origin`, so the 27 cells around a point's own hold every point within `bound`
+    of it. The point's own cell is searched first, and a neighbouring cell only when its box
+    is nearer than the nearest point so far (most are not, once ICP is close). Ties go to the
+    point found first."""
+    n, missing = points.shape[0], cell_xyz.shape[0]
+    dist = np.empty(n)
+    idx = np.empty(n, np.int64)
+    inv = 1.0 / cell
+    for i in range(n):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        # The point's cell, clamped to just outside the grid (far points find nothing).
+        cx = int(min(max(np.floor((x - origin[0]) * inv), -2.0), nx + 1.0))
+        cy = int(min(max(np.floor((y - origin[1]) * inv), -2.0), ny + 1.0))
+        cz = int(min(max(np.floor((z - origin[2]) * inv), -2.0), nz + 1.0))
+        best, best_j = bound * bound, -1
+        own = -1
+        if 0 <= cx < nx and 0 <= cy < ny and 0 <= cz < nz:
+            own = (cx * ny + cy) * nz + cz
+            best, best_j = _nearest_in_cell(x, y, z, cell_xyz, starts, own, best, best_j)
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            gap_x = _gap(x, origin[0] + gx * cell, cell)
+            gap_x *= gap_x
+            if gap_x >= best:
+                continue
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                gap_y = _gap(y, origin[1] + gy * cell, cell)
+                gap_xy = gap_x + gap_y * gap_y
+                if gap_xy >= best:
+                    continue
+                for gz in range(max(cz - 1, 0), min(cz + 2, nz)):
+                    c = (gx * ny + gy) * nz + gz
+                    gap_z = _gap(z, origin[2] + gz * cell, cell)
+                    if c == own or gap_xy + gap_z * gap_z >= best:
+                        continue
+                    best, best_j = _nearest_in_cell(x, y, z, cell_xyz, starts, c, best, best_j)
+        if best_j < 0:
+            dist[i], idx[i] = np.inf, missing
+        else:
+            dist[i], idx[i] = np.sqrt(best), cell_index[best_j]
+    return dist, idx
+
+
+@_compiled("f8[:, ::1](f8[:, ::1], i8[::1], i8[::1], f8[::1], f8, i8, i8, i8, f8, f8[:, ::1])")
+def grid_neighbour_sums(cell_xyz, cell_index, starts, origin, cell, nx, ny, nz, radius, values):
+    """CellGrid.neighbour_sums: for each point (in cell order, so neighbouring points share
+    their cells' data), the sum of `values` (in cell order) over the points within `radius`,
+    written at its index in the set."""
+    n, c = values.shape
+    sums = np.zeros((n, c))
+    inv = 1.0 / cell
+    radius_sq = radius * radius
+    for i in range(n):
+        x, y, z = cell_xyz[i, 0], cell_xyz[i, 1], cell_xyz[i, 2]
+        cx = int(np.floor((x - origin[0]) * inv))
+        cy = int(np.floor((y - origin[1]) * inv))
+        cz = int(np.floor((z - origin[2]) * inv))
+        out = sums[cell_index[i]]
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                row = (gx * ny + gy) * nz
+                for k in range(starts[row + max(cz - 1, 0)], starts[row + min(cz + 2, nz)]):
+                    dx = x - cell_xyz[k, 0]
+                    dy = y - cell_xyz[k, 1]
+                    dz = z - cell_xyz[k, 2]
+                    if dx * dx + dy * dy + dz * dz <= radius_sq:
+                        for a in range(c):
+                            out[a] += values[k, a]
+    return sums

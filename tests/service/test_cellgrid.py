@@ -1,0 +1,35 @@
+import numpy as np
+import pytest
+
+from service.cellgrid import CellGrid
+
+
+@pytest.mark.parametrize(
+    "radius, far", [(0.075, False), (0.15, False), (0.04, False), (0.075, True)]
+)
+def test_neighbour_sums_are_the_sums_over_every_point_within_the_radius(radius, far):
+    """Against all pairs by brute force. With two far points the cloud spans 200 radii per
+    axis and more: its cells are capped (larger than the radius), each holding many points."""
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-0.5, 0.5, size=(700, 3))
+    xyz[::7, 2] *= 0.01  # a dense flat part
+    if far:
+        xyz[:2] = [[-100.0, 0.0, 0.0], [100.0, 5.0, 0.0]]
+    values = rng.normal(size=(len(xyz), 4))
+    grid = CellGrid(xyz, radius)
+    assert max(grid.shape) <= CellGrid.CELLS_PER_AXIS + 3
+    assert (grid.cell > 2 * radius) == far
+    within = ((xyz[:, None] - xyz[None]) ** 2).sum(-1) <= radius**2
+    np.testing.assert_allclose(grid.neighbour_sums(values), within @ values, rtol=1e-10, atol=1e-10)
+    counts = grid.neighbour_sums(np.ones((len(xyz), 1)))[:, 0]
+    np.testing.assert_array_equal(counts, within.sum(1))
+    assert counts.min() >= 1 and counts.max() > 3  # itself, and neighbours
+
+
+def test_a_grid_refuses_what_it_cannot_hold():
+    for radius in (0.0, -0.1, np.inf, np.nan):
+        with pytest.raises(ValueError, match="the radius must be positive and finite"):
+            CellGrid(np.zeros((3, 3)), radius)
+    for xyz in (np.zeros((0, 3)), np.array([[0.0, np.inf, 0.0]])):
+        with pytest.raises(ValueError, match="at least one point, all of them finite"):
+            CellGrid(xyz, 0.1)

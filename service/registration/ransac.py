@@ -159,11 +159,13 @@ class RansacSearch:
     def __init__(self, src, dst, params: RansacParams, rng: np.random.Generator, fit: Fit):
         if len(src) != len(dst) or len(src) < 3:
             raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
+        # The guided draws' rows, src xyz and dst xyz in float32: from the inputs, which are
+        # float32 (points) in the engine; a cast of their float64 copies took 5x as long.
+        self.both = np.concatenate([np.asarray(x, np.float32) for x in (src, dst)], axis=1)
         self.src, self.dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
         self.params, self.rng, self.fit = params, rng, fit
         m = self.m = len(self.src)
         self.thr_sq = params.distance**2
-        self.both = np.concatenate([self.src, self.dst], axis=1).astype(np.float32)
         subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
         self.on_subset = _Pairs(self.src[subset], self.dst[subset])
         self.on_all = _Pairs(self.src, self.dst)

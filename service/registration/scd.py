@@ -66,7 +66,15 @@ class ChamferScorer:
         which is what makes ICP from a poor pose cheap."""
         in_cad_frame = (query_xyz - trans) @ rot
         if bound == np.inf:
-            return self._tree.query(in_cad_frame)
+            if self._bounded is None:
+                return self._tree.query(in_cad_frame)
+            # The ICP steps' grid first (most points of a fitted pose are that near), the
+            # KD-tree for the rest: the same exact distances in about half the time.
+            dist, idx = self._bounded.query(in_cad_frame)
+            far = np.isinf(dist)
+            if far.any():
+                dist[far], idx[far] = self._tree.query(in_cad_frame[far])
+            return dist, idx
         if self._bounded is None or self._bounded.bound != bound:
             self._bounded = BoundedNearest(self._xyz, bound)
         return self._bounded.query(in_cad_frame)

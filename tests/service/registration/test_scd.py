@@ -134,3 +134,19 @@ def test_the_bounded_search_refuses_bad_bounds_and_points():
             BoundedNearest(cad, bound)
     with pytest.raises(ValueError, match="must be finite"):
         BoundedNearest(cad, 0.05).query(np.array([[0.0, np.nan, 0.0]]))
+
+
+def test_exact_distances_are_the_same_once_the_bounded_grid_exists():
+    """After an ICP step has built its grid, an unbounded search reads the grid first and the
+    KD-tree for the points beyond it: the same nearest points and distances."""
+    rng = np.random.default_rng(6)
+    cad = generate("chair", 5).sample(2000, seed=0).astype(np.float32)
+    query = np.concatenate([cad[:300] + rng.normal(0, 0.02, (300, 3)), rng.normal(0, 1, (80, 3))])
+    rot, trans = random_rotation(rng), rng.normal(0, 0.01, 3)
+    fresh = ChamferScorer(cad)
+    before = fresh.nearest(query, rot, trans)
+    fresh.nearest(query, rot, trans, bound=0.06)  # as ICP does
+    after = fresh.nearest(query, rot, trans)
+    np.testing.assert_array_equal(after[1], before[1])
+    np.testing.assert_allclose(after[0], before[0], rtol=1e-12)
+    assert (before[0] > 0.06).sum() > 50 and (before[0] < 0.06).sum() > 100

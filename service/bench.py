@@ -553,8 +553,8 @@ def measure_memory(template: Path, sizes: Sequence[int]) -> dict:
 
 
 def measure_prepared(pipeline: Pipeline) -> dict:
-    """What registering against a model derives from it and keeps (its symmetry split, KD-tree
-    and distance field: `engine.prepare`), for every model of the pipeline's index: the
+    """What registering against a model derives from it and keeps (its symmetry split, KD-tree,
+    distance field and ICP grid: `engine.prepare`), for every model of the pipeline's index: the
     Python-traced allocations per model (tracemalloc, which sees numpy's and scipy's buffers),
     and the distance fields' own bytes. The serving process holds this on top of the memory
     table, once each model has been registered against (it is built lazily)."""
@@ -701,9 +701,9 @@ def markdown_memory(report: dict) -> list[str]:
     if p.get("models"):
         lines += [
             "",
-            f"Once registered against, each model also keeps its symmetry split, KD-tree and "
-            f"distance field: {p['traced_kib_per_model']} KiB per model traced over the "
-            f"{p['models']} models of the index (distance field alone: median "
+            f"Once registered against, each model also keeps its symmetry split, KD-tree, "
+            f"distance field and ICP grid: {p['traced_kib_per_model']} KiB per model traced over "
+            f"the {p['models']} models of the index (distance field alone: median "
             f"{p['field_kib_median']} KiB), {p['mib_per_1k_models']} MiB per 1,000 models.",
         ]
     return lines

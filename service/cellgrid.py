@@ -18,8 +18,10 @@ from numba import njit
 
 
 class CellGrid:
-    """The points xyz (N, 3) sorted into cubic cells of side at least `radius` (CSR: each
-    cell's points are contiguous), over their bounding box plus one cell."""
+    """The points xyz (N, 3) indexed by cubic cells of side at least `radius` (CSR: `order`
+    lists the points cell by cell, `starts` where each cell's begin), over their bounding box
+    plus one cell. It keeps xyz as a float64 array, the caller's own when given one (the
+    KD-tree's copy, for a CAD model): only the two index arrays are its own bytes."""
 
     CELLS_PER_AXIS = 64  # at most: a cloud far larger than the radius gets larger cells
 
@@ -36,10 +38,11 @@ class CellGrid:
         self.shape = tuple(int(n) for n in np.floor((high - self.origin) / self.cell) + 2)
         ijk = np.floor((xyz - self.origin) * (1.0 / self.cell)).astype(np.int64)
         keys = (ijk[:, 0] * self.shape[1] + ijk[:, 1]) * self.shape[2] + ijk[:, 2]
-        self.order = np.argsort(keys, kind="stable").astype(np.int64)
+        # int32 indices: a model registered against keeps its grid, so its bytes count.
+        self.order = np.argsort(keys, kind="stable").astype(np.int32)
         cells = np.arange(np.prod(self.shape) + 1)
-        self.starts = np.searchsorted(keys[self.order], cells).astype(np.int64)
-        self.sorted_xyz = np.ascontiguousarray(xyz[self.order])
+        self.starts = np.searchsorted(keys[self.order], cells).astype(np.int32)
+        self.xyz = xyz
 
     def nearest(self, points: np.ndarray):
         """Distances (P,) and indices (P,) of each point's nearest within the radius; none gives
@@ -48,22 +51,22 @@ class CellGrid:
         if not np.isfinite(points).all():
             raise ValueError("nearest-point queries must be finite; got NaN or inf coordinates")
         return grid_nearest(
-            points, self.sorted_xyz, self.order, self.starts, self.origin, self.cell,
+            points, self.xyz, self.order, self.starts, self.origin, self.cell,
             *self.shape, self.radius,
         )  # fmt: skip
 
     def neighbour_sums(self, values: np.ndarray) -> np.ndarray:
         """For each point i, the sum (C,) of values[j] (N, C) over the points j within the radius
         of it, itself included."""
-        values = np.ascontiguousarray(np.asarray(values, np.float64)[self.order])
+        values = np.ascontiguousarray(values, np.float64)
         return grid_neighbour_sums(
-            self.sorted_xyz, self.order, self.starts, self.origin, self.cell, *self.shape,
+            self.xyz, self.order, self.starts, self.origin, self.cell, *self.shape,
             self.radius, values,
         )  # fmt: skip
 
     @property
     def nbytes(self) -> int:
-        return self.sorted_xyz.nbytes + self.order.nbytes + self.starts.nbytes
+        return self.order.nbytes + self.starts.nbytes  # xyz is the caller's
 
 
 def _compiled(signature: str | None = None):
@@ -74,15 +77,16 @@ def _compiled(signature: str | None = None):
 
 
 @_compiled()
-def _nearest_in_cell(x, y, z, cell_xyz, starts, c, best, best_j):
-    """The nearer of (best, best_j) and the points of cell c to (x, y, z): (squared, slot)."""
+def _nearest_in_cell(x, y, z, xyz, order, starts, c, best, best_j):
+    """The nearer of (best, best_j) and the points of cell c to (x, y, z): (squared, index)."""
     for k in range(starts[c], starts[c + 1]):
-        dx = x - cell_xyz[k, 0]
-        dy = y - cell_xyz[k, 1]
-        dz = z - cell_xyz[k, 2]
+        j = order[k]
+        dx = x - xyz[j, 0]
+        dy = y - xyz[j, 1]
+        dz = z - xyz[j, 2]
         d2 = dx * dx + dy * dy + dz * dz
         if d2 < best:
-            best, best_j = d2, k
+            best, best_j = d2, j
     return best, best_j
 
 
@@ -94,19 +98,18 @@ def _gap(v, low, cell):
 
 @_compiled(
     "Tuple((f8[::1], i8[::1]))"
-    "(f8[:, ::1], f8[:, ::1], i8[::1], i8[::1], f8[::1], f8, i8, i8, i8, f8)"
+    "(f8[:, ::1], f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8)"
 )
-def grid_nearest(points, cell_xyz, cell_index, starts, origin, cell, nx, ny, nz, bound):
-    """Each point's nearest (N,) among a point set sorted by cell, if nearer than `bound`
-    (CellGrid.nearest): distance and index, or inf and `missing` = len(cell_xyz).
+def grid_nearest(points, xyz, order, starts, origin, cell, nx, ny, nz, bound):
+    """Each point's nearest (P,) among xyz (N, 3), if nearer than `bound` (CellGrid.nearest):
+    distance and index, or inf and N.
 
-    cell_xyz (M, 3): the set's points in cell order; cell_index (M,): their indices in the
-    set; starts (nx * ny * nz + 1,): where each cell's points begin; cells of side `cell` >=
-    bound from `origin`, so the 27 cells around a point's own hold every point within `bound`
-    of it. The point's own cell is searched first, and a neighbouring cell only when its box
-    is nearer than the nearest point so far (most are not, once ICP is close). Ties go to the
-    point found first."""
-    n, missing = points.shape[0], cell_xyz.shape[0]
+    order (N,): the indices of xyz cell by cell; starts (nx * ny * nz + 1,): where each cell's
+    begin in it; cells of side `cell` >= bound from `origin`, so the 27 cells around a point's
+    own hold every point within `bound` of it. The point's own cell is searched first, and a
+    neighbouring cell only when its box is nearer than the nearest point so far (most are not,
+    once ICP is close). Ties go to the point found first."""
+    n, missing = points.shape[0], xyz.shape[0]
     dist = np.empty(n)
     idx = np.empty(n, np.int64)
     inv = 1.0 / cell
@@ -120,7 +123,7 @@ def grid_nearest(points, cell_xyz, cell_index, starts, origin, cell, nx, ny, nz,
         own = -1
         if 0 <= cx < nx and 0 <= cy < ny and 0 <= cz < nz:
             own = (cx * ny + cy) * nz + cz
-            best, best_j = _nearest_in_cell(x, y, z, cell_xyz, starts, own, best, best_j)
+            best, best_j = _nearest_in_cell(x, y, z, xyz, order, starts, own, best, best_j)
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
             gap_x = _gap(x, origin[0] + gx * cell, cell)
             gap_x *= gap_x
@@ -136,37 +139,39 @@ def grid_nearest(points, cell_xyz, cell_index, starts, origin, cell, nx, ny, nz,
                     gap_z = _gap(z, origin[2] + gz * cell, cell)
                     if c == own or gap_xy + gap_z * gap_z >= best:
                         continue
-                    best, best_j = _nearest_in_cell(x, y, z, cell_xyz, starts, c, best, best_j)
+                    best, best_j = _nearest_in_cell(x, y, z, xyz, order, starts, c, best, best_j)
         if best_j < 0:
             dist[i], idx[i] = np.inf, missing
         else:
-            dist[i], idx[i] = np.sqrt(best), cell_index[best_j]
+            dist[i], idx[i] = np.sqrt(best), best_j
     return dist, idx
 
 
-@_compiled("f8[:, ::1](f8[:, ::1], i8[::1], i8[::1], f8[::1], f8, i8, i8, i8, f8, f8[:, ::1])")
-def grid_neighbour_sums(cell_xyz, cell_index, starts, origin, cell, nx, ny, nz, radius, values):
-    """CellGrid.neighbour_sums: for each point (in cell order, so neighbouring points share
-    their cells' data), the sum of `values` (in cell order) over the points within `radius`,
-    written at its index in the set."""
+@_compiled("f8[:, ::1](f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8, f8[:, ::1])")
+def grid_neighbour_sums(xyz, order, starts, origin, cell, nx, ny, nz, radius, values):
+    """CellGrid.neighbour_sums: for each point, the sum of `values` (N, C) over the points of
+    xyz within `radius`. Points are taken cell by cell, so neighbouring points share their
+    cells' data."""
     n, c = values.shape
     sums = np.zeros((n, c))
     inv = 1.0 / cell
     radius_sq = radius * radius
-    for i in range(n):
-        x, y, z = cell_xyz[i, 0], cell_xyz[i, 1], cell_xyz[i, 2]
+    for ii in range(n):
+        i = order[ii]
+        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
         cx = int(np.floor((x - origin[0]) * inv))
         cy = int(np.floor((y - origin[1]) * inv))
         cz = int(np.floor((z - origin[2]) * inv))
-        out = sums[cell_index[i]]
+        out = sums[i]
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
             for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
                 row = (gx * ny + gy) * nz
                 for k in range(starts[row + max(cz - 1, 0)], starts[row + min(cz + 2, nz)]):
-                    dx = x - cell_xyz[k, 0]
-                    dy = y - cell_xyz[k, 1]
-                    dz = z - cell_xyz[k, 2]
+                    j = order[k]
+                    dx = x - xyz[j, 0]
+                    dy = y - xyz[j, 1]
+                    dz = z - xyz[j, 2]
                     if dx * dx + dy * dy + dz * dz <= radius_sq:
                         for a in range(c):
-                            out[a] += values[k, a]
+                            out[a] += values[j, a]
     return sums

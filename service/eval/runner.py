@@ -220,7 +220,7 @@ def fresh_or_cached_index(
 
 
 def warm_cad_splits(pipeline: Pipeline) -> None:
-    """Prepare every CAD model now (its symmetry split, KD-tree and distance field), as a
+    """Prepare every CAD model now (its symmetry split, KD-tree, distance field and ICP grid), as a
     running service has them cached after its first requests, so that no method's timing
     includes a one-off per-model cost."""
     for cad, g in pipeline.indexed_models():

@@ -174,10 +174,13 @@ class RegistrationEngine:
 
     def prepare(self, cad: Features, g: int) -> None:
         """Compute what registering against this model derives from it (its split into g parts,
-        its KD-tree and distance field) now, instead of in its first request."""
+        its KD-tree, distance field and the ICP steps' grid) now, instead of in its first
+        request."""
         if self.params.use_symmetry and g >= 2:
             self._cad_segment(cad, g)
         self.distance_field(cad)
+        if self.params.icp_iterations > 0:
+            self._scorer(cad).bounded(self.params.icp_distance)
 
     def distance_field(self, cad: Features) -> DistanceField:
         """The model's truncated distance field (verification, re-ranking), cached with it."""

@@ -17,7 +17,8 @@ class NearestPoint:
     """
 
     def __init__(self, xyz: np.ndarray):
-        self._tree = KDTree(np.ascontiguousarray(xyz, np.float64))
+        self.xyz = np.ascontiguousarray(xyz, np.float64)  # the tree's points (shared, not copied)
+        self._tree = KDTree(self.xyz)
 
     def query(self, points: np.ndarray, bound: float = np.inf):
         """Distances (N,) and indices (N,) of each point's nearest; none within `bound` gives
@@ -75,9 +76,14 @@ class ChamferScorer:
             if far.any():
                 dist[far], idx[far] = self._tree.query(in_cad_frame[far])
             return dist, idx
+        return self.bounded(bound).query(in_cad_frame)
+
+    def bounded(self, bound: float) -> BoundedNearest:
+        """The grid of the searches within `bound` (built on first use, then kept with the
+        scorer; the ICP steps all ask for one bound)."""
         if self._bounded is None or self._bounded.bound != bound:
-            self._bounded = BoundedNearest(self._xyz, bound)
-        return self._bounded.query(in_cad_frame)
+            self._bounded = BoundedNearest(self._tree.xyz, bound)  # shares the tree's points
+        return self._bounded
 
     def scd(self, query_xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> float:
         dist, _ = self.nearest(query_xyz, rot, trans)

@@ -4,7 +4,7 @@ With cells no smaller than the radius, a point's neighbours within it lie in the
 around its own, so a search reads a few dozen points, in a compiled loop, instead of walking a
 tree from Python. Two searches use it:
 - the ICP steps' nearest point within their distance (registration/scd.BoundedNearest), in
-  about half of pykdtree's time per point on a demo table (scratch);
+  in about 0.6 of pykdtree's time on a demo table (scratch);
 - the encoder's neighbourhood moments (features/invariants.py): every point's sums over its
   neighbours within a radius, without listing the pairs (cKDTree's pair search and the sparse
   products over the pairs were most of the encoder's input time).

@@ -51,10 +51,10 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     xyz = np.asarray(means, np.float64)
     m = len(xyz)
     # Per voxel, the sums over its neighbours of 1, x and the 6 distinct entries of x x^T, in
-    # one compiled pass over a cell grid per radius (service/cellgrid.py; cKDTree's pair search
-    # and sparse products over the pairs took three times as long). x is centred on the
-    # cloud's centroid, so the raw moments lose no precision in float64: coordinates are O(1),
-    # covariances O(r^2).
+    # one compiled pass over a cell grid per radius (service/cellgrid.py; with cKDTree's pair
+    # search and sparse products over the pairs this function took a quarter longer). x is
+    # centred on the cloud's centroid, so the raw moments lose no precision in float64:
+    # coordinates are O(1), covariances O(r^2).
     centred = xyz - xyz.mean(axis=0)
     rows, cols = np.triu_indices(3)
     moments = np.column_stack([centred, centred[:, rows] * centred[:, cols], np.ones(m)])

@@ -28,16 +28,14 @@ def icp_refine(
     cad64 = np.ascontiguousarray(cad_xyz, np.float64)
     for _ in range(iterations):
         dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)
+        close = dist < max_distance
         if fit is kabsch:  # from the pairs' moments, without gathering them
             nearest = nearest.astype(np.int64)
-            n, cad_mean, query_mean, cov = kernels.matched_moments(
-                cad64, query64, nearest, dist, max_distance
-            )
+            n, cad_mean, query_mean, cov = kernels.pair_moments(cad64, query64, nearest, close)
             if n < 3:
                 break
             new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
         else:
-            close = dist < max_distance
             if close.sum() < 3:
                 break
             new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])

@@ -272,33 +272,6 @@ def k_smallest_distances(products, base_sq, k):
     return idx, best
 
 
-@_compiled("Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], b1[::1])")
-def masked_moments(src, dst, mask):
-    """The count n, means (3,) and cross-covariance sum_i (s_i - s̄)(d_i - d̄)^T (3, 3) of the
-    pairs src <-> dst ((3, S) component rows) where mask is set: a rigid fit's inputs, without
-    gathering the pairs. Centred in a second pass (not sum s d^T - n s̄ d̄^T), for accuracy."""
-    n = 0
-    src_mean, dst_mean = np.zeros(3), np.zeros(3)
-    for s in range(src.shape[1]):
-        if mask[s]:
-            n += 1
-            for a in range(3):
-                src_mean[a] += src[a, s]
-                dst_mean[a] += dst[a, s]
-    cov = np.zeros((3, 3))
-    if n == 0:
-        return n, src_mean, dst_mean, cov
-    src_mean /= n
-    dst_mean /= n
-    for s in range(src.shape[1]):
-        if mask[s]:
-            for a in range(3):
-                sa = src[a, s] - src_mean[a]
-                for b in range(3):
-                    cov[a, b] += sa * (dst[b, s] - dst_mean[b])
-    return n, src_mean, dst_mean, cov
-
-
 # float16 -> float64 for every bit pattern: the distance fields are stored as float16, which
 # compiled code reads as uint16 bits and converts by table.
 HALF_TO_FLOAT = (
@@ -340,19 +313,20 @@ def field_mean_distance(grid, origin, inv_cell, truncate, points, rot, trans, ha
     return out
 
 
-@_compiled(
-    "Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], i8[::1], f8[::1], f8)"
-)
-def matched_moments(src, dst, nearest, dist, max_distance):
-    """masked_moments of an ICP step's pairs src[nearest[i]] <-> dst[i] (src (M, 3), dst
-    (N, 3)), those with dist[i] < max_distance: the fit's inputs without gathering the pairs."""
+@_compiled("Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], i8[::1], b1[::1])")
+def pair_moments(src, dst, src_index, keep):
+    """The count n, means (3,) and cross-covariance sum_i (s_i - s̄)(d_i - d̄)^T (3, 3) of the
+    pairs src[src_index[i]] <-> dst[i] where keep[i] is set (src (M, 3), dst (N, 3)): a rigid
+    fit's inputs without gathering the pairs. For RANSAC's refinement (the inliers of fixed
+    pairs: src_index the identity) and the ICP steps (each point's nearest within reach).
+    Centred in a second pass (not sum s d^T - n s̄ d̄^T), for accuracy."""
     n = 0
     src_mean, dst_mean = np.zeros(3), np.zeros(3)
     for i in range(dst.shape[0]):
-        if dist[i] < max_distance:
+        if keep[i]:
             n += 1
             for a in range(3):
-                src_mean[a] += src[nearest[i], a]
+                src_mean[a] += src[src_index[i], a]
                 dst_mean[a] += dst[i, a]
     cov = np.zeros((3, 3))
     if n == 0:
@@ -360,8 +334,8 @@ def matched_moments(src, dst, nearest, dist, max_distance):
     src_mean /= n
     dst_mean /= n
     for i in range(dst.shape[0]):
-        if dist[i] < max_distance:
-            j = nearest[i]
+        if keep[i]:
+            j = src_index[i]
             for a in range(3):
                 sa = src[j, a] - src_mean[a]
                 for b in range(3):

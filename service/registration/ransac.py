@@ -162,7 +162,8 @@ class RansacSearch:
         # The guided draws' rows, src xyz and dst xyz in float32: from the inputs, which are
         # float32 (points) in the engine; a cast of their float64 copies took 5x as long.
         self.both = np.concatenate([np.asarray(x, np.float32) for x in (src, dst)], axis=1)
-        self.src, self.dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+        self.src = np.ascontiguousarray(src, np.float64)
+        self.dst = np.ascontiguousarray(dst, np.float64)
         self.params, self.rng, self.fit = params, rng, fit
         m = self.m = len(self.src)
         self.thr_sq = params.distance**2
@@ -301,7 +302,8 @@ def _refine(src, dst, pairs: _Pairs, rot, trans, thr_sq, rounds, fit):
 
     def refit(inliers):
         if fit is kabsch:  # from the inliers' moments, without gathering them
-            _, src_mean, dst_mean, cov = kernels.masked_moments(pairs.src, pairs.dst, inliers)
+            identity = np.arange(len(src))
+            _, src_mean, dst_mean, cov = kernels.pair_moments(src, dst, identity, inliers)
             return kabsch_from_moments(src_mean, dst_mean, cov)
         return fit(src[inliers], dst[inliers])
 

@@ -114,18 +114,21 @@ def test_kernels_refuse_arrays_of_another_type_or_layout():
         kernels.count_inliers(np.zeros((10, 3)).T, rows, rot, trans, THR_SQ)  # not C-ordered
 
 
-def test_masked_moments_fit_what_kabsch_fits_on_the_gathered_pairs():
+def test_pair_moments_fit_what_kabsch_fits_on_the_gathered_pairs():
+    """RANSAC's refinement (fixed pairs, the identity index) and an ICP step (nearest indices,
+    some points repeated, some left out) fit from the moments what kabsch fits on the pairs."""
     from service.registration.geometry import kabsch, kabsch_from_moments
 
     rng = np.random.default_rng(5)
     src, dst = _correspondences(rng, m=500)
-    mask = rng.random(500) < 0.4
-    rows = [np.ascontiguousarray(x.T) for x in (src, dst)]
-    n, src_mean, dst_mean, cov = kernels.masked_moments(*rows, mask)
-    s, d = src[mask], dst[mask]
-    assert n == mask.sum()
-    np.testing.assert_allclose(src_mean, s.mean(0), atol=1e-12)
-    np.testing.assert_allclose(cov, (s - s.mean(0)).T @ (d - d.mean(0)), atol=1e-10)
-    for got, want in zip(kabsch_from_moments(src_mean, dst_mean, cov), kabsch(s, d), strict=True):
-        np.testing.assert_allclose(got, want, atol=1e-10)
-    assert kernels.masked_moments(*rows, np.zeros(500, bool))[0] == 0
+    for index in (np.arange(500), rng.integers(0, 500, size=500)):
+        keep = rng.random(500) < 0.4
+        n, src_mean, dst_mean, cov = kernels.pair_moments(src, dst, index, keep)
+        s, d = src[index[keep]], dst[keep]
+        assert n == keep.sum()
+        np.testing.assert_allclose(src_mean, s.mean(0), atol=1e-12)
+        np.testing.assert_allclose(cov, (s - s.mean(0)).T @ (d - d.mean(0)), atol=1e-10)
+        fitted = kabsch_from_moments(src_mean, dst_mean, cov)
+        for got, want in zip(fitted, kabsch(s, d), strict=True):
+            np.testing.assert_allclose(got, want, atol=1e-10)
+    assert kernels.pair_moments(src, dst, np.arange(500), np.zeros(500, bool))[0] == 0

@@ -300,9 +300,10 @@ def _fit_valid(src, dst, idx, p: RansacParams, fit: Fit):
 def _refine(src, dst, pairs: _Pairs, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
 
+    identity = np.arange(len(src))  # the pairs are fixed: src[i] <-> dst[i]
+
     def refit(inliers):
         if fit is kabsch:  # from the inliers' moments, without gathering them
-            identity = np.arange(len(src))
             _, src_mean, dst_mean, cov = kernels.pair_moments(src, dst, identity, inliers)
             return kabsch_from_moments(src_mean, dst_mean, cov)
         return fit(src[inliers], dst[inliers])

@@ -9,12 +9,12 @@ tree from Python. Two searches use it:
   neighbours within a radius, without listing the pairs (cKDTree's pair search and the sparse
   products over the pairs were most of the encoder's input time).
 
-Compiled with numba like registration/kernels.py: explicit signatures (compiled at import, never
-in a request), cached, without the GIL.
+Compiled with numba (service/jit.py): at import, never in a request, cached.
 """
 
 import numpy as np
-from numba import njit
+
+from service.jit import compiled
 
 
 class CellGrid:
@@ -69,14 +69,7 @@ class CellGrid:
         return self.order.nbytes + self.starts.nbytes  # xyz is the caller's
 
 
-def _compiled(signature: str | None = None):
-    """numba.njit cached and without the GIL, as in registration/kernels.py."""
-    if signature is None:
-        return njit(cache=True, nogil=True)
-    return njit(signature, cache=True, nogil=True)
-
-
-@_compiled()
+@compiled()
 def _nearest_in_cell(x, y, z, xyz, order, starts, c, best, best_j):
     """The nearer of (best, best_j) and the points of cell c to (x, y, z): (squared, index)."""
     for k in range(starts[c], starts[c + 1]):
@@ -90,13 +83,13 @@ def _nearest_in_cell(x, y, z, xyz, order, starts, c, best, best_j):
     return best, best_j
 
 
-@_compiled()
+@compiled()
 def _gap(v, low, cell):
     """The distance from v to the interval [low, low + cell] (0 inside it)."""
     return max(low - v, 0.0, v - low - cell)
 
 
-@_compiled(
+@compiled(
     "Tuple((f8[::1], i8[::1]))"
     "(f8[:, ::1], f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8)"
 )
@@ -147,7 +140,7 @@ def grid_nearest(points, xyz, order, starts, origin, cell, nx, ny, nz, bound):
     return dist, idx
 
 
-@_compiled("f8[:, ::1](f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8, f8[:, ::1])")
+@compiled("f8[:, ::1](f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8, f8[:, ::1])")
 def grid_neighbour_sums(xyz, order, starts, origin, cell, nx, ny, nz, radius, values):
     """CellGrid.neighbour_sums: for each point, the sum of `values` (N, C) over the points of
     xyz within `radius`. Points are taken cell by cell, so neighbouring points share their

@@ -13,25 +13,15 @@ gathered), so a seed draws the same samples. The inlier counts are direct residu
 |R s + p - d|^2, which are more accurate than the expanded matrix product they replace.
 
 The public kernels have explicit signatures, so they are compiled when this module is imported
-(the service's start-up), never inside a request and its time budget, and an array of another
-type or layout is an error instead of a silent second compilation. The compiled code is cached
-beside this file (numba's `cache=True`: seconds to compile once, a fraction of a second to load
-after that; NUMBA_CACHE_DIR moves the cache where the source folder is read-only). `nogil`:
-concurrent requests run them on separate cores.
+(the service's start-up), never inside a request, and cached (service/jit.py).
 """
 
 import numpy as np
-from numba import njit
+
+from service.jit import compiled
 
 
-def _compiled(signature: str | None = None):
-    """numba.njit with this module's options: cached, and without the GIL."""
-    if signature is None:
-        return njit(cache=True, nogil=True)
-    return njit(signature, cache=True, nogil=True)
-
-
-@_compiled()
+@compiled()
 def _compatible(both, a, b, sim_sq, min_edge_sq):
     """Whether correspondences a and b (rows of both: src xyz, dst xyz) can both be right: the
     edge between them has the same length on both sides (to sqrt(sim_sq)) and is not short.
@@ -47,7 +37,7 @@ def _compatible(both, a, b, sim_sq, min_edge_sq):
     return min(src_sq, dst_sq) >= sim_sq * max(src_sq, dst_sq) and dst_sq >= min_edge_sq
 
 
-@_compiled("i8[:, ::1](f4[:, ::1], i8[:, ::1], i8[:, ::1], i8[:, ::1], f4, f4)")
+@compiled("i8[:, ::1](f4[:, ::1], i8[:, ::1], i8[:, ::1], i8[:, ::1], f4, f4)")
 def guided_triples(both, first, second_tries, third_tries, sim_sq, min_edge_sq):
     """Index triples (n, 3) of guided samples: each row's first index, the first of its second
     tries compatible with it, and the first of its third tries compatible with both. A row
@@ -80,7 +70,7 @@ def guided_triples(both, first, second_tries, third_tries, sim_sq, min_edge_sq):
     return idx
 
 
-@_compiled()
+@compiled()
 def _edge(p, r, i, j):
     """|vertex i - vertex j| of sample r of p (n, 3, 3)."""
     x = p[r, i, 0] - p[r, j, 0]
@@ -89,7 +79,7 @@ def _edge(p, r, i, j):
     return np.sqrt(x * x + y * y + z * z)
 
 
-@_compiled("b1[::1](f8[:, :, ::1], f8[:, :, ::1], i8[:, ::1], f8, f8)")
+@compiled("b1[::1](f8[:, :, ::1], f8[:, :, ::1], i8[:, ::1], f8, f8)")
 def valid_samples(src_tri, dst_tri, idx, similarity, min_area2):
     """Mask (n,) of samples with distinct indices, every edge of the same length on both sides
     (to `similarity`) and a source triangle whose doubled area exceeds min_area2.
@@ -113,7 +103,7 @@ def valid_samples(src_tri, dst_tri, idx, similarity, min_area2):
     return ok
 
 
-@_compiled()
+@compiled()
 def _triangle_frame(tri, r, mean, frame, coords):
     """Orthonormal frame of centred sample r of tri (n, 3, 3) into frame (3, 3) (rows e1 along
     the first edge, e2, e3 the normal) and its points' in-plane coordinates into coords (2, 3).
@@ -146,7 +136,7 @@ def _triangle_frame(tri, r, mean, frame, coords):
     return len3 <= 1e-9 * len1_sq
 
 
-@_compiled("Tuple((f8[:, :, ::1], f8[:, ::1], b1[::1]))(f8[:, :, ::1], f8[:, :, ::1])")
+@compiled("Tuple((f8[:, :, ::1], f8[:, ::1], b1[::1]))(f8[:, :, ::1], f8[:, :, ::1])")
 def fit_triangles(src_tri, dst_tri):
     """Least-squares rigid fits dst ≈ R src + p of many 3-point samples (n, 3, 3) in closed
     form (geometry.kabsch's triangles): R (n, 3, 3), p (n, 3), and which samples are
@@ -184,7 +174,7 @@ def fit_triangles(src_tri, dst_tri):
     return rot, trans, degenerate
 
 
-@_compiled("i8[::1](f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8)")
+@compiled("i8[::1](f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8)")
 def count_inliers(src, dst, rot, trans, thr_sq):
     """Inlier counts (H,) of poses rot (H, 3, 3), trans (H, 3) on the pairs src <-> dst, given
     as (3, S) component rows: the loop over pairs then runs on contiguous vectors (SIMD)."""
@@ -205,7 +195,7 @@ def count_inliers(src, dst, rot, trans, thr_sq):
     return counts
 
 
-@_compiled("b1[::1](f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8)")
+@compiled("b1[::1](f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8)")
 def inlier_mask(src, dst, rot, trans, thr_sq):
     """Which pairs (S,) the pose rot (3, 3), trans (3,) maps within the threshold; src, dst as
     (3, S) component rows."""
@@ -219,7 +209,7 @@ def inlier_mask(src, dst, rot, trans, thr_sq):
     return mask
 
 
-@_compiled("i8[::1](f8[:, :, ::1], i8[::1], i8, f8, i8)")
+@compiled("i8[::1](f8[:, :, ::1], i8[::1], i8, f8, i8)")
 def distinct_top(rot, score, k, cos_min, look):
     """Indices of up to k highest-scoring rotations (n, 3, 3), each farther than
     arccos(cos_min) from every higher-scoring one kept: greedy in score order (ties by index),
@@ -246,7 +236,7 @@ def distinct_top(rot, score, k, cos_min, look):
     return kept[:n_kept]
 
 
-@_compiled("Tuple((i8[:, ::1], f4[:, ::1]))(f4[:, ::1], f4[::1], i8)")
+@compiled("Tuple((i8[:, ::1], f4[:, ::1]))(f4[:, ::1], f4[::1], i8)")
 def k_smallest_distances(products, base_sq, k):
     """Of each row i, the k columns j with the smallest |b_j|^2 - 2 q_i.b_j (the squared
     distance less |q_i|^2) and those values, smallest first, ties to the lower column.
@@ -279,9 +269,7 @@ HALF_TO_FLOAT = (
 )
 
 
-@_compiled(
-    "f8[::1](u2[:, :, ::1], f8[::1], f8, f8, f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[::1])"
-)
+@compiled("f8[::1](u2[:, :, ::1], f8[::1], f8, f8, f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[::1])")
 def field_mean_distance(grid, origin, inv_cell, truncate, points, rot, trans, half):
     """The mean (H,) over the points (S, 3) of a truncated distance field's value at the grid
     node nearest to x' = R^T (x - p), for each pose rot (H, 3, 3), trans (H, 3) (scd.
@@ -313,7 +301,7 @@ def field_mean_distance(grid, origin, inv_cell, truncate, points, rot, trans, ha
     return out
 
 
-@_compiled("Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], i8[::1], b1[::1])")
+@compiled("Tuple((i8, f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], i8[::1], b1[::1])")
 def pair_moments(src, dst, src_index, keep):
     """The count n, means (3,) and cross-covariance sum_i (s_i - s̄)(d_i - d̄)^T (3, 3) of the
     pairs src[src_index[i]] <-> dst[i] where keep[i] is set (src (M, 3), dst (N, 3)): a rigid

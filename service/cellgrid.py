@@ -4,10 +4,10 @@ With cells no smaller than the radius, a point's neighbours within it lie in the
 around its own, so a search reads a few dozen points, in a compiled loop, instead of walking a
 tree from Python. Two searches use it:
 - the ICP steps' nearest point within their distance (registration/scd.BoundedNearest), in
-  in about 0.6 of pykdtree's time on a demo table (scratch);
+  about 0.6 of pykdtree's time on a demo table (scratch);
 - the encoder's neighbourhood moments (features/invariants.py): every point's sums over its
-  neighbours within a radius, without listing the pairs (cKDTree's pair search and the sparse
-  products over the pairs were most of the encoder's input time).
+  neighbours within a radius, without listing the pairs (with cKDTree's pair search and sparse
+  products over the pairs, the encoder's inputs took a quarter longer).
 
 Compiled with numba (service/jit.py): at import, never in a request, cached.
 """

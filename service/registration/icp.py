@@ -30,7 +30,7 @@ def icp_refine(
         dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)
         close = dist < max_distance
         if fit is kabsch:  # from the pairs' moments, without gathering them
-            nearest = nearest.astype(np.int64)
+            nearest = nearest.astype(np.int64, copy=False)  # the grid's already are
             n, cad_mean, query_mean, cov = kernels.pair_moments(cad64, query64, nearest, close)
             if n < 3:
                 break

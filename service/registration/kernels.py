@@ -25,7 +25,8 @@ from service.jit import compiled
 def _compatible(both, a, b, sim_sq, min_edge_sq):
     """Whether correspondences a and b (rows of both: src xyz, dst xyz) can both be right: the
     edge between them has the same length on both sides (to sqrt(sim_sq)) and is not short.
-    float32 throughout, as the numpy check on the float32 rows was."""
+    float32 throughout, as `both` holds the rows (the float64 points would round some
+    borderline edges the other way, and a seed would draw other samples)."""
     g0 = both[a, 0] - both[b, 0]
     g1 = both[a, 1] - both[b, 1]
     g2 = both[a, 2] - both[b, 2]

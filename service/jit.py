@@ -14,8 +14,9 @@
 from numba import njit
 
 
-def compiled(signature: str | None = None):
-    """Decorator: numba.njit(signature) with the options above."""
+def compiled(signature: str | list[str] | None = None):
+    """Decorator: numba.njit(signature) with the options above (a list: one compiled version
+    per signature)."""
 
     def decorate(func):
         try:

@@ -238,9 +238,9 @@ class RegistrationEngine:
         searches: list[RansacSearch | None] = [None] * len(jobs)
         for i, (m, s, _, pairs) in enumerate(jobs):
             if len(pairs) >= 3:
-                src, dst = _paired(cads[m][0].xyz, query.xyz, pairs)
                 rng = np.random.default_rng([opts.seed, m, 1 + s])
-                searches[i] = RansacSearch(src, dst, p.ransac, rng, fit)
+                cad_xyz = cads[m][0].xyz
+                searches[i] = RansacSearch.of_pairs(cad_xyz, query.xyz, pairs, p.ransac, rng, fit)
 
         def finish(i) -> Candidate:
             m, _, mapping, pairs = jobs[i]

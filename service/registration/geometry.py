@@ -50,13 +50,12 @@ def _kabsch_one(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def kabsch_from_moments(src_mean: np.ndarray, dst_mean: np.ndarray, cov: np.ndarray):
     """kabsch's R, p from the two point sets' means (3,) and cross-covariance
-    sum (s - s̄)(d - d̄)^T (3, 3)."""
-    u, _, vt = np.linalg.svd(cov)
-    rot = vt.T @ u.T
-    if _det3(rot) < 0:  # the best orthogonal map is a reflection: flip the last axis
-        vt[2] = -vt[2]
-        rot = vt.T @ u.T
-    return rot, dst_mean - rot @ src_mean
+    sum (s - s̄)(d - d̄)^T (3, 3): the SVD of cov, with the last axis flipped where the best
+    orthogonal map is a reflection (compiled: kernels.kabsch_from_moments)."""
+    return kernels.kabsch_from_moments(
+        np.ascontiguousarray(src_mean, np.float64), np.ascontiguousarray(dst_mean, np.float64),
+        np.ascontiguousarray(cov, np.float64),
+    )  # fmt: skip
 
 
 def _kabsch_triangles(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -77,12 +76,6 @@ def _kabsch_triangles(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.
     if degenerate.any():
         rot[degenerate], trans[degenerate] = _kabsch_svd(src[degenerate], dst[degenerate])
     return rot, trans
-
-
-def _det3(m: np.ndarray) -> float:
-    """The determinant of a 3x3 matrix (np.linalg.det's overhead is most of a small fit's)."""
-    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def transform(xyz: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:

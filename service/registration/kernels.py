@@ -330,3 +330,52 @@ def pair_moments(src, dst, src_index, keep):
                 for b in range(3):
                     cov[a, b] += sa * (dst[i, b] - dst_mean[b])
     return n, src_mean, dst_mean, cov
+
+
+_GATHERED = "Tuple((f4[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1]))"
+
+
+@compiled(
+    [
+        _GATHERED + "(f4[:, ::1], f4[:, ::1], i8[::1], i8[::1])",
+        _GATHERED + "(f8[:, ::1], f8[:, ::1], i8[::1], i8[::1])",
+    ]
+)
+def gather_pairs(src_points, dst_points, src_index, dst_index):
+    """The correspondences src_points[src_index[i]] <-> dst_points[dst_index[i]] in the forms
+    RANSAC reads them: both (M, 6) float32 (src xyz, dst xyz: the guided draws' edge checks),
+    src and dst (M, 3) float64 (the fits) and their (3, M) component rows (the inlier counts).
+    One pass instead of two gathers, a concatenation, casts and transposes: about 0.2 ms per
+    correspondence set, and a table at top_k=3 has 27 of them."""
+    m = src_index.shape[0]
+    both = np.empty((m, 6), np.float32)
+    src, dst = np.empty((m, 3)), np.empty((m, 3))
+    src_rows, dst_rows = np.empty((3, m)), np.empty((3, m))
+    for i in range(m):
+        for a in range(3):
+            s = src_points[src_index[i], a]
+            d = dst_points[dst_index[i], a]
+            both[i, a], both[i, 3 + a] = np.float32(s), np.float32(d)
+            src[i, a], dst[i, a] = s, d
+            src_rows[a, i], dst_rows[a, i] = s, d
+    return both, src, dst, src_rows, dst_rows
+
+
+@compiled("Tuple((f8[:, ::1], f8[::1]))(f8[::1], f8[::1], f8[:, ::1])")
+def kabsch_from_moments(src_mean, dst_mean, cov):
+    """geometry.kabsch_from_moments compiled: the same LAPACK SVD (numba calls it directly) and
+    the same products, the same R and p to the bit (a test), without numpy's per-call cost,
+    which was 4/5 of a fit's 30 us: the RANSAC refinement and the ICP steps of a table at
+    top_k=3 make about 140 fits."""
+    u, _, vt = np.linalg.svd(cov)
+    rot = vt.T @ u.T
+    det = (
+        rot[0, 0] * (rot[1, 1] * rot[2, 2] - rot[1, 2] * rot[2, 1])
+        - rot[0, 1] * (rot[1, 0] * rot[2, 2] - rot[1, 2] * rot[2, 0])
+        + rot[0, 2] * (rot[1, 0] * rot[2, 1] - rot[1, 1] * rot[2, 0])
+    )
+    if det < 0:  # the best orthogonal map is a reflection: flip the last axis
+        vt[2] = -vt[2]
+        rot = vt.T @ u.T
+    rot = np.ascontiguousarray(rot)
+    return rot, dst_mean - rot @ src_mean

@@ -95,12 +95,12 @@ def _guided(both, first, second_tries, third_tries, p: RansacParams) -> np.ndarr
 
 
 class _Pairs:
-    """Correspondences src[i] <-> dst[i] (S, 3) on which hypotheses' inliers are counted."""
+    """Correspondences src[:, i] <-> dst[:, i], given as (3, S) float64 component rows (the
+    kernels' loops over pairs are then SIMD loops), on which hypotheses' inliers are counted."""
 
-    def __init__(self, src: np.ndarray, dst: np.ndarray):
-        # As (3, S) component rows, so that the kernels' loops over pairs are SIMD loops.
-        self.src = np.ascontiguousarray(np.asarray(src, np.float64).T)
-        self.dst = np.ascontiguousarray(np.asarray(dst, np.float64).T)
+    def __init__(self, src_rows: np.ndarray, dst_rows: np.ndarray):
+        self.src = np.ascontiguousarray(src_rows, np.float64)
+        self.dst = np.ascontiguousarray(dst_rows, np.float64)
 
     def count_inliers(self, rot: np.ndarray, trans: np.ndarray, threshold_sq: float):
         """Inlier counts (H,) of H hypotheses rot (H, 3, 3), trans (H, 3)."""
@@ -125,7 +125,7 @@ def _iterations_needed(inlier_ratio: float, confidence: float) -> float:
 
 def inlier_mask(src, dst, rot, trans, threshold_sq):
     """Which pairs (S,) one pose rot (3, 3), trans (3,) maps within the threshold."""
-    return _Pairs(src, dst).inlier_mask(rot, trans, threshold_sq)
+    return _Pairs(np.transpose(src), np.transpose(dst)).inlier_mask(rot, trans, threshold_sq)
 
 
 Fit = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -156,24 +156,42 @@ class RansacSearch:
     continued to a larger budget is one run with that budget drawn in two parts, so a screening
     round's samples are not drawn twice when a set goes on to the full budget."""
 
-    def __init__(self, src, dst, params: RansacParams, rng: np.random.Generator, fit: Fit):
-        if len(src) != len(dst) or len(src) < 3:
-            raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
-        # The guided draws' rows, src xyz and dst xyz in float32: from the inputs, which are
-        # float32 (points) in the engine; a cast of their float64 copies took 5x as long.
-        self.both = np.concatenate([np.asarray(x, np.float32) for x in (src, dst)], axis=1)
-        self.src = np.ascontiguousarray(src, np.float64)
-        self.dst = np.ascontiguousarray(dst, np.float64)
+    def __init__(
+        self, src, dst, params: RansacParams, rng: np.random.Generator, fit: Fit, index=None
+    ):
+        """Correspondences src[i] <-> dst[i] (M, 3); with index = (src_index, dst_index), the
+        correspondences src[src_index[i]] <-> dst[dst_index[i]] instead (of_pairs)."""
+        if index is None:
+            if len(src) != len(dst) or len(src) < 3:
+                raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
+            index = (np.arange(len(src)), np.arange(len(dst)))
+        elif len(index[0]) != len(index[1]) or len(index[0]) < 3:
+            raise ValueError(f"RANSAC needs >= 3 pairs; got {len(index[0])} and {len(index[1])}")
+        # float32 points stay float32 for the guided draws' rows (`both`, whose edge checks
+        # are float32), and are exact in the float64 of the fits.
+        dtype = np.float32 if src.dtype == dst.dtype == np.float32 else np.float64
+        gathered = kernels.gather_pairs(
+            np.ascontiguousarray(src, dtype), np.ascontiguousarray(dst, dtype),
+            np.ascontiguousarray(index[0], np.int64), np.ascontiguousarray(index[1], np.int64),
+        )  # fmt: skip
+        self.both, self.src, self.dst, src_rows, dst_rows = gathered
         self.params, self.rng, self.fit = params, rng, fit
         m = self.m = len(self.src)
         self.thr_sq = params.distance**2
         subset = rng.choice(m, size=min(m, params.prescore_size), replace=False)
-        self.on_subset = _Pairs(self.src[subset], self.dst[subset])
-        self.on_all = _Pairs(self.src, self.dst)
+        self.on_subset = _Pairs(src_rows[:, subset], dst_rows[:, subset])
+        self.on_all = _Pairs(src_rows, dst_rows)
         self.best = (-1, np.eye(3), np.zeros(3))
         self.pool = _Pool(params.keep, params.distinct_deg)
         self.done, self.needed, self.timed_out = 0, np.inf, False
         self._result: RansacResult | None = None
+
+    @classmethod
+    def of_pairs(cls, src_points, dst_points, pairs, params, rng, fit) -> "RansacSearch":
+        """A search over the correspondences src_points[j] <-> dst_points[i] of the (i, j)
+        rows of pairs (P, 2), as the engine's matching gives them (query index, CAD index),
+        gathered in one compiled pass."""
+        return cls(src_points, dst_points, params, rng, fit, index=(pairs[:, 1], pairs[:, 0]))
 
     def run(self, max_iterations: int, deadline: float | None = None) -> None:
         """Sample until `max_iterations` hypotheses in all, the confidence, or the deadline."""

@@ -132,3 +132,44 @@ def test_pair_moments_fit_what_kabsch_fits_on_the_gathered_pairs():
         for got, want in zip(fitted, kabsch(s, d), strict=True):
             np.testing.assert_allclose(got, want, atol=1e-10)
     assert kernels.pair_moments(src, dst, np.arange(500), np.zeros(500, bool))[0] == 0
+
+
+def _kabsch_from_moments_numpy(src_mean, dst_mean, cov):
+    """The numpy code kernels.kabsch_from_moments replaced."""
+    u, _, vt = np.linalg.svd(cov)
+    rot = vt.T @ u.T
+    if np.linalg.det(rot) < 0:
+        vt[2] = -vt[2]
+        rot = vt.T @ u.T
+    return rot, dst_mean - rot @ src_mean
+
+
+def test_compiled_kabsch_from_moments_is_numpys_to_the_bit():
+    rng = np.random.default_rng(8)
+    covs = [rng.normal(size=(3, 3)) for _ in range(200)]
+    covs.append(np.diag([1.0, 1.0, -1.0]))  # a reflection: the last axis flips
+    covs.append(np.diag([2.0, 1.0, 0.0]))  # a planar set: rank 2
+    for cov in covs:
+        src_mean, dst_mean = rng.normal(size=3), rng.normal(size=3)
+        got = kernels.kabsch_from_moments(src_mean, dst_mean, cov)
+        want = _kabsch_from_moments_numpy(src_mean, dst_mean, cov.copy())
+        for g, w in zip(got, want, strict=True):
+            assert np.array_equal(g, w)
+        assert np.linalg.det(got[0]) > 0
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_gather_pairs_gives_every_form_of_the_same_correspondences(dtype):
+    rng = np.random.default_rng(9)
+    src_points = rng.normal(size=(50, 3)).astype(dtype)
+    dst_points = rng.normal(size=(70, 3)).astype(dtype)
+    src_index, dst_index = rng.integers(0, 50, size=200), rng.integers(0, 70, size=200)
+    both, src, dst, src_rows, dst_rows = kernels.gather_pairs(
+        src_points, dst_points, src_index, dst_index
+    )
+    want_src, want_dst = src_points[src_index].astype(np.float64), dst_points[dst_index]
+    assert np.array_equal(src, want_src) and np.array_equal(dst, want_dst)
+    assert np.array_equal(src_rows, want_src.T) and np.array_equal(dst_rows, want_dst.T)
+    assert both.dtype == np.float32
+    assert np.array_equal(both, np.concatenate([want_src, want_dst], axis=1).astype(np.float32))
+    assert src_rows.flags.c_contiguous and both.flags.c_contiguous

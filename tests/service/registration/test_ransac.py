@@ -319,3 +319,25 @@ def test_yaw_poses_stand_the_model_upright_and_sweep_every_yaw():
     assert min(errors) < 5.0 + 1e-9  # the nearest of the 10-degree steps
     assert sorted(np.round(errors))[:2] == [3.0, 7.0]
     assert np.allclose(np.einsum("hij,j->hi", rots, cad.mean(0)) + ts, query.mean(0))
+
+
+def test_a_search_of_indexed_pairs_is_the_search_of_the_gathered_ones():
+    """of_pairs gathers (query index, CAD index) rows itself; the same samples and answer as a
+    search over the gathered points, in float32 as the engine's points are."""
+    rng = np.random.default_rng(6)
+    src, dst, rot, _, _ = _pairs(rng, 600, 0.8)
+    src, dst = src.astype(np.float32), dst.astype(np.float32)
+    order = rng.permutation(600)  # the true correspondences, shuffled
+    pairs = np.stack([order, order], axis=1)
+    params = RansacParams(distance=0.01)
+    indexed = RansacSearch.of_pairs(src, dst, pairs, params, np.random.default_rng(2), kabsch)
+    gathered = RansacSearch(
+        src[pairs[:, 1]], dst[pairs[:, 0]], params, np.random.default_rng(2), kabsch
+    )
+    for search in (indexed, gathered):
+        search.run(1000)
+    a, b = indexed.result(), gathered.result()
+    assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.inliers, b.inliers)
+    assert rotation_error_deg(a.rotation, rot) < 1.0
+    with pytest.raises(ValueError, match="needs >= 3 pairs"):
+        RansacSearch.of_pairs(src, dst, pairs[:2], params, np.random.default_rng(2), kabsch)

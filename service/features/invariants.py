@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from service.cellgrid import CellGrid
+from service.jit import compiled
 
 RADII_VOXELS = (2.5, 5.0)
 KINDS = {"ones": 1, "invariant": 1 + 5 * len(RADII_VOXELS) + 2}
@@ -58,35 +59,101 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     centred = xyz - xyz.mean(axis=0)
     rows, cols = np.triu_indices(3)
     moments = np.column_stack([centred, centred[:, rows] * centred[:, cols], np.ones(m)])
-    columns, normals = [], None
+    columns: list[np.ndarray] = []
+    normals: np.ndarray | None = None
     for radius in RADII_VOXELS:
         r = radius * voxel_size
         # Neighbours by the distances between the voxels themselves, not between the centred
         # ones: centring rounds by the mean, whose rounding depends on the voxels' order.
         sums = CellGrid(xyz, r).neighbour_sums(moments)  # each voxel is its own neighbour
-        count = sums[:, -1]
-        mean = sums[:, :3] / count[:, None]
-        second = np.empty((m, 3, 3))
-        second[:, rows, cols] = sums[:, 3:9] / count[:, None]
-        second[:, cols, rows] = second[:, rows, cols]
-        cov = second - mean[:, :, None] * mean[:, None, :]
-        if normals is None:  # the normals come from the first radius; the rest need no vectors
-            eigval, eigvec = np.linalg.eigh(cov)  # ascending
-            normals = eigvec[:, :, 0]
-        else:
-            eigval = np.linalg.eigvalsh(cov)  # half of eigh's time
-        eigval = np.maximum(eigval, 0.0)
-        l1 = np.maximum(eigval[:, 2], 1e-12)
-        columns += [
-            (eigval[:, 2] - eigval[:, 1]) / l1,
-            (eigval[:, 1] - eigval[:, 0]) / l1,
-            eigval[:, 0] / l1,
-            np.linalg.norm(mean - centred, axis=1) / r,
-            count / (np.pi * radius**2),
-        ]
+        block = np.empty((m, 5))
+        want_normals = normals is None  # from the first radius; the rest need no vectors
+        if want_normals:
+            normals = np.empty((m, 3))
+        neighbourhood_features(sums, centred, r, np.pi * radius**2, block, normals, want_normals)
+        columns += list(block.T)
     dist = np.linalg.norm(centred, axis=1)
     rms = max(float(np.sqrt(np.mean(dist**2))), 1e-12)
     radial = centred / np.maximum(dist, 1e-12)[:, None]
     assert normals is not None  # RADII_VOXELS is not empty
     columns += [dist / rms, np.abs(np.einsum("ka,ka->k", normals, radial))]
     return np.stack(columns, axis=1).astype(np.float32)
+
+
+@compiled()
+def _sym3_eigen(a, v):
+    """Cyclic Jacobi on a symmetric 3x3 matrix a: on return its diagonal holds the
+    eigenvalues, v's columns the eigenvectors; returns the index of the smallest."""
+    for p in range(3):
+        for q in range(3):
+            v[p, q] = 1.0 if p == q else 0.0
+    for _ in range(32):
+        off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+        diag = a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]
+        if not off > 1e-36 * diag:  # converged (or a zero or non-finite matrix)
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = a[p, q]
+            if apq == 0.0:
+                continue
+            theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+            t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+            if theta < 0.0:
+                t = -t
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):  # columns p and q of a, then rows: a <- J^T a J
+                akp, akq = a[k, p], a[k, q]
+                a[k, p], a[k, q] = c * akp - s * akq, s * akp + c * akq
+            for k in range(3):
+                apk, aqk = a[p, k], a[q, k]
+                a[p, k], a[q, k] = c * apk - s * aqk, s * apk + c * aqk
+            a[p, q] = a[q, p] = 0.0
+            for k in range(3):
+                vkp, vkq = v[k, p], v[k, q]
+                v[k, p], v[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
+    smallest = 0
+    for k in (1, 2):
+        if a[k, k] < a[smallest, smallest]:
+            smallest = k
+    return smallest
+
+
+@compiled("void(f8[:, ::1], f8[:, ::1], f8, f8, f8[:, ::1], f8[:, ::1], b1)")
+def neighbourhood_features(sums, centred, r, area, out, normals, want_normals):
+    """One radius's five features of every voxel (into out (M, 5)) from its neighbourhood sums
+    (M, 10: x, the 6 distinct entries of x x^T in triu order, 1), and with want_normals the
+    eigenvector of the smallest eigenvalue (into normals (M, 3)).
+
+    Compiled, with a 3x3 Jacobi eigensolver (_sym3_eigen): numpy's batched eigh calls LAPACK
+    once per 3x3 matrix, and those calls were 40% of the encoder's input features. Jacobi's
+    eigenvalues are as accurate (to rounding of the matrix norm, as LAPACK's); where the two
+    smallest are equal (a line-like neighbourhood) the normal's direction is arbitrary with
+    either solver."""
+    a = np.empty((3, 3))
+    v = np.empty((3, 3))
+    for i in range(sums.shape[0]):
+        count = sums[i, 9]
+        mx, my, mz = sums[i, 0] / count, sums[i, 1] / count, sums[i, 2] / count
+        # triu order of (x, y, z): xx, xy, xz, yy, yz, zz
+        a[0, 0] = sums[i, 3] / count - mx * mx
+        a[0, 1] = a[1, 0] = sums[i, 4] / count - mx * my
+        a[0, 2] = a[2, 0] = sums[i, 5] / count - mx * mz
+        a[1, 1] = sums[i, 6] / count - my * my
+        a[1, 2] = a[2, 1] = sums[i, 7] / count - my * mz
+        a[2, 2] = sums[i, 8] / count - mz * mz
+        smallest = _sym3_eigen(a, v)
+        l1 = max(max(a[0, 0], a[1, 1]), a[2, 2])
+        l3 = min(min(a[0, 0], a[1, 1]), a[2, 2])
+        l2 = a[0, 0] + a[1, 1] + a[2, 2] - l1 - l3
+        l1, l2, l3 = max(l1, 0.0), max(l2, 0.0), max(l3, 0.0)
+        top = max(l1, 1e-12)
+        out[i, 0] = (l1 - l2) / top  # linearity
+        out[i, 1] = (l2 - l3) / top  # planarity
+        out[i, 2] = l3 / top  # scattering
+        dx, dy, dz = mx - centred[i, 0], my - centred[i, 1], mz - centred[i, 2]
+        out[i, 3] = np.sqrt(dx * dx + dy * dy + dz * dz) / r  # offset
+        out[i, 4] = count / area  # fill
+        if want_normals:
+            for k in range(3):
+                normals[i, k] = v[k, smallest]

@@ -93,3 +93,27 @@ def test_unknown_kind_is_refused_by_name():
         ValueError, match="unknown input features 'normals'; known: ones, invariant"
     ):
         channels("normals")
+
+
+def _eigen(matrix: np.ndarray):
+    from service.features.invariants import _sym3_eigen
+
+    a, v = np.array(matrix, np.float64), np.empty((3, 3))
+    smallest = _sym3_eigen(a, v)
+    return np.diag(a).copy(), v, smallest
+
+
+def test_the_compiled_jacobi_eigensolver_agrees_with_lapack():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(300, 3, 6)) * rng.uniform(0.01, 2.0, size=(300, 3, 1))
+    covariances = list(x @ x.transpose(0, 2, 1))
+    covariances += [np.diag([3.0, 1.0, 2.0]), np.zeros((3, 3)), np.eye(3) * 1e-9]
+    covariances.append(np.outer([1.0, 2.0, 2.0], [1.0, 2.0, 2.0]))  # rank 1: a line
+    for cov in covariances:
+        values, vectors, smallest = _eigen(cov)
+        want = np.linalg.eigvalsh(cov)
+        scale = max(np.abs(want).max(), 1e-300)
+        np.testing.assert_allclose(np.sort(values), want, atol=1e-13 * scale)
+        assert values[smallest] == values.min()
+        np.testing.assert_allclose(vectors.T @ vectors, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(cov @ vectors, vectors * values, atol=1e-12 * scale)

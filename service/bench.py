@@ -37,6 +37,7 @@ import numpy as np
 from index import store
 from model.shapes import Shape, generate
 from service.baselines.open3d_fpfh import register_open3d
+from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
 from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
 from service.settings import Settings
@@ -822,6 +823,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level="INFO", format="%(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one INFO line per request otherwise
     log.info("benchmarking %d pairs x %d repeats on %s ...", args.pairs, args.repeats, args.index)
+    keep_freed_memory()  # the in-process timings, as the service runs (service/malloc.py)
     report = run(args.index, args.pairs, args.repeats, args.points, options)
     print(markdown(report))
     if args.json:

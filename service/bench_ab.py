@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from service.malloc import keep_freed_memory
+
 REPO = Path(__file__).resolve().parent.parent
 OURS = ("service", "model", "index")  # the packages that a version brings with it
 
@@ -122,6 +124,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     # Before the first pipeline loads an OpenMP runtime (none is loaded yet by `python -m`).
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    keep_freed_memory()  # as the service does, for both versions (it is the process's)
     if args.pairs < 1 or args.passes < 1 or args.top_k < 0:
         parser.error("--pairs and --passes must be >= 1, --top-k >= 0")
     if not (args.index / "manifest.json").is_file():

@@ -475,8 +475,10 @@ def evaluate(
     """
     from service.eval import run
     from service.eval.data import default_data
+    from service.malloc import keep_freed_memory
 
     logging.basicConfig(level="INFO", format="%(levelname)s %(message)s")
+    keep_freed_memory()  # as the service does: its timings are the service's
     folder = default_data() if data is None else None if data == "generated" else Path(data)
     keys = tuple(m.strip() for m in methods.split(",") if m.strip())
     run(

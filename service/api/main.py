@@ -11,6 +11,7 @@ from service import __version__
 from service.api import errors, middleware
 from service.api.body import install_openapi
 from service.api.routes import health, models, ops, register, retrieve
+from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
 from service.reload import IndexWatcher
 from service.settings import Settings
@@ -23,6 +24,7 @@ def create_app(settings: Settings | None = None, pipeline: Pipeline | None = Non
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        keep_freed_memory()  # a request's arrays reuse the last one's pages (service/malloc.py)
         app.state.pipeline = pipeline or Pipeline.from_settings(settings or Settings())
         cats = {k: len(v) for k, v in app.state.pipeline.index.categories.items()}
         log.info("corsair ready: %s", cats)

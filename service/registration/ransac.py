@@ -161,12 +161,17 @@ class RansacSearch:
     ):
         """Correspondences src[i] <-> dst[i] (M, 3); with index = (src_index, dst_index), the
         correspondences src[src_index[i]] <-> dst[dst_index[i]] instead (of_pairs)."""
+        src, dst = np.asarray(src), np.asarray(dst)
         if index is None:
             if len(src) != len(dst) or len(src) < 3:
                 raise ValueError(f"RANSAC needs >= 3 paired points; got {len(src)} and {len(dst)}")
             index = (np.arange(len(src)), np.arange(len(dst)))
         elif len(index[0]) != len(index[1]) or len(index[0]) < 3:
             raise ValueError(f"RANSAC needs >= 3 pairs; got {len(index[0])} and {len(index[1])}")
+        elif not all(
+            i.min() >= 0 and i.max() < len(x) for i, x in ((index[0], src), (index[1], dst))
+        ):
+            raise ValueError("RANSAC pair indices out of range of their points")
         # float32 points stay float32 for the guided draws' rows (`both`, whose edge checks
         # are float32), and are exact in the float64 of the fits.
         dtype = np.float32 if src.dtype == dst.dtype == np.float32 else np.float64

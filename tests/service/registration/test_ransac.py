@@ -341,3 +341,5 @@ def test_a_search_of_indexed_pairs_is_the_search_of_the_gathered_ones():
     assert rotation_error_deg(a.rotation, rot) < 1.0
     with pytest.raises(ValueError, match="needs >= 3 pairs"):
         RansacSearch.of_pairs(src, dst, pairs[:2], params, np.random.default_rng(2), kabsch)
+    with pytest.raises(ValueError, match="indices out of range"):
+        RansacSearch.of_pairs(src[:100], dst, pairs, params, np.random.default_rng(2), kabsch)

@@ -18,7 +18,8 @@ particular row i of the local features belongs to `Voxels.coords[i]` and `Voxels
 the order does not depend on the order of the input points.
 
 Hashing: a voxel's key is one int64 (batch, x, y, z in a mixed radix with a margin of 2 voxels on
-every side, so neighbour keys never wrap); lookups are searchsorted into the sorted keys.
+every side, so neighbour keys never wrap); a lookup walks the sorted keys once per kernel offset
+(`neighbour_rows`, compiled).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+
+from service.jit import compiled
 
 # The 27 offsets of a 3x3x3 kernel, x slowest and z fastest: the order of a dense
 # (C_out, C_in, 3, 3, 3) weight indexed [x, y, z] flattened, which the tests rely on.
@@ -73,11 +76,21 @@ class _Grid:
         return batch, coords + self.origin
 
 
-def _lookup(keys: np.ndarray, queries: np.ndarray) -> np.ndarray:
-    """Row of each query key in the sorted `keys`; len(keys) where it is absent."""
-    rows = np.searchsorted(keys, queries)
-    found = keys[np.minimum(rows, len(keys) - 1)] == queries
-    return np.where(found, rows, len(keys))
+@compiled("i8[:, ::1](i8[::1], i8[::1], i8[::1])")
+def neighbour_rows(keys, base, offset_keys):
+    """(Q, D): the row in the sorted `keys` of the key base[q] + offset_keys[d], or len(keys)
+    where no voxel has it. base must be sorted too: then each offset's queries are sorted, and
+    one forward walk through `keys` answers them all (a merge, not a search per query)."""
+    n, q, d = keys.shape[0], base.shape[0], offset_keys.shape[0]
+    rows = np.empty((q, d), np.int64)
+    for j in range(d):
+        at = 0
+        for i in range(q):
+            want = base[i] + offset_keys[j]
+            while at < n and keys[at] < want:
+                at += 1
+            rows[i, j] = at if at < n and keys[at] == want else n
+    return rows
 
 
 @dataclass(frozen=True)
@@ -150,12 +163,11 @@ def build_kernel_maps(coords: np.ndarray, batch: np.ndarray | None = None) -> Ke
         levels.append(_coarsen(fine_coords // 2, fine_batch))
     maps = {}
     for (_, _, g, k), stride in zip(levels, STRIDES, strict=True):
-        # Columns of one offset are sorted queries; searchsorted is faster on those.
-        maps[f"sub_s{stride}"] = _lookup(k, k[None, :] + g.offset_keys[:, None]).T.copy()
+        maps[f"sub_s{stride}"] = neighbour_rows(k, k, g.offset_keys)
     for (_, _, g, k), (c2, b2, *_), stride in zip(
         levels[:-1], levels[1:], STRIDES[:-1], strict=True
     ):
-        down = _lookup(k, g.encode(b2, 2 * c2)[None, :] + g.offset_keys[:, None]).T.copy()
+        down = neighbour_rows(k, g.encode(b2, 2 * c2), g.offset_keys)
         maps[f"down_s{stride}_s{2 * stride}"] = down
         maps[f"up_s{2 * stride}_s{stride}"] = _transpose(down, len(k))
     ordered = {name: maps[name] for name in MAP_NAMES}
@@ -170,14 +182,18 @@ def _coarsen(coords: np.ndarray, batch: np.ndarray):
     return coords_c, batch_c, grid, keys
 
 
-def _transpose(down: np.ndarray, n_fine: int) -> np.ndarray:
+@compiled("i8[:, ::1](i8[:, ::1], i8)")
+def _transpose(down, n_fine):
     """The transposed-conv map fine <- coarse from the strided map coarse <- fine.
 
     down[Q, k] = p means fine voxel p = 2Q + OFFSETS[k]; then up[p, k] = Q. Each (p, k) has at
     most one Q, because Q = (p - OFFSETS[k]) / 2.
     """
-    n_coarse = len(down)
-    up = np.full((n_fine, down.shape[1]), n_coarse, dtype=np.int64)
-    coarse, k = np.nonzero(down != n_fine)
-    up[down[coarse, k], k] = coarse
+    n_coarse, d = down.shape
+    up = np.full((n_fine, d), n_coarse, np.int64)
+    for q in range(n_coarse):
+        for k in range(d):
+            p = down[q, k]
+            if p != n_fine:
+                up[p, k] = q
     return up

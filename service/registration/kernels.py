@@ -379,3 +379,31 @@ def kabsch_from_moments(src_mean, dst_mean, cov):
         rot = vt.T @ u.T
     rot = np.ascontiguousarray(rot)
     return rot, dst_mean - rot @ src_mean
+
+
+@compiled(
+    "Tuple((f8[:, ::1], f8[::1], b1[::1]))"
+    "(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, i8)"
+)
+def refine_rigid(src, dst, src_rows, dst_rows, rot, trans, thr_sq, rounds):
+    """RANSAC's polish of a rigid pose (ransac._refine with kabsch), in one call: up to
+    `rounds` re-fits on all inliers (from their moments), each kept unless it loses inliers,
+    stopping once the inliers repeat. The pairs src[i] <-> dst[i] (M, 3), and as (3, M) rows for
+    the inlier masks. Returns the pose and its inliers (M,). The same kernels and order as the
+    Python loop it replaced, so the same pose to the bit (a test); a table at top_k=3 polishes
+    about 30 sets, and the loop's numpy calls were most of each polish."""
+    identity = np.arange(src.shape[0])  # the pairs are fixed: src[i] <-> dst[i]
+    inliers = inlier_mask(src_rows, dst_rows, rot, trans, thr_sq)
+    count = inliers.sum()
+    for _ in range(rounds):
+        _, src_mean, dst_mean, cov = pair_moments(src, dst, identity, inliers)
+        new_rot, new_trans = kabsch_from_moments(src_mean, dst_mean, cov)
+        new_inliers = inlier_mask(src_rows, dst_rows, new_rot, new_trans, thr_sq)
+        new_count = new_inliers.sum()
+        if new_count < count:
+            break
+        same = np.array_equal(new_inliers, inliers)
+        rot, trans, inliers, count = new_rot, new_trans, new_inliers, new_count
+        if same:  # the next round would fit the same inliers again: the same pose
+            break
+    return rot, trans, inliers

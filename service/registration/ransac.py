@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.registration import kernels
-from service.registration.geometry import kabsch, kabsch_from_moments
+from service.registration.geometry import kabsch
 
 
 @dataclass(frozen=True)
@@ -322,18 +322,12 @@ def _fit_valid(src, dst, idx, p: RansacParams, fit: Fit):
 
 def _refine(src, dst, pairs: _Pairs, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
-
-    identity = np.arange(len(src))  # the pairs are fixed: src[i] <-> dst[i]
-
-    def refit(inliers):
-        if fit is kabsch:  # from the inliers' moments, without gathering them
-            _, src_mean, dst_mean, cov = kernels.pair_moments(src, dst, identity, inliers)
-            return kabsch_from_moments(src_mean, dst_mean, cov)
-        return fit(src[inliers], dst[inliers])
-
+    rot, trans = np.ascontiguousarray(rot, np.float64), np.ascontiguousarray(trans, np.float64)
+    if fit is kabsch:  # compiled, from the inliers' moments without gathering them
+        return kernels.refine_rigid(src, dst, pairs.src, pairs.dst, rot, trans, thr_sq, rounds)
     inliers = pairs.inlier_mask(rot, trans, thr_sq)
     for _ in range(rounds):
-        new_rot, new_trans = refit(inliers)
+        new_rot, new_trans = fit(src[inliers], dst[inliers])
         new_inliers = pairs.inlier_mask(new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
             break

@@ -173,3 +173,39 @@ def test_gather_pairs_gives_every_form_of_the_same_correspondences(dtype):
     assert both.dtype == np.float32
     assert np.array_equal(both, np.concatenate([want_src, want_dst], axis=1).astype(np.float32))
     assert src_rows.flags.c_contiguous and both.flags.c_contiguous
+
+
+def _refine_reference(src, dst, rot, trans, thr_sq, rounds):
+    """The Python loop kernels.refine_rigid replaced (ransac._refine with kabsch)."""
+    rows = (np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T))
+    inliers = kernels.inlier_mask(*rows, rot, trans, thr_sq)
+    for _ in range(rounds):
+        _, sm, dm, cov = kernels.pair_moments(src, dst, np.arange(len(src)), inliers)
+        new_rot, new_trans = _kabsch_from_moments_numpy(sm, dm, cov)
+        new_inliers = kernels.inlier_mask(*rows, new_rot, new_trans, thr_sq)
+        if new_inliers.sum() < inliers.sum():
+            break
+        same = np.array_equal(new_inliers, inliers)
+        rot, trans, inliers = new_rot, new_trans, new_inliers
+        if same:
+            break
+    return rot, trans, inliers
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_compiled_polish_is_the_python_loop_to_the_bit(seed):
+    rng = np.random.default_rng(seed)
+    src, dst = _correspondences(rng, m=800, inlier_fraction=0.4)
+    # A rough start: the true pose, turned a little.
+    true_rot, true_trans = kernels.kabsch_from_moments(
+        *kernels.pair_moments(src, dst, np.arange(800), np.ones(800, bool))[1:]
+    )
+    start = random_rotation(rng) if seed == 2 else true_rot  # seed 2: a bad start
+    for rounds in (0, 1, 3):
+        got = kernels.refine_rigid(
+            src, dst, np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T),
+            np.ascontiguousarray(start), true_trans, THR_SQ * 4, rounds,
+        )  # fmt: skip
+        want = _refine_reference(src, dst, start, true_trans, THR_SQ * 4, rounds)
+        for g, w in zip(got, want, strict=True):
+            assert np.array_equal(g, w)

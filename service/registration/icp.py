@@ -1,9 +1,11 @@
-"""Point-to-point ICP polish of a RANSAC pose, against the same KD-tree that scores SCD."""
+"""Point-to-point ICP polish of a RANSAC pose. Each step pairs the query points with their nearest
+CAD points within the ICP distance, on the cell grid of the model's scorer (scd.BoundedNearest);
+with the rigid fit the whole loop is one compiled call (kernels.icp_rigid)."""
 
 import numpy as np
 
 from service.registration import kernels
-from service.registration.geometry import kabsch, kabsch_from_moments
+from service.registration.geometry import kabsch
 from service.registration.scd import ChamferScorer
 
 
@@ -23,22 +25,22 @@ def icp_refine(
     parts of a similar-but-not-identical CAD model do not pull the pose. `fit` is the same
     solver RANSAC used (e.g. yaw-only), so a constraint holds after the polish too.
     """
-    # float64 once, for the compiled moments of each step's pairs (the default fit's inputs)
-    query64 = np.ascontiguousarray(query_xyz, np.float64)
-    cad64 = np.ascontiguousarray(cad_xyz, np.float64)
+    rot, trans = np.ascontiguousarray(rot, np.float64), np.ascontiguousarray(trans, np.float64)
+    if fit is kabsch:  # the whole loop compiled, on the scorer's grid of the ICP distance
+        grid = scorer.bounded(max_distance)
+        query64 = np.ascontiguousarray(query_xyz, np.float64)
+        if not np.isfinite(query64).all():
+            raise ValueError("ICP needs finite query points; got NaN or inf coordinates")
+        return kernels.icp_rigid(
+            query64, grid.xyz, grid.order, grid.starts, grid.origin, grid.cell, *grid.shape,
+            rot, trans, float(max_distance), int(iterations),
+        )  # fmt: skip
     for _ in range(iterations):
         dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)
         close = dist < max_distance
-        if fit is kabsch:  # from the pairs' moments, without gathering them
-            nearest = nearest.astype(np.int64, copy=False)  # the grid's already are
-            n, cad_mean, query_mean, cov = kernels.pair_moments(cad64, query64, nearest, close)
-            if n < 3:
-                break
-            new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
-        else:
-            if close.sum() < 3:
-                break
-            new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])
+        if close.sum() < 3:
+            break
+        new_rot, new_trans = fit(cad_xyz[nearest[close]], query_xyz[close])
         converged = _close(new_rot, rot, 1e-5) and _close(new_trans, trans, 1e-6)
         rot, trans = new_rot, new_trans
         if converged:

@@ -1,0 +1,90 @@
+"""ICP: the compiled rigid loop against the Python loop it replaced, and what it recovers."""
+
+from functools import partial
+
+import numpy as np
+import pytest
+
+from model.shapes import generate
+from service.registration import kernels
+from service.registration.geometry import (
+    kabsch,
+    kabsch_about_axis,
+    random_rotation,
+    rotation_error_deg,
+)
+from service.registration.icp import icp_refine
+from service.registration.scd import ChamferScorer
+
+REACH = 0.06
+
+
+def _python_icp(query, cad, scorer, rot, trans, reach, steps):
+    """The per-step numpy loop kernels.icp_rigid replaced."""
+    query64, cad64 = query.astype(np.float64), cad.astype(np.float64)
+    for _ in range(steps):
+        dist, nearest = scorer.nearest(query, rot, trans, bound=reach)
+        close = dist < reach
+        n, cad_mean, query_mean, cov = kernels.pair_moments(
+            cad64, query64, nearest.astype(np.int64), close
+        )
+        if n < 3:
+            break
+        new_rot, new_trans = kernels.kabsch_from_moments(cad_mean, query_mean, cov)
+        moved = not (
+            np.all(np.abs(new_rot - rot) <= 1e-5 + 1e-5 * np.abs(rot))
+            and np.all(np.abs(new_trans - trans) <= 1e-6 + 1e-5 * np.abs(trans))
+        )
+        rot, trans = new_rot, new_trans
+        if not moved:
+            break
+    return rot, trans
+
+
+def _case(seed: int, turn_deg: float):
+    rng = np.random.default_rng(seed)
+    shape = generate(("chair", "table")[seed % 2], seed)
+    cad = shape.sample(1500, seed=seed).astype(np.float32)
+    rot, trans = random_rotation(rng), rng.uniform(-0.3, 0.3, size=3)
+    query = (shape.sample(1200, seed=seed + 100) @ rot.T + trans).astype(np.float32)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(turn_deg)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    nudge = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+    return query, cad, rot, trans, nudge @ rot, trans + rng.normal(0, 0.01, size=3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_the_compiled_loop_follows_the_python_loop(seed):
+    query, cad, _, _, start_rot, start_trans = _case(seed, turn_deg=4.0)
+    scorer = ChamferScorer(cad)
+    for steps in (1, 5, 20):
+        got = icp_refine(query, cad, scorer, start_rot, start_trans, REACH, steps)
+        want = _python_icp(query, cad, scorer, start_rot, start_trans, REACH, steps)
+        # The query's transform is numpy's matrix product in one and a loop in the other:
+        # the same to rounding.
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_icp_recovers_a_nudged_pose_and_a_yaw_only_fit_stays_upright(seed):
+    query, cad, rot, trans, start_rot, start_trans = _case(seed, turn_deg=3.0)
+    scorer = ChamferScorer(cad)
+    before = rotation_error_deg(start_rot, rot)
+    got_rot, got_trans = icp_refine(query, cad, scorer, start_rot, start_trans, REACH, 30)
+    assert rotation_error_deg(got_rot, rot) < min(1.0, before / 2)
+    assert np.linalg.norm(got_trans - trans) < 0.01
+    # With gravity known the fit turns about `up` only: the model's up stays on it.
+    up = rot @ np.array([0.0, 1.0, 0.0])
+    yaw = partial(kabsch_about_axis, up=up)
+    upright_rot, _ = icp_refine(query, cad, scorer, rot, trans, REACH, 10, fit=yaw)
+    np.testing.assert_allclose(upright_rot @ np.array([0.0, 1.0, 0.0]), up, atol=1e-9)
+
+
+def test_icp_refuses_non_finite_query_points():
+    query, cad, _, _, start_rot, start_trans = _case(0, turn_deg=2.0)
+    query[5, 1] = np.nan
+    with pytest.raises(ValueError, match="ICP needs finite query points"):
+        icp_refine(query, cad, ChamferScorer(cad), start_rot, start_trans, REACH, 5, kabsch)

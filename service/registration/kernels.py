@@ -349,6 +349,11 @@ def gather_pairs(src_points, dst_points, src_index, dst_index):
     One pass instead of two gathers, a concatenation, casts and transposes: about 0.2 ms per
     correspondence set, and a table at top_k=3 has 27 of them."""
     m = src_index.shape[0]
+    for i in range(m):  # compiled code does not check bounds: a wrong index would read garbage
+        if not (
+            0 <= src_index[i] < src_points.shape[0] and 0 <= dst_index[i] < dst_points.shape[0]
+        ):
+            raise ValueError("RANSAC pair indices out of range of their points")
     both = np.empty((m, 6), np.float32)
     src, dst = np.empty((m, 3)), np.empty((m, 3))
     src_rows, dst_rows = np.empty((3, m)), np.empty((3, m))

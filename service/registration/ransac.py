@@ -168,10 +168,6 @@ class RansacSearch:
             index = (np.arange(len(src)), np.arange(len(dst)))
         elif len(index[0]) != len(index[1]) or len(index[0]) < 3:
             raise ValueError(f"RANSAC needs >= 3 pairs; got {len(index[0])} and {len(index[1])}")
-        elif not all(
-            i.min() >= 0 and i.max() < len(x) for i, x in ((index[0], src), (index[1], dst))
-        ):
-            raise ValueError("RANSAC pair indices out of range of their points")
         # float32 points stay float32 for the guided draws' rows (`both`, whose edge checks
         # are float32), and are exact in the float64 of the fits.
         dtype = np.float32 if src.dtype == dst.dtype == np.float32 else np.float64

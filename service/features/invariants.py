@@ -143,10 +143,14 @@ def neighbourhood_features(sums, centred, r, area, out, normals, want_normals):
         a[1, 2] = a[2, 1] = sums[i, 7] / count - my * mz
         a[2, 2] = sums[i, 8] / count - mz * mz
         smallest = _sym3_eigen(a, v)
-        l1 = max(max(a[0, 0], a[1, 1]), a[2, 2])
-        l3 = min(min(a[0, 0], a[1, 1]), a[2, 2])
-        l2 = a[0, 0] + a[1, 1] + a[2, 2] - l1 - l3
-        l1, l2, l3 = max(l1, 0.0), max(l2, 0.0), max(l3, 0.0)
+        e0, e1, e2 = a[0, 0], a[1, 1], a[2, 2]  # the eigenvalues, sorted here: l1 >= l2 >= l3
+        if e0 < e1:
+            e0, e1 = e1, e0
+        if e1 < e2:
+            e1, e2 = e2, e1
+        if e0 < e1:
+            e0, e1 = e1, e0
+        l1, l2, l3 = max(e0, 0.0), max(e1, 0.0), max(e2, 0.0)
         top = max(l1, 1e-12)
         out[i, 0] = (l1 - l2) / top  # linearity
         out[i, 1] = (l2 - l3) / top  # planarity

@@ -1,9 +1,10 @@
-"""A vectorised, seeded RANSAC over 3-point correspondence samples, in numpy.
+"""A seeded RANSAC over 3-point correspondence samples, batched, its inner loops compiled
+(kernels.py).
 
 Why our own: Open3D's correspondence RANSAC is multi-threaded and gives different answers from
 run to run; this one is bit-identical for a seed whatever the thread count, and batched so that
-numpy does the inner loops. Hypotheses are pre-scored on a fixed subset of correspondences, and
-only the most promising are scored on all of them.
+compiled loops, not Python, do the per-sample work. Hypotheses are pre-scored on a fixed subset
+of correspondences, and only the most promising are scored on all of them.
 
 Sampling is guided by Open3D's edge-length check. Between different instances of a category
 only a few percent of feature matches are right. So almost every uniformly drawn triple fails

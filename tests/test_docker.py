@@ -116,6 +116,15 @@ def test_the_compiled_kernels_are_cached_where_the_service_user_can_write():
     ]
     assert compile_step > user
     assert image_env()["NUMBA_CACHE_DIR"].startswith("/home/corsair/")
+    # Every module with compiled kernels is imported there, so none compiles in a container.
+    compiling = {
+        ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        for path in (ROOT / "service").rglob("*.py")
+        if "@compiled(" in path.read_text()
+    }
+    imported = set(re.findall(r"service(?:\.\w+)+", runtime[compile_step][1]))
+    cellgrid = {"service.cellgrid"}  # imported by the registration kernels
+    assert compiling - cellgrid <= imported, compiling - cellgrid - imported
 
 
 def test_the_healthcheck_asks_for_readiness_on_the_served_port():

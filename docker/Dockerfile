@@ -61,7 +61,7 @@ USER corsair
 WORKDIR /home/corsair
 # The compiled kernels (numba: the registration engine's, the cell grid's, the encoder's inputs
 # and kernel maps), compiled once here into NUMBA_CACHE_DIR: containers load them at start-up
-# instead of compiling them (about 10 s). As the service user: numba uses a cache folder only
+# instead of compiling them (about 30 s). As the service user: numba uses a cache folder only
 # where it can write.
 RUN python -c "import service.registration.kernels, service.features.invariants, service.features.kernel_maps"
 # The demo CAD catalog, built by the project's own command at image build time (~12 s).

@@ -287,16 +287,9 @@ class RegistrationEngine:
         """A set that did not reach the final round: its inliers, no pose or exact SCD."""
         _, _, mapping, pairs = job
         n_inliers = 0 if search is None else search.best_inliers
-        nan = np.full(3, np.nan)
+        rot, trans = _no_pose()
         return Candidate(
-            mapping,
-            False,
-            np.full((3, 3), np.nan),
-            nan,
-            np.inf,
-            len(pairs),
-            n_inliers,
-            screened_out=True,
+            mapping, False, rot, trans, np.inf, len(pairs), n_inliers, screened_out=True
         )
 
     def _with_principal_axes(self, query, cads, jobs, pools, up) -> list:
@@ -488,9 +481,15 @@ def _paired(cad_xyz: np.ndarray, query_xyz: np.ndarray, pairs: np.ndarray):
     return np.take(cad_xyz, pairs[:, 1], axis=0), np.take(query_xyz, pairs[:, 0], axis=0)
 
 
+def _no_pose() -> tuple[np.ndarray, np.ndarray]:
+    """The R (3, 3) and p (3,) of an answer without a pose: NaN, so that no caller can use them
+    as one by mistake."""
+    return np.full((3, 3), np.nan), np.full(3, np.nan)
+
+
 def _failed(candidates, g, reason, timed_out, timing_ms) -> RegistrationResult:
-    nan = np.full(3, np.nan)
+    rot, trans = _no_pose()
     return RegistrationResult(
-        False, reason, np.full((3, 3), np.nan), nan, np.inf, np.inf, False, g, 0, 0, candidates,
-        False, timed_out, timing_ms,
+        False, reason, rot, trans, np.inf, np.inf, False, g, 0, 0, candidates, False, timed_out,
+        timing_ms,
     )  # fmt: skip

@@ -15,7 +15,6 @@ which the machine's drift cancels. Linux with glibc only.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import platform
 import resource
 import sys
@@ -38,11 +37,8 @@ def set_thresholds(kept: bool) -> None:
     to the kernel on the switch to glibc's, as it would have."""
     if kept:
         malloc.keep_freed_memory()
-        return
-    libc = ctypes.CDLL(None)
-    libc.mallopt(malloc._M_MMAP_THRESHOLD, GLIBC_START)
-    libc.mallopt(malloc._M_TRIM_THRESHOLD, GLIBC_START)
-    libc.malloc_trim(0)
+    else:
+        malloc.set_thresholds(GLIBC_START, GLIBC_START, trim_now=True)
 
 
 def _register(pipeline: Pipeline, pair: Pair, top_k: int) -> tuple[float, int]:

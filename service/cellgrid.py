@@ -50,19 +50,19 @@ class CellGrid:
         points = np.ascontiguousarray(points, np.float64)
         if not np.isfinite(points).all():
             raise ValueError("nearest-point queries must be finite; got NaN or inf coordinates")
-        return grid_nearest(
-            points, self.xyz, self.order, self.starts, self.origin, self.cell,
-            *self.shape, self.radius,
-        )  # fmt: skip
+        return grid_nearest(points, *self.layout, self.radius)
 
     def neighbour_sums(self, values: np.ndarray) -> np.ndarray:
         """For each point i, the sum (C,) of values[j] (N, C) over the points j within the radius
         of it, itself included."""
         values = np.ascontiguousarray(values, np.float64)
-        return grid_neighbour_sums(
-            self.xyz, self.order, self.starts, self.origin, self.cell, *self.shape,
-            self.radius, values,
-        )  # fmt: skip
+        return grid_neighbour_sums(*self.layout, self.radius, values)
+
+    @property
+    def layout(self) -> tuple:
+        """The grid as the compiled searches take it: xyz, order, starts, origin, cell and the
+        cells along x, y, z."""
+        return (self.xyz, self.order, self.starts, self.origin, self.cell, *self.shape)
 
     @property
     def nbytes(self) -> int:

@@ -28,15 +28,26 @@ TRIM_THRESHOLD = 512 * 2**20  # free memory at the heap's top kept, per arena
 
 def keep_freed_memory() -> bool:
     """Raise glibc's mmap and trim thresholds for this process; whether they were set."""
+    done = set_thresholds(MMAP_THRESHOLD, TRIM_THRESHOLD)
+    if not done:
+        log.debug("mallopt refused the thresholds; freed memory goes back to the kernel")
+    return done
+
+
+def set_thresholds(mmap_threshold: int, trim_threshold: int, trim_now: bool = False) -> bool:
+    """glibc's mmap and trim thresholds (bytes) for this process; trim_now: also hand the
+    heap's free top back to the kernel at once. False where there is no glibc to take them."""
     if not sys.platform.startswith("linux"):
         return False
     try:
-        mallopt = ctypes.CDLL(None).mallopt  # the process's own C library
+        libc = ctypes.CDLL(None)  # the process's own C library
+        mallopt = libc.mallopt
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    done = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
-    done = mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1 and done
-    if not done:
-        log.debug("mallopt refused the thresholds; freed memory goes back to the kernel")
+    done = mallopt(_M_MMAP_THRESHOLD, mmap_threshold) == 1
+    done = mallopt(_M_TRIM_THRESHOLD, trim_threshold) == 1 and done
+    if trim_now and hasattr(libc, "malloc_trim"):
+        libc.malloc_trim.argtypes, libc.malloc_trim.restype = (ctypes.c_size_t,), ctypes.c_int
+        libc.malloc_trim(0)
     return done

@@ -32,9 +32,8 @@ def icp_refine(
         if not np.isfinite(query64).all():
             raise ValueError("ICP needs finite query points; got NaN or inf coordinates")
         return kernels.icp_rigid(
-            query64, grid.xyz, grid.order, grid.starts, grid.origin, grid.cell, *grid.shape,
-            rot, trans, float(max_distance), int(iterations),
-        )  # fmt: skip
+            query64, *grid.layout, rot, trans, float(max_distance), int(iterations)
+        )
     for _ in range(iterations):
         dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)
         close = dist < max_distance

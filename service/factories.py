@@ -108,7 +108,8 @@ def get_engine(settings: Settings) -> RegistrationEngine:
             principal_axes_sweep=v.principal_axes_sweep,
             up_yaws=v.up_yaws,
             other_poses=v.other_poses,
-        )
+        ),
+        threads=settings.limits.request_threads,
     )
 
 

@@ -27,12 +27,12 @@ from service.registration.icp import icp_refine
 from service.registration.matching import (
     knn_with_distances,
     merge_nearest,
-    nn_k_pairs,
     pairs_of,
 )
 from service.registration.ransac import RansacParams, RansacSearch, inlier_mask, run_together
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
+from service.registration.workers import Workers
 from service.timing import Stopwatch
 
 
@@ -151,8 +151,11 @@ class ModelCache:
 
 
 class RegistrationEngine:
-    def __init__(self, params: EngineParams):
+    def __init__(self, params: EngineParams, threads: int = 1):
+        """threads: how many of a request's independent pieces run at once (workers.py); the
+        answers are the same for any number."""
         self.params = params
+        self.workers = Workers(threads)
         self._cad_segments = ModelCache()
         self._cad_scorers = ModelCache()
 
@@ -193,29 +196,54 @@ class RegistrationEngine:
 
         query_segmentation: the query's split into g parts, when the caller has it already.
         """
+        symmetric = self.params.use_symmetry and g >= 2
+        splits = {g: query_segmentation or self._segment(query, g, rng)} if symmetric else {}
+        return self._match(query, [(cad, g)], splits)[0]
+
+    def _match(self, query: Features, cads, query_splits) -> list[list]:
+        """correspondence_sets of each model (cad, g) in `cads`, with the query's split for each
+        symmetric g in `query_splits`; the feature searches of all models on the workers."""
         k = self.params.k
-        if not self.params.use_symmetry or g < 2:
-            return [(None, nn_k_pairs(query.local, cad.local, k))]
-        seg_q = query_segmentation or self._segment(query, g, rng)
-        seg_c = self._cad_segment(cad, g)
-        q_parts = [np.flatnonzero(seg_q.labels == i) for i in range(g)]
-        c_parts = [np.flatnonzero(seg_c.labels == i) for i in range(g)]
+        cad_splits = [
+            self._cad_segment(cad, g) if g in query_splits else None for cad, g in cads
+        ]  # fmt: skip
+        parts = [  # each model's parts, as CAD indices; [None]: the whole model
+            [None] if seg is None else [np.flatnonzero(seg.labels == i) for i in range(g)]
+            for (_, g), seg in zip(cads, cad_splits, strict=True)
+        ]  # fmt: skip
+
         # Every query point's k nearest in each CAD part, one search per part: a (query part,
         # CAD part) pair recurs across mappings, and 16 small searches (G = 4) cost twice as
         # much as 4 of every query point. The parts cover the model, so its k nearest overall
         # (the unconstrained set) are the k nearest of the parts' k nearest: no search of it.
-        found = [knn_with_distances(query.local, cad.local[c], k) for c in c_parts]
+        def search(job):
+            local, c = job
+            return knn_with_distances(query.local, local if c is None else local[c], k)
+
+        jobs = [(cad.local, c) for (cad, _), cs in zip(cads, parts, strict=True) for c in cs]
+        found = iter(self.workers.map(search, jobs))
+        return [
+            self._sets(query, query_splits.get(g), seg, cs, [next(found) for _ in cs])
+            for (_, g), seg, cs in zip(cads, cad_splits, parts, strict=True)
+        ]  # fmt: skip
+
+    def _sets(self, query: Features, seg_q, seg_c, c_parts, found) -> list:
+        """One model's correspondence sets from the searches `found` of its parts `c_parts`
+        (seg_q and seg_c: the query's and the model's splits; None: no symmetry, one search
+        of the whole model)."""
+        rows = np.arange(len(query.local))
+        if seg_c is None:
+            return [(None, pairs_of(rows, found[0][0]))]
+        g = len(c_parts)
+        q_parts = [np.flatnonzero(seg_q.labels == i) for i in range(g)]
         in_part = [c[idx] for c, (idx, _) in zip(c_parts, found, strict=True)]
-        everywhere = merge_nearest(in_part, [dist for _, dist in found], k)
-        sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [
-            (None, pairs_of(np.arange(len(query.local)), everywhere))
-        ]
+        everywhere = merge_nearest(in_part, [dist for _, dist in found], self.params.k)
+        sets: list[tuple[tuple[int, ...] | None, np.ndarray]] = [(None, pairs_of(rows, everywhere))]
         part_pairs: dict[tuple[int, int], np.ndarray] = {}
         for m in part_mappings(seg_q.centres, seg_c.centres):
             for i in range(g):
                 if (i, m[i]) not in part_pairs:
-                    rows = q_parts[i]
-                    part_pairs[i, m[i]] = pairs_of(rows, in_part[m[i]][rows])
+                    part_pairs[i, m[i]] = pairs_of(q_parts[i], in_part[m[i]][q_parts[i]])
             pairs = [part_pairs[i, m[i]] for i in range(g)]
             sets.append((tuple(int(j) for j in m), np.concatenate(pairs)))
         return sets
@@ -235,12 +263,15 @@ class RegistrationEngine:
         hypotheses still go to verification. Returns each job's candidate, its kept hypotheses
         (None when it found none) and whether the deadline cut RANSAC short."""
         p, budget = self.params, self.params.ransac.max_iterations
-        searches: list[RansacSearch | None] = [None] * len(jobs)
-        for i, (m, s, _, pairs) in enumerate(jobs):
-            if len(pairs) >= 3:
-                rng = np.random.default_rng([opts.seed, m, 1 + s])
-                cad_xyz = cads[m][0].xyz
-                searches[i] = RansacSearch.of_pairs(cad_xyz, query.xyz, pairs, p.ransac, rng, fit)
+
+        def start(job) -> RansacSearch | None:
+            m, s, _, pairs = job
+            if len(pairs) < 3:
+                return None
+            rng = np.random.default_rng([opts.seed, m, 1 + s])
+            return RansacSearch.of_pairs(cads[m][0].xyz, query.xyz, pairs, p.ransac, rng, fit)
+
+        searches = self.workers.map(start, jobs)
 
         def finish(i) -> Candidate:
             m, _, mapping, pairs = jobs[i]
@@ -263,24 +294,39 @@ class RegistrationEngine:
 
         everyone, live = range(len(jobs)), [s for s in searches if s is not None]
         if len(jobs) <= p.finalists or p.screen_iterations >= budget:
-            run_together(live, budget, opts.deadline)
-            results = [finish(i) for i in everyone]
+            self._run_together(live, budget, opts.deadline)
+            results = self.workers.map(finish, everyone)
         else:
-            run_together(live, p.screen_iterations, opts.deadline)
-            coarse = [screen(i) for i in everyone]
+            self._run_together(live, p.screen_iterations, opts.deadline)
+            coarse = self.workers.map(screen, everyone)
             finalists = sorted(everyone, key=lambda i: coarse[i])[: p.finalists]
             going_on = [searches[i] for i in finalists if searches[i] is not None]
-            run_together(going_on, budget, opts.deadline)
+            self._run_together(going_on, budget, opts.deadline)
             scored = set(finalists)
             for m in {jm for jm, *_ in jobs} - {jobs[i][0] for i in finalists}:
                 scored.add(min((i for i in everyone if jobs[i][0] == m), key=lambda i: coarse[i]))
-            results = [
-                finish(i) if i in scored else self._screened_out(jobs[i], searches[i])
-                for i in everyone
-            ]
+            results = self.workers.map(
+                lambda i: finish(i) if i in scored else self._screened_out(jobs[i], searches[i]),
+                everyone,
+            )
         pools = [s.hypotheses() if s is not None and s.found else None for s in searches]
         timed_out = any(s.timed_out for s in live)
         return results, pools, timed_out
+
+    def _run_together(self, searches: list[RansacSearch], budget: int, deadline) -> None:
+        """run_together on the workers: the searches in one group per thread, the groups about
+        equal in correspondences (what a batch's work scales with). A search's samples and
+        poses are the same in any group (run_together's), so the grouping changes no answer."""
+        sizes, group_of = [0] * self.workers.threads, {}
+        for i in sorted(range(len(searches)), key=lambda i: -searches[i].m):  # largest first
+            group_of[i] = sizes.index(min(sizes))
+            sizes[group_of[i]] += searches[i].m
+        groups = [
+            [s for i, s in enumerate(searches) if group_of[i] == g] for g in range(len(sizes))
+        ]
+        self.workers.map(
+            lambda group: run_together(group, budget, deadline), [g for g in groups if g]
+        )
 
     @staticmethod
     def _screened_out(job, search) -> Candidate:
@@ -340,23 +386,30 @@ class RegistrationEngine:
         thr_sq = p.ransac.distance**2
         same = p.ransac.distinct_deg  # nearer rotations of one model are one pose
         scored = []  # (coarse SCD, job, hypothesis)
-        for j, pool in enumerate(pools):
-            if pool is None or not len(pool[0]):
-                continue
+
+        def coarse(j):
             field = self.distance_field(cads[jobs[j][0]][0])
-            coarse = field.mean_distance(sub, pool[0], pool[1])
-            scored += [(float(c), j, h) for h, c in enumerate(coarse)]
+            return field.mean_distance(sub, pools[j][0], pools[j][1])
+
+        pooled = [j for j, pool in enumerate(pools) if pool is not None and len(pool[0])]
+        for j, scores in zip(pooled, self.workers.map(coarse, pooled), strict=True):
+            scored += [(float(c), j, h) for h, c in enumerate(scores)]
         scored.sort(key=lambda x: x[:2])
-        kept: list[tuple[int, np.ndarray]] = []  # (model, rotation) of the picks so far
-        refine = opts.refine and p.icp_iterations > 0 and p.verify_icp_iterations > 0
+        chosen: list[tuple[int, int]] = []  # (job, hypothesis) of the picks, best first
         for _, j, h in scored:
-            if len(kept) >= p.verify_poses:
+            if len(chosen) >= p.verify_poses:
                 break
+            m, rot = jobs[j][0], pools[j][0][h]
+            if any(jobs[cj][0] == m and rotation_error_deg(pools[cj][0][ch], rot) < same
+                   for cj, ch in chosen):  # fmt: skip
+                continue
+            chosen.append((j, h))
+        refine = opts.refine and p.icp_iterations > 0 and p.verify_icp_iterations > 0
+
+        def check(pick) -> Candidate:  # the short ICP and the exact SCD of one pick
+            j, h = pick
             m, _, mapping, pairs = jobs[j]
             rot, trans, count = pools[j][0][h], pools[j][1][h], int(pools[j][2][h])
-            if any(km == m and rotation_error_deg(kr, rot) < same for km, kr in kept):
-                continue
-            kept.append((m, rot))
             cad, scorer = cads[m][0], scorers[m]
             if count < 0:  # a principal-axes pose: its feature inliers, for the report
                 src, dst = _paired(cad.xyz, query.xyz, pairs)
@@ -365,9 +418,10 @@ class RegistrationEngine:
                 rot, trans = icp_refine(
                     sub, cad.xyz, scorer, rot, trans, p.icp_distance, p.verify_icp_iterations, fit
                 )
-            cand = Candidate(
-                mapping, True, rot, trans, scorer.scd(query.xyz, rot, trans), len(pairs), count
-            )
+            scd = scorer.scd(query.xyz, rot, trans)
+            return Candidate(mapping, True, rot, trans, scd, len(pairs), count)
+
+        for (j, _), cand in zip(chosen, self.workers.map(check, chosen), strict=True):
             if picks[j] is None or cand.scd < picks[j].scd:
                 picks[j] = cand
         return picks, False
@@ -395,12 +449,15 @@ class RegistrationEngine:
         fit = kabsch if opts.up is None else partial(kabsch_about_axis, up=opts.up)
         clock = Stopwatch()
         # Match local features, with and without the symmetry-aided part constraints.
-        jobs, query_splits = [], {}
-        for m, (cad, g) in enumerate(cads):
+        query_splits = {}
+        for _, g in cads:
             if self.params.use_symmetry and g >= 2 and g not in query_splits:
                 query_splits[g] = self._segment(query, g, np.random.default_rng([seed, g]))
-            sets = self.correspondence_sets(query, cad, g, None, query_splits.get(g))
-            jobs += [(m, s, mapping, pairs) for s, (mapping, pairs) in enumerate(sets)]
+        jobs = [
+            (m, s, mapping, pairs)
+            for m, sets in enumerate(self._match(query, cads, query_splits))
+            for s, (mapping, pairs) in enumerate(sets)
+        ]  # fmt: skip
         clock.lap("match")
         # RANSAC on every set; score each pose by the single-direction Chamfer distance.
         scorers = [self._scorer(cad) for cad, _ in cads]

@@ -56,3 +56,10 @@ def test_blas_threads_are_capped_for_the_process():
     with threadpool_limits(limits=2, user_api="blas"):  # restores the process's, afterwards
         limit_blas_threads(Settings(features={"blas_threads": 1}))
         assert blas_threads() == {1}
+
+
+def test_the_engine_runs_a_request_on_the_configured_threads():
+    from service.factories import get_engine
+
+    assert get_engine(Settings()).workers.threads == 2
+    assert get_engine(Settings(limits={"request_threads": 1})).workers.threads == 1

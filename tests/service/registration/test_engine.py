@@ -126,6 +126,30 @@ def test_a_model_without_a_finalist_set_still_gets_its_best_screened_pose():
     assert results[0].scd < results[1].scd
 
 
+def test_the_answers_are_the_same_on_any_number_of_threads():
+    # The pieces a request runs at once (workers.py) carry their own generators: a table
+    # against two models, one of them a chair (G = 2), on 1 and 3 threads.
+    extractor = ClassicalExtractor()
+    rot, trans = _pose(8)
+    query = extractor.extract(generate("table", 8).sample(4000, seed=1) @ rot.T + trans)
+    cads = [
+        (extractor.extract(generate("table", 8).sample(4000, seed=0)), 4),
+        (extractor.extract(generate("chair", 2).sample(4000, seed=0)), 2),
+    ]
+    answers = [
+        RegistrationEngine(ENGINE.params, threads=n).register_many(query, cads, seed=3)[0]
+        for n in (1, 3)
+    ]
+    for one, three in zip(*answers, strict=True):
+        np.testing.assert_array_equal(one.rotation, three.rotation)
+        np.testing.assert_array_equal(one.translation, three.translation)
+        assert (one.scd, one.n_inliers, one.refined) == (three.scd, three.n_inliers, three.refined)
+        assert [(c.mapping, c.scd, c.n_inliers) for c in one.candidates] == [
+            (c.mapping, c.scd, c.n_inliers) for c in three.candidates
+        ]
+        assert [h.scd for h in one.other_poses] == [h.scd for h in three.other_poses]
+
+
 def _half_turn_ambiguous_chair():
     """A posed chair whose feature matches favour the wrong pose: the chair half-turned about
     its up axis, back in front.

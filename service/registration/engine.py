@@ -196,13 +196,17 @@ class RegistrationEngine:
 
         query_segmentation: the query's split into g parts, when the caller has it already.
         """
-        symmetric = self.params.use_symmetry and g >= 2
-        splits = {g: query_segmentation or self._segment(query, g, rng)} if symmetric else {}
+        splits = {}
+        if self.params.use_symmetry and g >= 2:
+            given = query_segmentation
+            splits[g] = partial(self._segment, query, g, rng) if given is None else lambda: given
         return self._match(query, [(cad, g)], splits)[0]
 
     def _match(self, query: Features, cads, query_splits) -> list[list]:
-        """correspondence_sets of each model (cad, g) in `cads`, with the query's split for each
-        symmetric g in `query_splits`; the feature searches of all models on the workers."""
+        """correspondence_sets of each model (cad, g) in `cads`. query_splits: for each symmetric
+        g, a function that splits the query into g parts. The query's splits and the feature
+        searches of all models run on the workers together (the searches do not need the
+        splits)."""
         k = self.params.k
         cad_splits = [
             self._cad_segment(cad, g) if g in query_splits else None for cad, g in cads
@@ -216,14 +220,17 @@ class RegistrationEngine:
         # CAD part) pair recurs across mappings, and 16 small searches (G = 4) cost twice as
         # much as 4 of every query point. The parts cover the model, so its k nearest overall
         # (the unconstrained set) are the k nearest of the parts' k nearest: no search of it.
-        def search(job):
-            local, c = job
+        def search(local, c):
             return knn_with_distances(query.local, local if c is None else local[c], k)
 
-        jobs = [(cad.local, c) for (cad, _), cs in zip(cads, parts, strict=True) for c in cs]
-        found = iter(self.workers.map(search, jobs))
+        searches = [(cad.local, c) for (cad, _), cs in zip(cads, parts, strict=True) for c in cs]
+        # The splits first: they take longest.
+        tasks = list(query_splits.values()) + [partial(search, *job) for job in searches]
+        done = self.workers.map(lambda task: task(), tasks)
+        split_of = dict(zip(query_splits, done, strict=False))
+        found = iter(done[len(query_splits) :])
         return [
-            self._sets(query, query_splits.get(g), seg, cs, [next(found) for _ in cs])
+            self._sets(query, split_of.get(g), seg, cs, [next(found) for _ in cs])
             for (_, g), seg, cs in zip(cads, cad_splits, parts, strict=True)
         ]  # fmt: skip
 
@@ -449,10 +456,10 @@ class RegistrationEngine:
         fit = kabsch if opts.up is None else partial(kabsch_about_axis, up=opts.up)
         clock = Stopwatch()
         # Match local features, with and without the symmetry-aided part constraints.
-        query_splits = {}
-        for _, g in cads:
-            if self.params.use_symmetry and g >= 2 and g not in query_splits:
-                query_splits[g] = self._segment(query, g, np.random.default_rng([seed, g]))
+        query_splits = {
+            g: partial(self._segment, query, g, np.random.default_rng([seed, g]))
+            for g in sorted({g for _, g in cads if self.params.use_symmetry and g >= 2})
+        }
         jobs = [
             (m, s, mapping, pairs)
             for m, sets in enumerate(self._match(query, cads, query_splits))

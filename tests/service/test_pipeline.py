@@ -32,7 +32,8 @@ print(json.dumps({"cad_id": out.best.cad_id, "R": r.rotation.tolist(), "p": r.tr
 
 def _run_with_threads(index_dir, threads: int) -> dict:
     env = {**os.environ}
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    threaded = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    for var in (*threaded, "CORSAIR_LIMITS__REQUEST_THREADS"):  # the last: workers.py
         env[var] = str(threads)
     out = subprocess.run(
         [sys.executable, "-c", SCRIPT, str(index_dir)], env=env, capture_output=True, text=True

@@ -57,15 +57,13 @@ def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     # centred on the cloud's centroid, so the raw moments lose no precision in float64:
     # coordinates are O(1), covariances O(r^2).
     centred = xyz - xyz.mean(axis=0)
-    rows, cols = np.triu_indices(3)
-    moments = np.column_stack([centred, centred[:, rows] * centred[:, cols], np.ones(m)])
     columns: list[np.ndarray] = []
     normals: np.ndarray | None = None
     for radius in RADII_VOXELS:
         r = radius * voxel_size
         # Neighbours by the distances between the voxels themselves, not between the centred
         # ones: centring rounds by the mean, whose rounding depends on the voxels' order.
-        sums = CellGrid(xyz, r).neighbour_sums(moments)  # each voxel is its own neighbour
+        sums = CellGrid(xyz, r).neighbour_moments(centred)  # each voxel its own neighbour
         block = np.empty((m, 5))
         want_normals = normals is None  # from the first radius; the rest need no vectors
         if want_normals:

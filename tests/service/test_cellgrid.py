@@ -7,7 +7,7 @@ from service.cellgrid import CellGrid
 @pytest.mark.parametrize(
     "radius, far", [(0.075, False), (0.15, False), (0.04, False), (0.075, True)]
 )
-def test_neighbour_sums_are_the_sums_over_every_point_within_the_radius(radius, far):
+def test_neighbour_moments_are_the_sums_over_every_point_within_the_radius(radius, far):
     """Against all pairs by brute force. With two far points the cloud spans 200 radii per
     axis and more: its cells are capped (larger than the radius), each holding many points."""
     rng = np.random.default_rng(0)
@@ -15,15 +15,19 @@ def test_neighbour_sums_are_the_sums_over_every_point_within_the_radius(radius, 
     xyz[::7, 2] *= 0.01  # a dense flat part
     if far:
         xyz[:2] = [[-100.0, 0.0, 0.0], [100.0, 5.0, 0.0]]
-    values = rng.normal(size=(len(xyz), 4))
+    values = rng.normal(size=(len(xyz), 3))
     grid = CellGrid(xyz, radius)
     assert max(grid.shape) <= CellGrid.CELLS_PER_AXIS + 3
     assert (grid.cell > 2 * radius) == far
     within = ((xyz[:, None] - xyz[None]) ** 2).sum(-1) <= radius**2
-    np.testing.assert_allclose(grid.neighbour_sums(values), within @ values, rtol=1e-10, atol=1e-10)
-    counts = grid.neighbour_sums(np.ones((len(xyz), 1)))[:, 0]
-    np.testing.assert_array_equal(counts, within.sum(1))
-    assert counts.min() >= 1 and counts.max() > 3  # itself, and neighbours
+    rows, cols = np.triu_indices(3)
+    moments = np.column_stack([values, values[:, rows] * values[:, cols], np.ones(len(xyz))])
+    sums = grid.neighbour_moments(values)
+    np.testing.assert_allclose(sums, within @ moments, rtol=1e-10, atol=1e-10)
+    np.testing.assert_array_equal(sums[:, 9], within.sum(1))
+    assert sums[:, 9].min() >= 1 and sums[:, 9].max() > 3  # itself, and neighbours
+    with pytest.raises(ValueError, match=r"values must be \(N, 3\) like the points; got \(700, 4\)"):
+        grid.neighbour_moments(np.ones((700, 4)))
 
 
 def test_a_grid_refuses_what_it_cannot_hold():

@@ -6,9 +6,12 @@ inner loops are compiled without the GIL (service/jit.py) or are BLAS products, 
 them on separate cores; the Python between them is short.
 
 Why not a plain ThreadPoolExecutor.map: the calling thread works too, and it never waits for a
-helper that has not started. The helpers are shared by the requests running at once, so under
-load a request may find them busy; it then does all of its items itself, in the time the loop
-would take, instead of queueing behind another request. An item's answer does not depend on
+helper that has not started. The helpers are shared by the requests running at once: a map asks
+for helpers only while fewer maps than `threads` are running, so two requests at once on 2 cores
+run one thread each, as they would without helpers (a third thread would only take turns with
+them; docs/benchmarks.md, "Session 11", has the throughput either way). A request that
+finds the helpers busy does all of its items itself, in the time the loop would take, instead
+of queueing behind another request. An item's answer does not depend on
 which thread ran it or in what order (each carries its own random generator), so the answers
 are the same for any number of threads (a test).
 """
@@ -35,6 +38,8 @@ class Workers:
             if threads > 1
             else None
         )
+        self._running = 0  # maps in progress, in any thread
+        self._running_lock = threading.Lock()
 
     def map(self, fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
         """fn of each item, in order. When items raise, the first one's error is raised, after
@@ -63,10 +68,17 @@ class Workers:
                     if state["left"] == 0:
                         finished.set()
 
-        for _ in range(min(self.threads, len(items)) - 1):
-            self._helpers.submit(drain)
-        drain()
-        finished.wait()  # only for items a helper took: the rest are done
+        with self._running_lock:
+            self._running += 1
+            helpers = min(self.threads - self._running, len(items) - 1)
+        try:
+            for _ in range(helpers):
+                self._helpers.submit(drain)
+            drain()
+            finished.wait()  # only for items a helper took: the rest are done
+        finally:
+            with self._running_lock:
+                self._running -= 1
         if errors:
             raise min(errors, key=lambda e: e[0])[1]
         return results

@@ -36,6 +36,7 @@ import numpy as np
 
 from index import store
 from model.shapes import Shape, generate
+from service.api.points import encode_points
 from service.baselines.open3d_fpfh import register_open3d
 from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
@@ -54,6 +55,7 @@ ENCODE_SHAPES = 5  # encoder queries cycle over generate(category, 0..4)
 LOAD_CLIENTS = (1, 2, 4)  # concurrent clients of the bounded load
 LOAD_REQUESTS = 8  # requests per client and endpoint
 LOAD_ENDPOINTS = ("POST /retrieve (k=5)", "POST /register (default top_k=3)")  # of _bodies
+JSON_LISTS = "POST /register (default top_k=3), points as JSON lists"
 MEMORY_MODELS = (0, 1_000, 2_000)  # catalog sizes of the memory measurement
 MEMORY_METHOD = (
     "RSS of a fresh `corsair serve` subprocess after /ready answers 200 (VmRSS and VmHWM of "
@@ -192,8 +194,12 @@ def _wait_healthy(httpx, url: str, proc: subprocess.Popen, server_log) -> None:
 
 def _bodies(pair: Pair) -> dict[str, tuple[str, bytes]]:
     """Each benchmarked request of one pair, as (path, JSON body), serialised once up front so
-    that client-side encoding stays out of the timings."""
-    base = {"category": pair.category, "points": pair.query.tolist()}
+    that client-side encoding stays out of the timings. The points go as the Python client
+    sends an array (base64 float32, service/api/points.py); one more request sends them as
+    nested JSON lists, the form of a client without it, which the server takes longer to parse
+    (JSON_LISTS)."""
+    base = {"category": pair.category, "points": encode_points(pair.query)}
+    lists = {"category": pair.category, "points": pair.query.tolist()}
     return {
         "POST /retrieve (k=5)": ("/retrieve", json.dumps({**base, "k": 5}).encode()),
         "POST /register (top_k=1)": ("/register", json.dumps({**base, "top_k": 1}).encode()),
@@ -202,6 +208,7 @@ def _bodies(pair: Pair) -> dict[str, tuple[str, bytes]]:
             "/register",
             json.dumps({**base, "cad_id": pair.cad_id}).encode(),
         ),
+        JSON_LISTS: ("/register", json.dumps(lists).encode()),
     }
 
 
@@ -613,6 +620,10 @@ def markdown(report: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(str(x) for x in cells) + " |")
     hits, n = report["retrieval"], c["pairs"]
     lines += [
+        "",
+        "Points travel as the Python client sends an array: base64 float32, 80 KB for 5,000 "
+        "points. The last row sends the same request as nested JSON lists (330 KB), as a "
+        "client without ours would.",
         "",
         f"Retrieval of the source model: top-1 {hits['top1']}/{n}, top-5 {hits['top5']}/{n}.",
         "",

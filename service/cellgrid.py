@@ -149,9 +149,7 @@ def grid_nearest(points, xyz, order, starts, origin, cell, nx, ny, nz, bound):
     return dist, idx
 
 
-@compiled(
-    "f8[:, ::1](f8[:, ::1], f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8)"
-)
+@compiled("f8[:, ::1](f8[:, ::1], f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, i8, i8, i8, f8)")
 def grid_neighbour_moments(xyz, values, order, starts, origin, cell, nx, ny, nz, radius):
     """CellGrid.neighbour_moments, with xyz (N, 3) and values (N, 3) in cell order (row k is
     point order[k]); the sums come back in the points' own order. The ten sums are kept in

@@ -26,7 +26,8 @@ def test_neighbour_moments_are_the_sums_over_every_point_within_the_radius(radiu
     np.testing.assert_allclose(sums, within @ moments, rtol=1e-10, atol=1e-10)
     np.testing.assert_array_equal(sums[:, 9], within.sum(1))
     assert sums[:, 9].min() >= 1 and sums[:, 9].max() > 3  # itself, and neighbours
-    with pytest.raises(ValueError, match=r"values must be \(N, 3\) like the points; got \(700, 4\)"):
+    wrong = r"values must be \(N, 3\) like the points; got \(700, 4\)"
+    with pytest.raises(ValueError, match=wrong):
         grid.neighbour_moments(np.ones((700, 4)))
 
 

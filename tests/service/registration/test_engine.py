@@ -126,9 +126,11 @@ def test_a_model_without_a_finalist_set_still_gets_its_best_screened_pose():
     assert results[0].scd < results[1].scd
 
 
-def test_the_answers_are_the_same_on_any_number_of_threads():
+@pytest.mark.parametrize("options", [{}, {"up": UP}], ids=["6-dof", "up"])
+def test_the_answers_are_the_same_on_any_number_of_threads(options):
     # The pieces a request runs at once (workers.py) carry their own generators: a table
-    # against two models, one of them a chair (G = 2), on 1 and 3 threads.
+    # against two models, one of them a chair (G = 2), on 1 and 3 threads; with `up` the
+    # fits are the Python yaw-only ones.
     extractor = ClassicalExtractor()
     rot, trans = _pose(8)
     query = extractor.extract(generate("table", 8).sample(4000, seed=1) @ rot.T + trans)
@@ -137,7 +139,9 @@ def test_the_answers_are_the_same_on_any_number_of_threads():
         (extractor.extract(generate("chair", 2).sample(4000, seed=0)), 2),
     ]
     answers = [
-        RegistrationEngine(ENGINE.params, threads=n).register_many(query, cads, seed=3)[0]
+        RegistrationEngine(ENGINE.params, threads=n).register_many(query, cads, seed=3, **options)[
+            0
+        ]
         for n in (1, 3)
     ]
     for one, three in zip(*answers, strict=True):

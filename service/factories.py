@@ -11,7 +11,7 @@ from pathlib import Path
 from service.features.base import FeatureExtractor
 from service.registration.engine import EngineParams, RegistrationEngine
 from service.registration.ransac import RansacParams
-from service.settings import FeatureSettings, Settings
+from service.settings import Settings
 
 
 def get_extractor(settings: Settings) -> FeatureExtractor:
@@ -27,7 +27,7 @@ def get_extractor(settings: Settings) -> FeatureExtractor:
                 "feature backend 'learned' needs features.model_path "
                 "(CORSAIR_FEATURES__MODEL_PATH): an .onnx written by `corsair export`"
             )
-        return _learned_extractor(f, f.model_path)
+        return _learned_extractor(settings, f.model_path)
     raise ValueError(f"unknown feature backend {f.backend!r}; available: classical-fpfh, learned")
 
 
@@ -57,15 +57,20 @@ def get_extractors(settings: Settings) -> Extractors:
     for category, path in sorted(f.models.items()):
         key = Path(path).resolve()
         if key not in loaded:
-            loaded[key] = _learned_extractor(f, path)
+            loaded[key] = _learned_extractor(settings, path)
         by_category[category] = loaded[key]
     return Extractors(default, by_category)
 
 
-def _learned_extractor(f: FeatureSettings, model_path: Path) -> FeatureExtractor:
+def _learned_extractor(settings: Settings, model_path: Path) -> FeatureExtractor:
     from service.features.learned import LearnedExtractor
 
-    extractor = LearnedExtractor(model_path, intra_op_threads=f.onnx_threads)
+    f = settings.features
+    extractor = LearnedExtractor(
+        model_path,
+        intra_op_threads=f.onnx_threads,
+        request_threads=settings.limits.request_threads,
+    )
     # The model fixes the voxel size; the RANSAC and ICP thresholds are in voxels of the settings.
     if not math.isclose(extractor.voxel_size, f.voxel_size):
         raise ValueError(

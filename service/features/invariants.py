@@ -22,6 +22,8 @@ training with random rotations does the rest. The same function runs in training
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from service.cellgrid import CellGrid
@@ -40,42 +42,64 @@ def channels(kind: str) -> int:
 
 def input_features(kind: str, means: np.ndarray, voxel_size: float) -> np.ndarray:
     """(M, channels(kind)) float32 features of the voxels whose means (M, 3) are given."""
+    tasks, join = input_feature_parts(kind, means, voxel_size)
+    return join([task() for task in tasks])
+
+
+def input_feature_parts(kind: str, means: np.ndarray, voxel_size: float):
+    """input_features in pieces that can run at once (the encoder runs them on the request's
+    threads, service/workers.py): tasks, functions of nothing, longest first, and
+    `join`, which makes the features from their results, in the tasks' order."""
     channels(kind)
     ones = np.ones((len(means), 1), np.float32)
     if kind == "ones":
-        return ones
-    return np.concatenate([ones, invariant_features(means, voxel_size)], axis=1)
+        return [], lambda _: ones
+    tasks, join = invariant_feature_parts(means, voxel_size)
+    return tasks, lambda done: np.concatenate([ones, join(done)], axis=1)
 
 
 def invariant_features(means: np.ndarray, voxel_size: float) -> np.ndarray:
     """(M, KINDS['invariant'] - 1) float32 rotation- and translation-invariant features."""
+    tasks, join = invariant_feature_parts(means, voxel_size)
+    return join([task() for task in tasks])
+
+
+def invariant_feature_parts(means: np.ndarray, voxel_size: float):
+    """invariant_features as one task per radius (the largest first: its neighbourhoods take
+    longest) and the join of their results (input_feature_parts)."""
     xyz = np.asarray(means, np.float64)
-    m = len(xyz)
     # Per voxel, the sums over its neighbours of 1, x and the 6 distinct entries of x x^T, in
     # one compiled pass over a cell grid per radius (service/cellgrid.py; with cKDTree's pair
     # search and sparse products over the pairs this function took a quarter longer). x is
     # centred on the cloud's centroid, so the raw moments lose no precision in float64:
     # coordinates are O(1), covariances O(r^2).
     centred = xyz - xyz.mean(axis=0)
-    columns: list[np.ndarray] = []
-    normals: np.ndarray | None = None
-    for radius in RADII_VOXELS:
+
+    def one_radius(radius: float, want_normals: bool):
         r = radius * voxel_size
         # Neighbours by the distances between the voxels themselves, not between the centred
         # ones: centring rounds by the mean, whose rounding depends on the voxels' order.
         sums = CellGrid(xyz, r).neighbour_moments(centred)  # each voxel its own neighbour
-        block = np.empty((m, 5))
-        want_normals = normals is None  # from the first radius; the rest need no vectors
-        if want_normals:
-            normals = np.empty((m, 3))
+        block = np.empty((len(xyz), 5))
+        normals = np.empty((len(xyz), 3) if want_normals else (0, 3))
         neighbourhood_features(sums, centred, r, np.pi * radius**2, block, normals, want_normals)
-        columns += list(block.T)
-    dist = np.linalg.norm(centred, axis=1)
-    rms = max(float(np.sqrt(np.mean(dist**2))), 1e-12)
-    radial = centred / np.maximum(dist, 1e-12)[:, None]
-    assert normals is not None  # RADII_VOXELS is not empty
-    columns += [dist / rms, np.abs(np.einsum("ka,ka->k", normals, radial))]
-    return np.stack(columns, axis=1).astype(np.float32)
+        return block, normals
+
+    # The normals come from the first radius; the rest need no vectors.
+    order = sorted(range(len(RADII_VOXELS)), key=lambda i: -RADII_VOXELS[i])
+    tasks = [partial(one_radius, RADII_VOXELS[i], i == 0) for i in order]
+
+    def join(done: list) -> np.ndarray:
+        by_radius = dict(zip(order, done, strict=True))
+        columns = [col for i in range(len(RADII_VOXELS)) for col in by_radius[i][0].T]
+        normals = by_radius[0][1]
+        dist = np.linalg.norm(centred, axis=1)
+        rms = max(float(np.sqrt(np.mean(dist**2))), 1e-12)
+        radial = centred / np.maximum(dist, 1e-12)[:, None]
+        columns += [dist / rms, np.abs(np.einsum("ka,ka->k", normals, radial))]
+        return np.stack(columns, axis=1).astype(np.float32)
+
+    return tasks, join
 
 
 @compiled()

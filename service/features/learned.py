@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from service.errors import InvalidPointCloud
 from service.features.base import MIN_VOXELS, Features
 from service.features.classical import shape_distribution
 from service.features.invariants import KINDS as INPUT_KINDS
-from service.features.invariants import input_features
+from service.features.invariants import input_feature_parts
 from service.features.kernel_maps import (
     LEVELS,
     MAP_NAMES,
@@ -26,6 +27,7 @@ from service.features.kernel_maps import (
     build_kernel_maps,
     voxelise,
 )
+from service.workers import Workers
 
 log = logging.getLogger(__name__)
 
@@ -107,9 +109,18 @@ class LearnedExtractor:
     """
 
     def __init__(
-        self, model_path: str | Path, *, intra_op_threads: int = 2, inter_op_threads: int = 1
+        self,
+        model_path: str | Path,
+        *,
+        intra_op_threads: int = 2,
+        inter_op_threads: int = 1,
+        request_threads: int = 1,
     ):
+        """request_threads: the threads the inputs' independent pieces run on (the kernel maps
+        and each radius's invariant features; workers.py), besides onnxruntime's own."""
         import onnxruntime as ort
+
+        self._workers = Workers.shared(request_threads)
 
         self.model_path = Path(model_path)
         self.manifest = read_manifest(self.model_path)
@@ -150,8 +161,12 @@ class LearnedExtractor:
                 f"points occupy only {len(voxels.coords)} voxels of size {self.voxel_size}; at "
                 f"least {MIN_VOXELS} are needed (is the cloud in the CAD models' units?)"
             )
-        maps = build_kernel_maps(voxels.coords)
-        feats = input_features(self.input_features, voxels.means, self.voxel_size)
+        # The kernel maps and the input features at once, the longest pieces first.
+        tasks, join = input_feature_parts(self.input_features, voxels.means, self.voxel_size)
+        *done, maps = self._workers.map(
+            lambda task: task(), [*tasks, partial(build_kernel_maps, voxels.coords)]
+        )
+        feats = join(done)
         local, global_ = self._session.run(OUTPUT_NAMES, {"feats": feats, **maps.maps})
         if self.global_feature == "shape-distribution":
             return Features(voxels.means, local, shape_distribution(voxels.means))

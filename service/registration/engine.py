@@ -32,8 +32,8 @@ from service.registration.matching import (
 from service.registration.ransac import RansacParams, RansacSearch, inlier_mask, run_together
 from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
-from service.registration.workers import Workers
 from service.timing import Stopwatch
+from service.workers import Workers
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,7 @@ class RegistrationEngine:
         """threads: how many of a request's independent pieces run at once (workers.py); the
         answers are the same for any number."""
         self.params = params
-        self.workers = Workers(threads)
+        self.workers = Workers.shared(threads)
         self._cad_segments = ModelCache()
         self._cad_scorers = ModelCache()
 

@@ -27,7 +27,18 @@ R = TypeVar("R")
 
 class Workers:
     """`map(fn, items)`: [fn(x) for x in items], on up to `threads` threads (the caller's and
-    threads - 1 helpers)."""
+    threads - 1 helpers). `Workers.shared(n)`: the process's one instance for n threads, which
+    the encoder and the registration engine share, so that their maps count together."""
+
+    _shared: dict[int, "Workers"] = {}
+    _shared_lock = threading.Lock()
+
+    @classmethod
+    def shared(cls, threads: int) -> "Workers":
+        with cls._shared_lock:
+            if threads not in cls._shared:
+                cls._shared[threads] = cls(threads)
+            return cls._shared[threads]
 
     def __init__(self, threads: int = 1):
         if threads < 1:

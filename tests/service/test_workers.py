@@ -3,7 +3,7 @@ import time
 
 import pytest
 
-from service.registration.workers import Workers
+from service.workers import Workers
 
 
 def test_map_returns_each_items_answer_in_order():

@@ -64,3 +64,8 @@ def test_a_map_inside_an_item_does_not_deadlock():
 def test_at_least_one_thread():
     with pytest.raises(ValueError, match="threads must be at least 1; got 0"):
         Workers(0)
+
+
+def test_shared_is_one_instance_per_thread_count():
+    assert Workers.shared(2) is Workers.shared(2)
+    assert Workers.shared(1) is not Workers.shared(2) and Workers.shared(3).threads == 3

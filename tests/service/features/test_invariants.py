@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from model.shapes import generate
-from service.features.invariants import KINDS, RADII_VOXELS, channels, input_features
+from service.features.invariants import (
+    KINDS,
+    RADII_VOXELS,
+    channels,
+    input_feature_parts,
+    input_features,
+)
 from service.features.kernel_maps import voxelise
 from service.registration.geometry import random_rotation
 
@@ -86,6 +92,21 @@ def test_ones_are_fcgf_constant_input_and_tiny_clouds_stay_finite():
     np.testing.assert_array_equal(input_features("ones", means, VOXEL), np.ones((len(means), 1)))
     for cloud in (np.zeros((1, 3)), np.array([[0, 0, 0], [0.01, 0, 0]], float)):
         assert np.isfinite(input_features("invariant", cloud, VOXEL)).all()
+
+
+def test_the_pieces_joined_in_any_order_of_running_are_the_features():
+    # The encoder runs the pieces at once (service/workers.py): whichever finishes first,
+    # join takes their results in the tasks' order.
+    means = _means(generate("table", 2).sample(3000))
+    whole = input_features("invariant", means, VOXEL)
+    tasks, join = input_feature_parts("invariant", means, VOXEL)
+    assert len(tasks) == len(RADII_VOXELS)
+    done = [None] * len(tasks)
+    for i in reversed(range(len(tasks))):
+        done[i] = tasks[i]()
+    np.testing.assert_array_equal(join(done), whole)
+    tasks, join = input_feature_parts("ones", means, VOXEL)
+    assert tasks == [] and join([]).shape == (len(means), 1)
 
 
 def test_unknown_kind_is_refused_by_name():

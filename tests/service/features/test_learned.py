@@ -141,6 +141,10 @@ def test_a_model_with_invariant_inputs_is_served_with_them(tmp_path):
     assert extractor.input_features == "invariant"
     f = extractor.extract(generate("table", 1).sample(3000))
     assert f.local.shape == (len(f.xyz), 16) and np.isfinite(f.local).all()
+    # Its inputs' pieces (kernel maps, each radius) on two threads: the same features.
+    two = LearnedExtractor(out, request_threads=2).extract(generate("table", 1).sample(3000))
+    np.testing.assert_array_equal(two.local, f.local)
+    np.testing.assert_array_equal(two.global_, f.global_)
 
 
 def test_a_model_exported_with_the_shape_distribution_returns_it_as_global(tmp_path):

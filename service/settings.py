@@ -110,8 +110,8 @@ class LimitSettings(BaseModel):
     max_points: PositiveInt = 500_000
     max_body_bytes: PositiveInt = 64 * 2**20  # larger request bodies get 413
     max_concurrent: PositiveInt = 2  # CPU-heavy requests running at once (one per core)
-    # Threads one request's registration runs its independent pieces on (the feature searches,
-    # RANSAC's sets, the verified poses; service/workers.py): its own and helpers
+    # Threads one request runs its independent pieces on (the encoder's inputs, the feature
+    # searches, RANSAC's sets, the verified poses; service/workers.py): its own and helpers
     # shared by all requests, so a request that finds them busy does the work itself. The same
     # answers for any number; 1 = none.
     request_threads: PositiveInt = Field(2, le=64)

@@ -61,10 +61,9 @@ class CellGrid:
         if values.shape != self.xyz.shape:
             raise ValueError(f"values must be (N, 3) like the points; got {values.shape}")
         # Both in cell order: the search then reads them in sequence, not through `order`.
-        by_cell = self.order.astype(np.int64)
         return grid_neighbour_moments(
-            self.xyz[by_cell], values[by_cell], self.order, self.starts, self.origin, self.cell,
-            *self.shape, self.radius,
+            self.xyz[self.order], values[self.order], self.order, self.starts, self.origin,
+            self.cell, *self.shape, self.radius,
         )  # fmt: skip
 
     @property

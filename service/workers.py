@@ -52,6 +52,10 @@ class Workers:
         self._running = 0  # maps in progress, in any thread
         self._running_lock = threading.Lock()
 
+    def run(self, tasks: Iterable[Callable[[], R]]) -> list[R]:
+        """Each task() (functions of nothing), in order: map over the tasks."""
+        return self.map(_call, tasks)
+
     def map(self, fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
         """fn of each item, in order. When items raise, the first one's error is raised, after
         every item that was started has finished (none is left running)."""
@@ -93,3 +97,7 @@ class Workers:
         if errors:
             raise min(errors, key=lambda e: e[0])[1]
         return results
+
+
+def _call(task: Callable[[], R]) -> R:
+    return task()

@@ -163,9 +163,7 @@ class LearnedExtractor:
             )
         # The kernel maps and the input features at once, the longest pieces first.
         tasks, join = input_feature_parts(self.input_features, voxels.means, self.voxel_size)
-        *done, maps = self._workers.map(
-            lambda task: task(), [*tasks, partial(build_kernel_maps, voxels.coords)]
-        )
+        *done, maps = self._workers.run([*tasks, partial(build_kernel_maps, voxels.coords)])
         feats = join(done)
         local, global_ = self._session.run(OUTPUT_NAMES, {"feats": feats, **maps.maps})
         if self.global_feature == "shape-distribution":

@@ -226,8 +226,8 @@ class RegistrationEngine:
         searches = [(cad.local, c) for (cad, _), cs in zip(cads, parts, strict=True) for c in cs]
         # The splits first: they take longest.
         tasks = list(query_splits.values()) + [partial(search, *job) for job in searches]
-        done = self.workers.map(lambda task: task(), tasks)
-        split_of = dict(zip(query_splits, done, strict=False))
+        done = self.workers.run(tasks)
+        split_of = dict(zip(query_splits, done[: len(query_splits)], strict=True))
         found = iter(done[len(query_splits) :])
         return [
             self._sets(query, split_of.get(g), seg, cs, [next(found) for _ in cs])

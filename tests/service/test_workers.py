@@ -10,6 +10,7 @@ def test_map_returns_each_items_answer_in_order():
     for threads in (1, 2, 3):
         assert Workers(threads).map(lambda x: x * x, range(20)) == [x * x for x in range(20)]
         assert Workers(threads).map(str, []) == []
+        assert Workers(threads).run([lambda: 1, lambda: 2, lambda: 3]) == [1, 2, 3]
 
 
 def test_two_items_run_at_once_on_two_threads():

@@ -216,11 +216,14 @@ def test_past_the_deadline_verification_is_skipped_and_the_result_says_so():
     assert rotation_error_up_to_symmetry(late.rotation, _pose(7)[0], [np.eye(3)]) > 170.0
 
 
-def test_past_the_deadline_the_screened_sets_still_give_a_pose():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_past_the_deadline_the_screened_sets_still_give_a_pose(threads):
     # Every set draws one batch before the deadline is checked, in the screening and again in
-    # the final round, so a late request still has poses to pick from (and says it was late).
+    # the final round, so a late request still has poses to pick from (and says it was late),
+    # whichever group of sets each thread runs.
     query, cad = _resampled_table()
-    late = ENGINE.register(query, cad, g=4, seed=9, deadline=time.perf_counter() - 1.0)
+    engine = RegistrationEngine(ENGINE.params, threads=threads)
+    late = engine.register(query, cad, g=4, seed=9, deadline=time.perf_counter() - 1.0)
     assert late.found and late.timed_out and np.isfinite(late.scd)
     assert sum(not c.screened_out for c in late.candidates) == ENGINE.params.finalists
 

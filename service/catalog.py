@@ -1,4 +1,5 @@
-"""Building a category of the CAD index: from a folder of files, or from generated shapes."""
+"""Building a category of the CAD index from a folder of files (one model each), or from
+models already read (`encode_models`: the demo catalog of model/demo.py, the evaluation)."""
 
 import logging
 from pathlib import Path
@@ -39,13 +40,14 @@ def _shape_files(paths) -> list[Path]:
     return sorted(found, key=lambda p: (p.name, str(p)))
 
 
-def _encode_all(
+def encode_models(
     category: str,
     items: list[tuple[str, str, np.ndarray]],
     extractor: FeatureExtractor,
     symmetry_classes: int,
 ) -> CategoryData:
-    """Features of every (cad_id, source, xyz) at the category's canonical scale."""
+    """The category of the models `items`, (cad_id, source, xyz) each, encoded by `extractor`
+    at the category's canonical scale (its median bounding-box diagonal)."""
     scale = category_scale([xyz for _, _, xyz in items])
     models = []
     for cad_id, source, xyz in items:
@@ -72,24 +74,4 @@ def build_from_folder(
             log.warning("skipping %s: %s", path, exc)
     if not items:
         raise ValueError(f"no readable model files in {source_dir} (suffixes {SUPPORTED_SUFFIXES})")
-    return _encode_all(category, items, extractor, symmetry_classes)
-
-
-def build_generated(
-    category: str,
-    count: int,
-    extractor: FeatureExtractor,
-    symmetry_classes: int,
-    seed: int = 0,
-    n_points: int = 5_000,
-    progress: bool = True,
-) -> CategoryData:
-    """A demo catalog of `count` procedural shapes (model/shapes), ids demo-<category>-0000..."""
-    from model.shapes import generate
-
-    items = []
-    for i in tqdm(range(count), desc=f"generating {category}", disable=not progress):
-        shape = generate(category, seed + i)
-        source = f"generated:{category}:seed={seed + i}:{shape.style}"
-        items.append((f"demo-{category}-{i:04d}", source, shape.sample(n_points, seed=seed + i)))
-    return _encode_all(category, items, extractor, symmetry_classes)
+    return encode_models(category, items, extractor, symmetry_classes)

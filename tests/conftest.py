@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from index.store import write_category
-from service.catalog import build_generated
+from model.demo import build_generated
 from service.features.classical import ClassicalExtractor
 from service.settings import Settings
 

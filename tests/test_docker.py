@@ -12,8 +12,10 @@ from pydantic import BaseModel
 from typer.testing import CliRunner
 
 from service.api.main import create_app
-from service.cli import app
+from service.cli import command_line
 from service.settings import Settings
+
+app = command_line()
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCKER = ROOT / "docker"

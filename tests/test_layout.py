@@ -1,5 +1,6 @@
-"""The dependency direction of the house style, enforced: serving needs no torch, the index
-knows nothing of the service, and clients never import the server."""
+"""The dependency direction of the house, enforced: index <- service <- model <- bench, each
+importing only those before it (bench may import all three); serving needs no torch; clients
+never import the server."""
 
 import ast
 import subprocess
@@ -29,13 +30,28 @@ def test_index_depends_on_nothing_of_ours():
         assert not ours, f"{path} imports {ours}"
 
 
-def test_service_uses_only_the_numpy_shape_generator_of_model():
+def _ours(names: set[str], packages: set[str]) -> set[str]:
+    return {n for n in names if n.split(".")[0] in packages}
+
+
+def test_service_imports_neither_model_nor_bench():
     for path, names in _imports("service").items():
-        if path == "service/cli.py":
-            continue  # the one command line also drives export/training, importing lazily
-        bad = {n for n in names if n.split(".")[0] == "model" and not n.startswith("model.shapes")}
-        assert not bad, f"{path} imports {bad}: the service may use model's artifacts, not its code"
+        bad = _ours(names, {"model", "bench", "clients", "corsair_client"})
+        assert not bad, f"{path} imports {bad}: dependencies run model -> service, bench -> service"
         assert "torch" not in {n.split(".")[0] for n in names}, f"{path} imports torch"
+
+
+def test_model_never_imports_bench():
+    for path, names in _imports("model").items():
+        bad = _ours(names, {"bench", "clients", "corsair_client"})
+        assert not bad, f"{path} imports {bad}: the model's code must not need the benchmarks"
+
+
+def test_the_wheel_and_the_image_carry_no_bench():
+    toml = (ROOT / "pyproject.toml").read_text()
+    assert 'include = ["service*", "index*", "model*"]' in toml
+    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
+    assert "COPY bench" not in dockerfile and "bench/" not in dockerfile
 
 
 def test_model_shapes_is_numpy_only():
@@ -49,6 +65,7 @@ def test_serving_path_loads_without_torch():
     code = (
         "import sys; sys.modules['torch'] = None;"
         "import service.api.main, service.pipeline, service.cli, service.catalog, index.store;"
+        "service.cli.command_line();"  # every part's commands, torch imported by none
         "print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -64,7 +81,8 @@ def test_clients_never_import_the_server_torch_or_open3d():
     for path, names in _imports("clients").items():
         bad = {n for n in names if n.split(".")[0] in forbidden}
         assert bad <= CLIENT_EXCEPTIONS.get(path, set()), f"{path} imports {bad}"
-    allowed = set(sys.stdlib_module_names) | {"corsair_client", "httpx", "pydantic", "numpy"}
+    sdk = {"corsair_client", "httpx", "pydantic", "numpy", "typer"}
+    allowed = set(sys.stdlib_module_names) | sdk
     for path, names in _imports("clients/python/corsair_client").items():
         assert {n.split(".")[0] for n in names} <= allowed, f"{path} imports {names}"
 
@@ -73,7 +91,7 @@ def test_the_client_sdk_loads_without_the_server():
     blocked = "service", "index", "model", "torch", "open3d", "fastapi", "faiss"
     code = (
         f"import sys; sys.modules.update(dict.fromkeys({blocked!r}));"
-        "import corsair_client; print('ok')"
+        "import corsair_client, corsair_client.cli; print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "ok", out.stderr

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import pytest
 import uvicorn
-from corsair_client import AsyncCorsairClient, CorsairClient
 
+from corsair_client import AsyncCorsairClient, CorsairClient
 from service.api.main import create_app
 from service.settings import Settings
 

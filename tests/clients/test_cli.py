@@ -1,4 +1,4 @@
-"""The CLI's client commands (service/cli.py) against the real in-process server."""
+"""The client's command line (corsair_client/cli.py) against the real in-process server."""
 
 import json
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from corsair_client.cli import app
 from model.shapes import generate
-from service.cli import app
 
 runner = CliRunner()
 

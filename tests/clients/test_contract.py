@@ -12,11 +12,11 @@ import email.policy
 import json
 import re
 
-import corsair_client
 import httpx
 import numpy as np
 import pytest
 
+import corsair_client
 from model.shapes import generate
 
 NOT_FOR_THE_SDK = {("GET", "/metrics")}

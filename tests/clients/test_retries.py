@@ -1,9 +1,10 @@
 """The retry policy as a table, on a mocked transport: what the server does on each try ->
 how many tries the client makes and how the call ends. Sleeps are recorded, not slept."""
 
-import corsair_client
 import httpx
 import pytest
+
+import corsair_client
 from corsair_client import (
     INITIAL_RETRY_DELAY,
     APIConnectionError,

@@ -11,6 +11,7 @@ import httpx
 import numpy as np
 import open3d as o3d
 import pytest
+
 from corsair_client import (
     APIConnectionError,
     APITimeoutError,
@@ -28,7 +29,6 @@ from corsair_client import (
     RetrieveResponse,
     UnauthorizedError,
 )
-
 from model.shapes import generate
 from service.registration.geometry import random_rotation
 

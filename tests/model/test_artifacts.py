@@ -65,8 +65,8 @@ def test_the_service_with_its_defaults_registers_a_chair_with_the_shipped_model(
     from fastapi.testclient import TestClient
 
     from index.store import write_category
+    from model.demo import build_generated
     from service.api.main import create_app
-    from service.catalog import build_generated
 
     monkeypatch.delenv("CORSAIR_FEATURES__MODELS", raising=False)
     settings = Settings(index_dir=tmp_path)

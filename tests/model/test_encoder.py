@@ -17,10 +17,12 @@ from model.encoder.export import example_inputs, export_checkpoint, export_onnx 
 from model.encoder.resunet import ARCHITECTURES, get_model  # noqa: E402
 from model.encoder.sparse import ConvBN, SparseConv, fold_batchnorm  # noqa: E402
 from model.shapes import generate  # noqa: E402
-from service.cli import app  # noqa: E402
+from service.cli import command_line  # noqa: E402
 from service.features.invariants import channels  # noqa: E402
 from service.features.kernel_maps import MAP_NAMES, build_kernel_maps, voxelise  # noqa: E402
 from service.features.learned import manifest_path  # noqa: E402
+
+app = command_line()
 
 GRID = 8  # dense reference grid, voxels per axis at the fine level
 

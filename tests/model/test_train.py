@@ -16,8 +16,10 @@ from model.train.checkpoint import latest_checkpoint, load_state  # noqa: E402
 from model.train.config import AugmentConfig, TrainConfig, load_config  # noqa: E402
 from model.train.data import augment, generated  # noqa: E402
 from model.train.losses import contrastive_terms, hardest_negative, triplet_loss  # noqa: E402
-from service.cli import app  # noqa: E402
+from service.cli import command_line  # noqa: E402
 from service.features.learned import LearnedExtractor  # noqa: E402
+
+app = command_line()
 
 
 def _unit(rows):

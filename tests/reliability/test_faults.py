@@ -1,12 +1,12 @@
 """Faults on a real `corsair serve`: the index reloaded under load, SIGKILL during uploads,
-SIGTERM with requests in flight. tests/reliability/drill.py runs the same drills longer."""
+SIGTERM with requests in flight. bench/drill.py runs the same drills longer."""
 
 import shutil
 
 import pytest
 
+from bench.drill import kill_drill, reload_drill, start_server, term_drill
 from index.store import MANIFEST, CadIndex
-from tests.reliability.drill import kill_drill, reload_drill, start_server, term_drill
 
 pytestmark = pytest.mark.slow
 

@@ -1,12 +1,12 @@
 """Load on a real `corsair serve` over loopback: about twice its capacity for a fixed time, then
-a closed-loop run of small requests for memory. tests/reliability/drill.py runs the same drills
+a closed-loop run of small requests for memory. bench/drill.py runs the same drills
 longer (`make drill`); docs/reliability.md has its figures."""
 
 import shutil
 
 import pytest
 
-from tests.reliability.drill import load_drill, p99_bound, soak_drill, start_server
+from bench.drill import load_drill, p99_bound, soak_drill, start_server
 
 pytestmark = pytest.mark.slow
 LOAD_SECONDS = 3.0

@@ -4,7 +4,9 @@ import numpy as np
 from typer.testing import CliRunner
 
 from model.shapes import generate, write_obj
-from service.cli import app
+from service.cli import command_line
+
+app = command_line()
 
 runner = CliRunner()
 

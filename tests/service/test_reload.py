@@ -7,9 +7,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from index.store import CategoryData, write_category
+from model.demo import build_generated
 from model.shapes import generate
 from service.api.main import create_app
-from service.catalog import build_generated
 from service.features.classical import ClassicalExtractor
 from service.pipeline import Pipeline
 from service.reload import IndexWatcher

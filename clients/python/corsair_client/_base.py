@@ -21,7 +21,7 @@ from corsair_client._retry import retry_delay, should_retry
 
 log = logging.getLogger("corsair_client")
 
-VERSION = "0.1.0"
+VERSION = "0.2.0"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
 # A registration runs up to the server's time budget (5 s by default) per object, so reads
 # may take a while; a dead host should fail fast.

@@ -1,6 +1,6 @@
 import pytest
 
-from service.eval.loo import KINDS, _variant, markdown, study
+from bench.eval.loo import KINDS, _variant, markdown, study
 
 
 def test_leave_one_out_scores_every_variant_category_and_kind_without_the_query_itself():

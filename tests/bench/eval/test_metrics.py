@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service.eval import metrics
+from bench.eval import metrics
 from service.registration.geometry import random_rotation, rotation_about
 
 Y, X = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])
@@ -161,7 +161,7 @@ def test_symmetry_detection_needs_enough_points():
 def test_a_symmetric_flip_about_an_off_centre_axis_is_no_error(order):
     """A model symmetric about a vertical axis through c, not through the origin: posing it
     turned about that axis moves the translation too, and that pose is exactly right."""
-    from service.eval.tables import score
+    from bench.eval.tables import score
 
     rng = np.random.default_rng(4)
     true_rot, true_p = random_rotation(rng), rng.uniform(-0.5, 0.5, 3)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from service.eval.tables import GT_SIMILAR, RANDOM_POSITIVE, TOP1
+from bench.eval.tables import GT_SIMILAR, RANDOM_POSITIVE, TOP1
 
 COLOURS = {"open3d": "tab:gray", "nosym": "tab:blue", "sym": "tab:red", "sym-icp": "tab:purple"}
 QUERY_COLOUR, CAD_COLOUR = "tab:orange", "tab:green"

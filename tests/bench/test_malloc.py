@@ -1,4 +1,4 @@
-"""service/bench_malloc.py: both memory settings on the same pairs in one process. No timing is
+"""bench/malloc.py: both memory settings on the same pairs in one process. No timing is
 asserted: which rows there are, and that the process keeps our setting at the end."""
 
 import platform
@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from service import bench, bench_malloc
+from bench import malloc as bench_malloc
+from bench import run as bench
 from service.pipeline import Pipeline
 
 glibc = pytest.mark.skipif(

@@ -3,7 +3,7 @@ under a bounded load of concurrent clients), our registration engine against the
 RANSAC baseline on the same query pairs, the encoder time per object at several query sizes, and
 the resident memory of the service per 1,000 indexed CAD models.
 
-    python -m service.bench --index .cache/demo-index --pairs 10 --repeats 3 --json bench.json
+    python -m bench.run --index .cache/demo-index --pairs 10 --repeats 3 --json bench.json
 
 Queries come from the demo catalog's generated shapes (model `demo-<category>-<i:04d>` is
 `model.shapes.generate(category, i)`), resampled and put under a random rigid pose. All times are
@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.baselines.open3d_fpfh import register_open3d
 from index import store
 from model.shapes import Shape, generate
 from service.api.points import encode_points
-from service.baselines.open3d_fpfh import register_open3d
 from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
 from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
@@ -47,7 +47,7 @@ log = logging.getLogger("corsair.bench")
 HEALTH_TIMEOUT_S = 120.0
 REQUEST_TIMEOUT_S = 120.0
 QUERY_SEED = 10_000  # the query is sample seed 10_000 + i, the catalog's CAD model is seed i
-CAD_POINTS = 5_000  # points per model in the demo catalog (service.catalog.build_generated)
+CAD_POINTS = 5_000  # points per model in the demo catalog (model.demo.CAD_POINTS)
 SUCCESS_DEG = 5.0
 STAGES = ("encode", "retrieve", "rerank", "match", "ransac", "verify", "refine")  # timing_ms keys
 ENCODE_SIZES = (2_000, 5_000, 20_000)  # query points, encoder time per object
@@ -779,7 +779,7 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m service.bench", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__)
     parser.add_argument("--index", type=Path, required=True, help="index folder (the demo)")
     parser.add_argument("--pairs", type=int, default=10, help="query pairs, half chairs")
     parser.add_argument("--repeats", type=int, default=3, help="timed passes over the pairs")

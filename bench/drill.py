@@ -1,6 +1,6 @@
 """Reliability drills against a real `corsair serve` on loopback: load, soak, reload, kill, term.
 
-    .venv/bin/python tests/reliability/drill.py --requests 2000 --out docs/reliability.json \
+    .venv/bin/python bench/drill.py --requests 2000 --out docs/reliability.json \
         --doc docs/reliability.md          # (make drill)
 
 Every drill returns a dict of figures: requests tried, accepted (2xx), rejected (503 with
@@ -124,7 +124,7 @@ def start_server(index_dir: Path, log: Path, **settings) -> Server:
 
 def build_index(out: Path, per_category: int = 8) -> Path:
     """The tests' small index (conftest.small_index): generated chairs and tables."""
-    from service.catalog import build_generated
+    from model.demo import build_generated
     from service.features.classical import ClassicalExtractor
 
     extractor = ClassicalExtractor()
@@ -619,7 +619,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="write the figures as JSON here")
     parser.add_argument("--doc", type=Path, help="fill the drill block of this Markdown file")
     args = parser.parse_args(argv)
-    command = "tests/reliability/drill.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "bench/drill.py " + " ".join(argv if argv is not None else sys.argv[1:])
     with tempfile.TemporaryDirectory(prefix="corsair-drill-") as tmp:
         drills = run_all(args.requests, args.load_seconds, args.kills, Path(tmp))
     results = {

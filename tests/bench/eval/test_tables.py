@@ -1,4 +1,4 @@
-from service.eval.tables import failure_modes
+from bench.eval.tables import failure_modes
 
 
 def record(rre, up, found=True, scd=0.02, scd_truth=None, other=None):

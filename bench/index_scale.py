@@ -1,7 +1,7 @@
 """Retrieval at catalog sizes far beyond the demo: FAISS exact (flat) and approximate (IVF)
 search over global descriptors, latency, throughput and the approximate index's recall@10.
 
-    python -m service.bench_index [--sizes 1000 10000 100000 1000000] [--dim 84]
+    python -m bench.index_scale [--sizes 1000 10000 100000 1000000] [--dim 84]
 
 Descriptors are synthetic, of the dimension of today's classical descriptor: a Gaussian mixture
 (one cluster per 100 models, like families of similar shapes), queries a perturbed catalog entry.

@@ -1,6 +1,6 @@
 """Benchmark of the learned feature backend on CPU, for model/README.md (not a test).
 
-    .venv/bin/python -m model.encoder.bench --repeats 20 [--model model/artifacts/NAME.onnx]
+    .venv/bin/python -m bench.encoder --repeats 20 [--model model/artifacts/NAME.onnx]
 
 For each input size, a fresh process (so peak memory is per size) serves the model as the
 service does (LearnedExtractor, onnxruntime) on generate("chair", i).sample(n), i = 0..repeats-1,

@@ -7,7 +7,7 @@ and Precision@M is scored against the Chamfer distances between database shapes,
 the others. Every variant runs the served `Pipeline.retrieve` on the same points, and the D2
 baseline (d2.py) ranks them too, its histograms built on the database shapes.
 
-    python -m service.eval.loo --variant rerank_pool=0 --variant rerank_descriptor_weight=0.5
+    python -m bench.eval.loo --variant rerank_pool=0 --variant rerank_descriptor_weight=0.5
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from service.eval import metrics
-from service.eval.d2 import D2Retrieval
-from service.eval.data import default_data
-from service.eval.runner import build_index, load, warm_cad_splits
-from service.eval.views import diagonal, partial_view, posed, random_pose, subsample
+from bench.eval import metrics
+from bench.eval.d2 import D2Retrieval
+from bench.eval.data import default_data
+from bench.eval.runner import build_index, load, warm_cad_splits
+from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
 from service.factories import get_engine, get_extractors
 from service.pipeline import Pipeline
 from service.registration.geometry import UP

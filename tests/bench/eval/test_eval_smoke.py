@@ -8,16 +8,18 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from service.cli import app
-from service.eval import run
-from service.eval.data import load_folder, symmetry_summary
-from service.eval.methods import features_label
-from service.eval.report import table3_md, timing_md
-from service.eval.runner import build_index, load, pipelines
-from service.eval.tables import FULL
+from bench.eval import run
+from bench.eval.data import load_folder, symmetry_summary
+from bench.eval.methods import features_label
+from bench.eval.report import table3_md, timing_md
+from bench.eval.runner import build_index, load, pipelines
+from bench.eval.tables import FULL
+from service.cli import command_line
 from service.factories import get_extractors
 from service.pipeline import Pipeline
 from service.settings import Settings
+
+app = command_line()
 
 TINY = Settings(ransac={"max_iterations": 400, "screen_iterations": 100})
 

@@ -1,4 +1,4 @@
-"""service/bench.py: the pure summaries, the bounded-load runner against real servers, the
+"""bench/run.py: the pure summaries, the bounded-load runner against real servers, the
 encoder timing through the pipeline, and the synthetic indexes of the memory measurement.
 
 No timing is asserted: only counts, keys and sizes."""
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import uvicorn
 
+from bench import run as bench
 from index.store import CadIndex, read_category
-from service import bench
 from service.api.main import create_app
 from service.pipeline import Pipeline
 from service.settings import Settings

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from service.eval import paper
-from service.eval.figures import plot_alignment, plot_rre_cdf
-from service.eval.tables import (
+from bench.eval import paper
+from bench.eval.figures import plot_alignment, plot_rre_cdf
+from bench.eval.tables import (
     D2,
     FULL,
     GT_SIMILAR,

@@ -1,9 +1,10 @@
-"""service/bench_ab.py: two pipelines registering the same pairs in turn. No timing is asserted:
+"""bench/ab.py: two pipelines registering the same pairs in turn. No timing is asserted:
 only which rows there are, and that one version against itself gives the same answers."""
 
 import pytest
 
-from service import bench, bench_ab
+from bench import ab as bench_ab
+from bench import run as bench
 from service.pipeline import Pipeline
 
 

@@ -1,7 +1,7 @@
 """Freed memory kept or handed back (service/malloc.py), side by side in one process: the page
 faults and the time of each registration under glibc's starting thresholds and under ours.
 
-    python -m service.bench_malloc [--index .cache/demo-index] [--top-k 3] [--passes 6]
+    python -m bench.malloc [--index .cache/demo-index] [--top-k 3] [--passes 6]
 
 glibc's own thresholds move (they rise as large blocks are freed), and once set they cannot be
 given back to glibc's adjustment. So the "default" side here is glibc's starting point, 128 KiB
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.run import Pair, check_catalog, make_pairs
 from service import malloc
-from service.bench import Pair, check_catalog, make_pairs
 from service.pipeline import Pipeline
 from service.settings import Settings
 
@@ -101,7 +101,7 @@ def markdown(report: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m service.bench_malloc", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.malloc", description=__doc__)
     parser.add_argument("--index", type=Path, default=REPO / ".cache" / "demo-index")
     parser.add_argument("--pairs", type=int, default=10, help="demo pairs, chairs and tables")
     parser.add_argument("--top-k", type=int, default=3, help="0: name the model (cad_id)")

@@ -5,7 +5,7 @@ one of its P_G (the 10% of the database nearest by Chamfer distance). Table II (
 a partial noisy view under a random SO(3) pose, registered with the ground-truth most similar
 model (lowest Chamfer distance) and with the top-1 retrieved one. Table III (paper Table III):
 retrieval of the full posed shape and of the partial view: Precision@M and top-1 Chamfer distance,
-by our global feature and by the classical D2 shape distribution (service/eval/d2.py).
+by our global feature and by the classical D2 shape distribution (bench/eval/d2.py).
 """
 
 from collections import defaultdict
@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.eval import metrics
-from service.eval.data import CategorySplit
-from service.eval.views import diagonal, partial_view, posed, random_pose, subsample
+from bench.eval import metrics
+from bench.eval.data import CategorySplit
+from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
 
 RRE_DEG = (5.0, 15.0, 45.0)
 RTE = {"I": (0.03, 0.05, 0.10), "II": (0.05, 0.10, 0.15)}  # the paper's, data units

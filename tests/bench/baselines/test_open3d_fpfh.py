@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from bench.baselines.open3d_fpfh import register_open3d
 from model.shapes import generate
-from service.baselines.open3d_fpfh import register_open3d
 from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
 
 # Open3D's RANSAC alone (no ICP polish) is only as precise as its 1.5-voxel inlier threshold:

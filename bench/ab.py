@@ -1,7 +1,7 @@
 """Two versions of corsair side by side in one process: how much faster (or slower) a change
 makes each stage of a registration, on a machine whose speed drifts.
 
-    python -m service.bench_ab --base REF [--index .cache/demo-index] [--top-k 0] [--passes 6]
+    python -m bench.ab --base REF [--index .cache/demo-index] [--top-k 0] [--passes 6]
 
 On a shared machine the same code runs 1.5x faster or slower from one minute to the next, so
 two runs of `make bench` cannot tell a 10% change from the noise. Here the working tree and the
@@ -33,7 +33,10 @@ import numpy as np
 from service.malloc import keep_freed_memory
 
 REPO = Path(__file__).resolve().parent.parent
-OURS = ("service", "model", "index")  # the packages that a version brings with it
+OURS = ("service", "model", "index", "bench")  # the packages that a version brings with it
+# Where a version keeps its benchmark pairs and the eval's warm-up: bench/ from 0.2.0, service/
+# before it (so that a revision from before the move can still be the base).
+LAYOUTS = (("bench.run", "bench.eval.runner"), ("service.bench", "service.eval.runner"))
 
 
 def load_pipeline(tree: Path, index: Path):
@@ -46,13 +49,21 @@ def load_pipeline(tree: Path, index: Path):
     try:
         pipeline = importlib.import_module("service.pipeline")
         settings = importlib.import_module("service.settings")
-        bench = importlib.import_module("service.bench")
-        runner = importlib.import_module("service.eval.runner")
+        bench, runner = _measuring_modules(tree)
         pipe = pipeline.Pipeline.from_settings(settings.Settings(index_dir=index))
         runner.warm_cad_splits(pipe)  # each model's split and fields, before the timing
     finally:
         sys.path.remove(str(tree))
     return pipe, bench.make_pairs
+
+
+def _measuring_modules(tree: Path):
+    """The tree's benchmark module (make_pairs) and eval runner (warm_cad_splits), from its own
+    files: the first layout of LAYOUTS whose files the tree has."""
+    for bench_name, runner_name in LAYOUTS:
+        if (tree / (bench_name.replace(".", "/") + ".py")).is_file():
+            return importlib.import_module(bench_name), importlib.import_module(runner_name)
+    raise SystemExit(f"{tree} has none of the benchmark modules {[b for b, _ in LAYOUTS]}")
 
 
 def compare(base, new, pairs, top_k: int, passes: int) -> dict:
@@ -115,7 +126,7 @@ def markdown(report: dict, base_ref: str, top_k: int, passes: int, n_pairs: int)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m service.bench_ab", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.ab", description=__doc__)
     parser.add_argument("--base", required=True, help="git revision to compare against")
     parser.add_argument("--index", type=Path, default=REPO / ".cache" / "demo-index")
     parser.add_argument("--pairs", type=int, default=10, help="demo pairs, chairs and tables")

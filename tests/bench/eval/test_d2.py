@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service.eval.d2 import D2_BINS, D2_PAIRS, D2Category, d2_histogram, l1
+from bench.eval.d2 import D2_BINS, D2_PAIRS, D2Category, d2_histogram, l1
 from service.registration.geometry import random_rotation
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.baselines.open3d_fpfh import register_open3d
+from bench.baselines.open3d_fpfh import register_open3d
 from service.pipeline import Pipeline
 
 METHODS = ("open3d", "nosym", "sym", "sym-icp")

@@ -13,13 +13,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from index.store import CadIndex, write_category
-from service.catalog import _encode_all
-from service.eval import metrics, report
-from service.eval.d2 import D2_LABEL, D2Retrieval
-from service.eval.data import CategorySplit, load_folder, load_generated, symmetry_summary
-from service.eval.methods import METHODS, build_methods, features_label
-from service.eval.tables import (
+from bench.eval import metrics, report
+from bench.eval.d2 import D2_LABEL, D2Retrieval
+from bench.eval.data import CategorySplit, load_folder, load_generated, symmetry_summary
+from bench.eval.methods import METHODS, build_methods, features_label
+from bench.eval.tables import (
     D2,
     FULL,
     OURS,
@@ -32,6 +30,8 @@ from service.eval.tables import (
     summarise_registration,
     summarise_retrieval,
 )
+from index.store import CadIndex, write_category
+from service.catalog import encode_models
 from service.factories import Extractors, get_engine, get_extractors
 from service.pipeline import Pipeline
 from service.registration.geometry import UP
@@ -57,7 +57,7 @@ def build_index(splits, extractors: Extractors, settings: Settings, index_dir: P
         items = [(s.shape_id, s.source, s.xyz) for s in split.database]
         g = m.symmetry_classes.get(split.category, m.default_symmetry_classes)
         extractor = extractors.for_category(split.category)
-        write_category(index_dir, _encode_all(split.category, items, extractor, g))
+        write_category(index_dir, encode_models(split.category, items, extractor, g))
     return CadIndex.load(index_dir)
 
 

@@ -38,9 +38,9 @@ from bench.baselines.open3d_fpfh import register_open3d
 from index import store
 from model.shapes import Shape, generate
 from service.api.points import encode_points
+from service.geometry.rigid import random_rotation, rotation_error_up_to_symmetry
 from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
-from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
 from service.settings import Settings
 
 log = logging.getLogger("corsair.bench")

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.features.base import Features
-from service.registration.engine import ModelCache
-from service.registration.geometry import principal_axes_poses, principal_frame, yaw_poses
-from service.registration.scd import DistanceField, NearestPoint
+from service.geometry.distance import DistanceField, NearestPoint
+from service.geometry.rigid import principal_axes_poses, principal_frame, yaw_poses
+from service.model_cache import ModelCache
 
 QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per request, so coarse
 # At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the

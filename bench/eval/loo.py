@@ -25,8 +25,8 @@ from bench.eval.data import default_data
 from bench.eval.runner import build_index, load, warm_cad_splits
 from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
 from service.factories import get_engine, get_extractors
+from service.geometry.rigid import UP
 from service.pipeline import Pipeline
-from service.registration.geometry import UP
 from service.settings import Settings
 
 KINDS = ("full shape, random pose", "partial noisy view, random pose")

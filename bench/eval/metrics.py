@@ -9,9 +9,9 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from service.registration.geometry import UP, rotation_error_deg
+from service.geometry.distance import ChamferScorer
+from service.geometry.rigid import UP, rotation_error_deg
 from service.registration.icp import icp_refine
-from service.registration.scd import ChamferScorer
 
 CHAMFER_POINTS = 2_048  # points per shape for the Chamfer-distance matrix
 

@@ -33,8 +33,8 @@ from bench.eval.tables import (
 from index.store import CadIndex, write_category
 from service.catalog import encode_models
 from service.factories import Extractors, get_engine, get_extractors
+from service.geometry.rigid import UP
 from service.pipeline import Pipeline
-from service.registration.geometry import UP
 from service.settings import Settings
 
 log = logging.getLogger("corsair.eval")

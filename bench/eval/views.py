@@ -6,7 +6,7 @@ caller's numpy Generator, so a fixed seed gives the same queries on every run.
 
 import numpy as np
 
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 
 # Viewpoints: elevation above the horizon (degrees, y up) and distance from the centre (diagonals).
 ELEVATION_DEG = (0.0, 60.0)

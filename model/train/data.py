@@ -22,7 +22,7 @@ from model.shapes import Shape, Symmetry, generate
 from model.shapes.shape import X_MIRROR, Z_MIRROR
 from model.train.config import AugmentConfig
 from service.catalog import model_files
-from service.registration.geometry import random_rotation, rotation_about
+from service.geometry.rigid import random_rotation, rotation_about
 
 VIEW_TRIES = 10
 # Real shapes have no symmetry metadata: assumed per category, as service/eval assumes them.

@@ -29,7 +29,7 @@ from model.train.chamfer import cached_chamfer_matrix
 from model.train.data import TrainShape, View, fixed_samples
 from service.features.invariants import input_features
 from service.features.kernel_maps import build_kernel_maps, voxelise
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 
 # xyz (N, 3) -> (points (M, 3), local (M, C), global (D,)): row i of local belongs to points[i]
 Extract = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]

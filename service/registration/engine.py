@@ -5,16 +5,15 @@ Feature-agnostic: it sees only points and their local features, so FPFH and the 
 encoder plug into the same code.
 """
 
-import threading
 import time
-import weakref
 from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
 
 from service.features.base import Features
-from service.registration.geometry import (
+from service.geometry.distance import ChamferScorer, DistanceField
+from service.geometry.rigid import (
     kabsch,
     kabsch_about_axis,
     principal_axes_poses,
@@ -23,6 +22,7 @@ from service.registration.geometry import (
     swept_about_axes,
     yaw_poses,
 )
+from service.model_cache import ModelCache
 from service.registration.icp import icp_refine
 from service.registration.matching import (
     knn_with_distances,
@@ -30,7 +30,6 @@ from service.registration.matching import (
     pairs_of,
 )
 from service.registration.ransac import RansacParams, RansacSearch, inlier_mask, run_together
-from service.registration.scd import ChamferScorer, DistanceField
 from service.registration.symmetry import Segmentation, part_mappings, segment
 from service.timing import Stopwatch
 from service.workers import Workers
@@ -118,36 +117,6 @@ class RegistrationResult:
     @property
     def inlier_ratio(self) -> float:
         return self.n_inliers / max(self.n_correspondences, 1)
-
-
-class ModelCache:
-    """What the engine derives from one CAD model (its segmentation per G, its KD-tree and
-    distance field), computed once and reused across requests.
-
-    Keyed by the identity of one of the model's arrays, held by a weak reference: when an index
-    swap drops a model, its entry goes too (so a cached value must not hold its key array). A
-    CAD model's split uses a fixed seed, not the request's, so the cache cannot change an answer.
-    """
-
-    def __init__(self):
-        self._entries: dict[tuple[int, int], tuple[weakref.ref, object]] = {}
-        self._lock = threading.Lock()
-
-    def get(self, feats: np.ndarray, g: int, compute):
-        key = (id(feats), g)
-        with self._lock:
-            hit = self._entries.get(key)
-        if hit is not None and hit[0]() is feats:
-            return hit[1]
-        seg = compute()
-        with self._lock:
-            drop = partial(self._drop, key)
-            self._entries[key] = (weakref.ref(feats, drop), seg)
-        return seg
-
-    def _drop(self, key, _ref) -> None:
-        with self._lock:
-            self._entries.pop(key, None)
 
 
 class RegistrationEngine:

@@ -4,9 +4,9 @@ with the rigid fit the whole loop is one compiled call (kernels.icp_rigid)."""
 
 import numpy as np
 
+from service.geometry.distance import ChamferScorer
+from service.geometry.rigid import kabsch
 from service.registration import kernels
-from service.registration.geometry import kabsch
-from service.registration.scd import ChamferScorer
 
 
 def icp_refine(

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.geometry.rigid import kabsch
 from service.registration import kernels
-from service.registration.geometry import kabsch
 
 
 @dataclass(frozen=True)

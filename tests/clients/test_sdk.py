@@ -30,7 +30,7 @@ from corsair_client import (
     UnauthorizedError,
 )
 from model.shapes import generate
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 
 ROT = random_rotation(np.random.default_rng(0))
 TRANS = np.array([0.3, 0.0, -0.2])

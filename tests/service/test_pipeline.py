@@ -18,7 +18,7 @@ import json, sys
 import numpy as np
 from model.shapes import generate
 from service.pipeline import Pipeline
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 from service.settings import Settings
 pipeline = Pipeline.from_settings(Settings(index_dir=sys.argv[1]))
 rot = random_rotation(np.random.default_rng(1))

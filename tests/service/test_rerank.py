@@ -4,16 +4,16 @@ import pytest
 from model.shapes import generate
 from service.errors import InvalidRequest
 from service.features.base import Features
-from service.pipeline import Pipeline
-from service.pointcloud import voxel_downsample
-from service.registration.geometry import (
+from service.geometry.distance import DistanceField, NearestPoint
+from service.geometry.rigid import (
     UP,
     principal_axes_poses,
     principal_frame,
     random_rotation,
     rotation_about,
 )
-from service.registration.scd import DistanceField, NearestPoint
+from service.pipeline import Pipeline
+from service.pointcloud import voxel_downsample
 from service.rerank import RerankParams, ShapeReranker, aligned_chamfer, spread_subsample
 
 VOXEL, TRUNCATE = 0.03, 0.12

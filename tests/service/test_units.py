@@ -9,8 +9,8 @@ from model.shapes import generate
 from service.catalog import build_from_folder
 from service.errors import InvalidPointCloud
 from service.features.classical import ClassicalExtractor
+from service.geometry.rigid import random_rotation, rotation_error_up_to_symmetry
 from service.pipeline import Pipeline
-from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
 from service.settings import Settings
 
 MM = 1000.0  # the generator's unit-diagonal shapes, as if measured in millimetres

@@ -19,8 +19,8 @@ from service.api.schemas import (
     RegisterResponse,
 )
 from service.errors import CorsairError, InvalidRequest
+from service.geometry.rigid import to_matrix
 from service.pipeline import Pipeline, Registration
-from service.registration.geometry import to_matrix
 
 router = APIRouter(tags=["registration"])
 

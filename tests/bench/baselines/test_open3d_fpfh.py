@@ -3,7 +3,7 @@ import pytest
 
 from bench.baselines.open3d_fpfh import register_open3d
 from model.shapes import generate
-from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
+from service.geometry.rigid import random_rotation, rotation_error_up_to_symmetry
 
 # Open3D's RANSAC alone (no ICP polish) is only as precise as its 1.5-voxel inlier threshold:
 # 0.045 at a lever arm of about 0.5 is about 5 degrees. Over 15 random poses x 4 seeds of this

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from bench.eval.d2 import D2_BINS, D2_PAIRS, D2Category, d2_histogram, l1
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 
 
 def cloud(seed: int, size=(1.0, 0.6, 0.4), n: int = 3_000) -> np.ndarray:

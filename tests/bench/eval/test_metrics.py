@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from bench.eval import metrics
-from service.registration.geometry import random_rotation, rotation_about
+from service.geometry.rigid import random_rotation, rotation_about
 
 Y, X = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])
 

@@ -6,7 +6,7 @@ from fastapi.testclient import TestClient
 
 from model.shapes import generate
 from service.api.main import create_app
-from service.registration.geometry import random_rotation, rotation_error_up_to_symmetry
+from service.geometry.rigid import random_rotation, rotation_error_up_to_symmetry
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from index.store import CadIndex
 from model.shapes import generate, write_obj
 from service.api.main import create_app
 from service.api.points import encode_points
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 from service.settings import Settings
 
 KEY = "s3cret-key"

@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 from model.shapes import generate
 from service.api.main import create_app
 from service.api.points import encode_points
-from service.registration.geometry import (
+from service.geometry.rigid import (
     UP,
     random_rotation,
     rotation_about,

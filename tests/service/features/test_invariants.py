@@ -12,7 +12,7 @@ from service.features.invariants import (
     input_features,
 )
 from service.features.kernel_maps import voxelise
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 
 VOXEL = 0.03
 

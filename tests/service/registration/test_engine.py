@@ -9,15 +9,15 @@ from scipy.spatial import cKDTree
 from model.shapes import generate
 from service.features.base import Features
 from service.features.classical import ClassicalExtractor
-from service.pipeline import to_caller_units
-from service.registration.engine import Candidate, EngineParams, RegistrationEngine, _best_of
-from service.registration.geometry import (
+from service.geometry.rigid import (
     UP,
     random_rotation,
     rotation_about,
     rotation_between,
     rotation_error_up_to_symmetry,
 )
+from service.pipeline import to_caller_units
+from service.registration.engine import Candidate, EngineParams, RegistrationEngine, _best_of
 from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams
 

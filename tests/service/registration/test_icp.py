@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from model.shapes import generate
-from service.registration import kernels
-from service.registration.geometry import (
+from service.geometry.distance import ChamferScorer
+from service.geometry.rigid import (
     kabsch,
     kabsch_about_axis,
     random_rotation,
     rotation_error_deg,
 )
+from service.registration import kernels
 from service.registration.icp import icp_refine
-from service.registration.scd import ChamferScorer
 
 REACH = 0.06
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from service.geometry.rigid import random_rotation
 from service.registration import kernels
-from service.registration.geometry import random_rotation
 from service.registration.ransac import RansacParams, _guided_numbers
 
 THR_SQ = 0.045**2
@@ -117,7 +117,7 @@ def test_kernels_refuse_arrays_of_another_type_or_layout():
 def test_pair_moments_fit_what_kabsch_fits_on_the_gathered_pairs():
     """RANSAC's refinement (fixed pairs, the identity index) and an ICP step (nearest indices,
     some points repeated, some left out) fit from the moments what kabsch fits on the pairs."""
-    from service.registration.geometry import kabsch, kabsch_from_moments
+    from service.geometry.rigid import kabsch, kabsch_from_moments
 
     rng = np.random.default_rng(5)
     src, dst = _correspondences(rng, m=500)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service.registration.geometry import (
+from service.geometry.rigid import (
     UP,
     kabsch,
     principal_axes_poses,
@@ -60,7 +60,7 @@ def test_one_point_set_is_fitted_as_the_batched_path_fits_it(n):
 def test_minimal_samples_are_fitted_in_closed_form_as_the_svd_fits_them():
     # RANSAC's 3-point fits are solved in closed form; they must be the SVD's least-squares
     # rotations: noisy, mirrored, tiny and huge triangles, and collinear ones (no plane).
-    from service.registration.geometry import _kabsch_svd
+    from service.geometry.rigid import _kabsch_svd
 
     rng = np.random.default_rng(3)
     n = 600
@@ -242,7 +242,7 @@ def test_too_few_correspondences_is_an_error():
 
 
 def test_yaw_only_fit_recovers_a_rotation_about_the_given_up_axis():
-    from service.registration.geometry import (
+    from service.geometry.rigid import (
         UP,
         kabsch_about_axis,
         rotation_about,
@@ -266,7 +266,7 @@ def test_yaw_only_fit_recovers_a_rotation_about_the_given_up_axis():
 
 
 def test_rotation_between_opposite_vectors_is_a_half_turn():
-    from service.registration.geometry import UP, rotation_between
+    from service.geometry.rigid import UP, rotation_between
 
     rot = rotation_between(UP, -UP)
     np.testing.assert_allclose(rot @ UP, -UP, atol=1e-12)

@@ -3,7 +3,7 @@ import pytest
 
 from model.shapes import generate
 from service.features.classical import ClassicalExtractor
-from service.registration.geometry import random_rotation
+from service.geometry.rigid import random_rotation
 from service.registration.symmetry import cyclic_order, part_mappings, segment
 
 

@@ -3,8 +3,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from model.shapes import generate
-from service.registration.geometry import random_rotation
-from service.registration.scd import BoundedNearest, ChamferScorer, NearestPoint
+from service.geometry.distance import BoundedNearest, ChamferScorer, NearestPoint
+from service.geometry.rigid import random_rotation
 
 
 def _poses(rng, n):

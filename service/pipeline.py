@@ -14,7 +14,7 @@ from service.factories import Extractors, get_engine, get_extractors, limit_blas
 from service.features.base import FeatureExtractor, Features
 from service.pointcloud import as_points
 from service.quality import assess, extent_warning
-from service.registration.engine import RegistrationEngine, RegistrationResult
+from service.registration.engine import RegisterOptions, RegistrationEngine, RegistrationResult
 from service.rerank import RerankParams, ShapeReranker
 from service.settings import Settings
 from service.timing import Stopwatch
@@ -232,14 +232,14 @@ class Pipeline:
         query = self.encode(points, category, cat.scale)
         watch.lap("encode")
         # Retrieve the top_k models in global-feature space, unless the caller named one.
-        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates, watch, options["up"])
+        hits, margin = self._shortlist(cat, query, cad_id, top_k, candidates, watch, options.up)
         # Register them: symmetry-aided matching + RANSAC, the pose with the lowest SCD.
         models = [cat.get(cad) for cad, _ in hits]
         cads = [
             (model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes)
             for m in models
         ]  # fmt: skip
-        results, timing_ms = self.engine.register_many(query, cads, **options)
+        results, timing_ms = self.engine.register_many(query, cads, options)
         watch.add(timing_ms)
         attempts = [
             Attempt(cad, distance, result)
@@ -262,15 +262,15 @@ class Pipeline:
             watch.done(),
         )  # fmt: skip
 
-    def _options(self, seed, refine, up, time_budget_ms) -> dict:
+    def _options(self, seed, refine, up, time_budget_ms) -> RegisterOptions:
         limit = self.settings.limits.time_budget_ms
         budget = limit if time_budget_ms is None else min(time_budget_ms, limit)
-        return {
-            "seed": self.settings.ransac.seed if seed is None else seed,
-            "refine": True if refine is None else refine,
-            "up": None if up is None else unit_up(up),
-            "deadline": time.perf_counter() + budget / 1000.0,
-        }
+        return RegisterOptions(
+            seed=self.settings.ransac.seed if seed is None else seed,
+            refine=True if refine is None else refine,
+            up=None if up is None else unit_up(up),
+            deadline=time.perf_counter() + budget / 1000.0,
+        )
 
     def _shortlist(self, cat, query, cad_id, top_k, candidates, watch, up):
         """[(cad_id, retrieval distance or None)] to register, and the retrieval margin: the

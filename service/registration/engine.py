@@ -403,17 +403,17 @@ class RegistrationEngine:
         return picks, False
 
     def register(
-        self, query: Features, cad: Features, g: int, seed: int = 0, **options
+        self, query: Features, cad: Features, g: int, options: RegisterOptions | None = None
     ) -> RegistrationResult:
-        """Pose of one CAD model in the query frame, picked by the lowest SCD d(X, R Y + p).
-
-        `options` are the fields of RegisterOptions other than seed (refine, up, deadline).
-        """
-        results, timing_ms = self.register_many(query, [(cad, g)], seed, **options)
+        """Pose of one CAD model in the query frame, picked by the lowest SCD d(X, R Y + p)."""
+        results, timing_ms = self.register_many(query, [(cad, g)], options)
         return replace(results[0], timing_ms=timing_ms)
 
     def register_many(
-        self, query: Features, cads: list[tuple[Features, int]], seed: int = 0, **options
+        self,
+        query: Features,
+        cads: list[tuple[Features, int]],
+        options: RegisterOptions | None = None,
     ) -> tuple[list[RegistrationResult], dict[str, float]]:
         """Register the query against several CAD models (each with its G) at once.
 
@@ -421,12 +421,12 @@ class RegistrationEngine:
         the full budget goes to the most promising sets overall. Only the model whose pose has
         the lowest SCD gets the ICP polish. Returns one result per model and the stage timings.
         """
-        opts = RegisterOptions(seed=seed, **options)
+        opts = options or RegisterOptions()
         fit = kabsch if opts.up is None else partial(kabsch_about_axis, up=opts.up)
         clock = Stopwatch()
         # Match local features, with and without the symmetry-aided part constraints.
         query_splits = {
-            g: partial(self._segment, query, g, np.random.default_rng([seed, g]))
+            g: partial(self._segment, query, g, np.random.default_rng([opts.seed, g]))
             for g in sorted({g for _, g in cads if self.params.use_symmetry and g >= 2})
         }
         jobs = [

@@ -11,6 +11,7 @@ from model.shapes import generate
 from service.factories import get_engine, get_extractors
 from service.features.learned import LearnedExtractor, read_manifest
 from service.geometry.rigid import random_rotation, rotation_error_up_to_symmetry
+from service.registration.engine import RegisterOptions
 from service.settings import Settings, shipped_models
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "model" / "artifacts"
@@ -47,7 +48,9 @@ def test_a_posed_resampled_copy_registers_within_5_degrees(category, seed):
     rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, 3)
     query = shape.sample(5000, seed=seed + 1) @ rot.T + trans
     cad = extractor.extract(shape.sample(5000, seed=seed))
-    result = get_engine(settings).register(extractor.extract(query), cad, G[category], seed=0)
+    result = get_engine(settings).register(
+        extractor.extract(query), cad, G[category], RegisterOptions(seed=0)
+    )
     assert rotation_error_up_to_symmetry(result.rotation, rot, shape.rotations_about_up()) < 5.0
     np.testing.assert_allclose(result.translation, trans, atol=0.05)
 

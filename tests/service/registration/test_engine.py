@@ -17,7 +17,13 @@ from service.geometry.rigid import (
     rotation_error_up_to_symmetry,
 )
 from service.pipeline import to_caller_units
-from service.registration.engine import Candidate, EngineParams, RegistrationEngine, _best_of
+from service.registration.engine import (
+    Candidate,
+    EngineParams,
+    RegisterOptions,
+    RegistrationEngine,
+    _best_of,
+)
 from service.registration.matching import nn_k_pairs
 from service.registration.ransac import RansacParams
 
@@ -37,7 +43,7 @@ def test_exact_features_recover_a_random_pose_through_the_mirror_ambiguity():
     rot, trans = _pose(0)
     query = Features((cad_xyz[keep] @ rot.T + trans).astype(np.float32), feats[keep], feats[0])
     cad = Features(cad_xyz, feats, feats[0])
-    result = ENGINE.register(query, cad, g=2, seed=0)
+    result = ENGINE.register(query, cad, g=2, options=RegisterOptions(seed=0))
     assert result.found and result.reason == ""
     assert rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)]) < 0.5
     assert np.linalg.norm(result.translation - trans) < 0.005
@@ -52,7 +58,7 @@ def test_fpfh_recovers_a_random_pose_of_a_resampled_shape(category, g, seed):
     rot, trans = _pose(seed)
     # Another sampling of the surface: no query point coincides with a CAD point.
     query = extractor.extract(shape.sample(5000, seed=seed + 1000) @ rot.T + trans)
-    result = ENGINE.register(query, cad, g=g, seed=0)
+    result = ENGINE.register(query, cad, g=g, options=RegisterOptions(seed=0))
     assert result.found
     err = rotation_error_up_to_symmetry(result.rotation, rot, shape.rotations_about_up())
     assert err < 3.0
@@ -74,7 +80,7 @@ def _resampled_table():
 
 def test_same_seed_same_pose_and_every_candidate_is_reported():
     query, cad = _resampled_table()
-    a, b = (ENGINE.register(query, cad, g=4, seed=9) for _ in range(2))
+    a, b = (ENGINE.register(query, cad, g=4, options=RegisterOptions(seed=9)) for _ in range(2))
     assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
     # One unconstrained set plus the 8 cyclic part mappings of G = 4.
     assert len(a.candidates) == 9 and a.candidates[0].mapping is None
@@ -117,7 +123,7 @@ def test_a_model_without_a_finalist_set_still_gets_its_best_screened_pose():
     query = extractor.extract(generate("table", 6).sample(4000, seed=1) @ rot.T + trans)
     cads = [(extractor.extract(generate("table", i).sample(4000, seed=0)), 4) for i in (6, 7)]
     engine = RegistrationEngine(replace(ENGINE.params, finalists=1))
-    results, _ = engine.register_many(query, cads, seed=0)
+    results, _ = engine.register_many(query, cads, RegisterOptions(seed=0))
     assert all(r.found and np.isfinite(r.scd) for r in results)
     scored = [[c for c in r.candidates if not c.screened_out] for r in results]
     assert sorted(len(s) for s in scored) == [1, 1]  # the finalist, and the other's best
@@ -139,9 +145,9 @@ def test_the_answers_are_the_same_on_any_number_of_threads(options):
         (extractor.extract(generate("chair", 2).sample(4000, seed=0)), 2),
     ]
     answers = [
-        RegistrationEngine(ENGINE.params, threads=n).register_many(query, cads, seed=3, **options)[
-            0
-        ]
+        RegistrationEngine(ENGINE.params, threads=n).register_many(
+            query, cads, RegisterOptions(seed=3, **options)
+        )[0]
         for n in (1, 3)
     ]
     for one, three in zip(*answers, strict=True):
@@ -186,7 +192,9 @@ def test_geometric_verification_picks_the_pose_that_fits_the_shape():
         engine = RegistrationEngine(replace(params, verify_poses=verify))
         errors[verify] = [
             rotation_error_up_to_symmetry(
-                engine.register(query, cad, g=1, seed=s).rotation, rot, [np.eye(3)]
+                engine.register(query, cad, g=1, options=RegisterOptions(seed=s)).rotation,
+                rot,
+                [np.eye(3)],
             )
             for s in range(6)
         ]
@@ -200,7 +208,7 @@ def test_without_symmetry_only_the_unconstrained_set_is_tried():
     extractor = ClassicalExtractor()
     cad = extractor.extract(shape.sample(3000, seed=0))
     query = extractor.extract(shape.sample(3000, seed=1))
-    result = engine.register(query, cad, g=2, seed=0)
+    result = engine.register(query, cad, g=2, options=RegisterOptions(seed=0))
     assert len(result.candidates) == 1 and not result.used_symmetry
 
 
@@ -209,8 +217,10 @@ def test_past_the_deadline_verification_is_skipped_and_the_result_says_so():
     engine = RegistrationEngine(
         EngineParams(ransac=RansacParams(distance=0.045), use_symmetry=False)
     )
-    late = engine.register(query, cad, g=1, seed=0, deadline=time.perf_counter() - 1.0)
-    on_time = engine.register(query, cad, g=1, seed=0)
+    late = engine.register(
+        query, cad, g=1, options=RegisterOptions(seed=0, deadline=time.perf_counter() - 1.0)
+    )
+    on_time = engine.register(query, cad, g=1, options=RegisterOptions(seed=0))
     assert late.timed_out and not on_time.timed_out
     # Without verification, the pose with the most feature inliers stands: the half turn.
     assert rotation_error_up_to_symmetry(late.rotation, _pose(7)[0], [np.eye(3)]) > 170.0
@@ -223,7 +233,9 @@ def test_past_the_deadline_the_screened_sets_still_give_a_pose(threads):
     # whichever group of sets each thread runs.
     query, cad = _resampled_table()
     engine = RegistrationEngine(ENGINE.params, threads=threads)
-    late = engine.register(query, cad, g=4, seed=9, deadline=time.perf_counter() - 1.0)
+    late = engine.register(
+        query, cad, g=4, options=RegisterOptions(seed=9, deadline=time.perf_counter() - 1.0)
+    )
     assert late.found and late.timed_out and np.isfinite(late.scd)
     assert sum(not c.screened_out for c in late.candidates) == ENGINE.params.finalists
 
@@ -244,7 +256,7 @@ def test_principal_axes_poses_register_a_full_view_that_the_features_cannot():
     errors = {}
     for on in (True, False):
         result = RegistrationEngine(replace(params, principal_axes=on)).register(
-            query, cad, g=1, seed=0, refine=False
+            query, cad, g=1, options=RegisterOptions(seed=0, refine=False)
         )
         errors[on] = rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)])
     assert errors[True] < 0.1 and errors[False] > 15.0
@@ -266,7 +278,7 @@ def test_with_up_the_yaw_poses_register_a_full_view_that_the_features_cannot():
     errors = {}
     for yaws in (36, 0):
         result = RegistrationEngine(replace(params, up_yaws=yaws)).register(
-            query, cad, g=1, seed=0, up=up, refine=False
+            query, cad, g=1, options=RegisterOptions(seed=0, up=up, refine=False)
         )
         errors[yaws] = rotation_error_up_to_symmetry(result.rotation, rot, [np.eye(3)])
         assert np.allclose(result.rotation @ UP, up, atol=1e-6)  # upright either way

@@ -184,7 +184,7 @@ def describe(
 ) -> dict:
     """The run's configuration, as recorded in results.json and the report."""
     features = features_label(pipeline, [s.category for s in splits])
-    reranked = ", re-ranked" if pipeline.reranker.enabled else ""
+    reranked = ", re-ranked" if pipeline.retriever.reranker.enabled else ""
     return {
         "data": str(data) if data else "generated (model/shapes)",
         **options,

@@ -16,7 +16,7 @@ from service.geometry.rigid import (
     rotation_between,
     rotation_error_up_to_symmetry,
 )
-from service.pipeline import to_caller_units
+from service.units import result_to_caller as to_caller_units
 from service.registration.engine import (
     Candidate,
     EngineParams,

@@ -14,7 +14,7 @@ from service.geometry.rigid import (
 )
 from service.pipeline import Pipeline
 from service.pointcloud import voxel_downsample
-from service.rerank import RerankParams, ShapeReranker, aligned_chamfer, spread_subsample
+from service.retrieval.rerank import RerankParams, ShapeReranker, aligned_chamfer, spread_subsample
 
 VOXEL, TRUNCATE = 0.03, 0.12
 

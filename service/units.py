@@ -1,0 +1,37 @@
+"""The two units of a request: the caller's, and the category's canonical one (its models
+scaled to a median bounding-box diagonal of 1, category_scale), in which every stage runs, so
+that the voxel size and the thresholds mean the same in every catalog. A query goes in once
+(`to_canonical`); an answer comes out once (`hits_to_caller`, `result_to_caller`)."""
+
+from dataclasses import replace
+
+import numpy as np
+
+from service.registration.engine import RegistrationResult
+from service.retrieval.search import Hit
+
+
+def to_canonical(xyz: np.ndarray, scale: float) -> np.ndarray:
+    """Points in the caller's units -> the category's canonical units."""
+    return xyz / np.float32(scale)
+
+
+def hits_to_caller(hits: tuple[Hit, ...], scale: float) -> tuple[Hit, ...]:
+    """Canonical hits with their aligned Chamfer distances in the caller's units (descriptor
+    distances have none)."""
+    return tuple(h if h.chamfer is None else replace(h, chamfer=h.chamfer * scale) for h in hits)
+
+
+def result_to_caller(result: RegistrationResult, scale: float) -> RegistrationResult:
+    """A canonical-unit result with its lengths (p, SCDs) in the caller's units; R is unitless.
+    The per-set candidates stay canonical: they are diagnostics."""
+    return replace(
+        result,
+        translation=result.translation * scale,
+        scd=result.scd * scale,
+        scd_before_refine=result.scd_before_refine * scale,
+        other_poses=tuple(
+            replace(h, translation=h.translation * scale, scd=h.scd * scale)
+            for h in result.other_poses
+        ),
+    )

@@ -9,7 +9,7 @@ Why not a plain ThreadPoolExecutor.map: the calling thread works too, and it nev
 helper that has not started. The helpers are shared by the requests running at once: a map asks
 for helpers only while fewer maps than `threads` are running, so two requests at once on 2 cores
 run one thread each, as they would without helpers (a third thread would only take turns with
-them; docs/benchmarks.md, "Session 11", has the throughput either way). A request that
+them; docs/benchmarks.md, `python -m bench.ab`, has the throughput either way). A request that
 finds the helpers busy does all of its items itself, in the time the loop would take, instead
 of queueing behind another request. An item's answer does not depend on
 which thread ran it or in what order (each carries its own random generator), so the answers

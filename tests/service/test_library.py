@@ -13,7 +13,7 @@ from service.settings import Settings
 
 @pytest.fixture
 def library(small_index, tmp_path) -> CadLibrary:
-    """A library over a private copy of the session's small index (8 chairs, 8 tables)."""
+    """A library over a private copy of the test run's small index (8 chairs, 8 tables)."""
     index_dir = shutil.copytree(small_index, tmp_path / "index")
     settings = Settings(index_dir=index_dir, limits={"min_points": 32, "max_points": 20_000})
     return CadLibrary(Pipeline.from_settings(settings))

@@ -37,7 +37,7 @@ def test_open3d_baseline_repeats_a_seed_to_within_its_precision(chair):
     # Not bit for bit: Open3D's RANSAC runs on OpenMP threads, and on a busy machine repeats of
     # one seed return different hypotheses with the same or nearly the same inliers. 5 of 8
     # repeats once gave a pose that was not bit-identical (the same 839 inliers), and a
-    # session-7 run beside other jobs gave two poses 2.6 deg apart with equal inlier counts.
+    # run beside other jobs once gave two poses 2.6 deg apart with equal inlier counts.
     # What holds is the pose to within RANSAC's own precision (about 5 deg, the module note).
     cad = chair.sample(3000, seed=1)
     query = chair.sample(3000, seed=2) @ random_rotation(np.random.default_rng(5)).T

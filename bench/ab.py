@@ -35,8 +35,11 @@ from service.malloc import keep_freed_memory
 REPO = Path(__file__).resolve().parent.parent
 OURS = ("service", "model", "index", "bench")  # the packages that a version brings with it
 # Where a version keeps its benchmark pairs and the eval's warm-up: bench/ from 0.2.0, service/
-# before it (so that a revision from before the move can still be the base).
-LAYOUTS = (("bench.run", "bench.eval.runner"), ("service.bench", "service.eval.runner"))
+# before it (so that a 0.1.0 revision can still be the base).
+LAYOUTS = (
+    ("bench.pairs", "bench.eval.database"),
+    ("service.bench", "service.eval.runner"),
+)
 
 
 def load_pipeline(tree: Path, index: Path):

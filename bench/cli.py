@@ -18,7 +18,7 @@ import typer
 from service.cli import user_errors
 
 # The benchmark and the drills keep their own argument parsers (python -m bench.run and
-# bench/drill.py take the same arguments); `corsair bench --help` is theirs.
+# python -m bench.drill take the same arguments); `corsair bench --help` is theirs.
 PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True}
 
 
@@ -39,9 +39,9 @@ def bench(ctx: typer.Context) -> None:
 
 
 def drill(ctx: typer.Context) -> None:
-    """Reliability drills on loopback: load, soak, reload, SIGKILL, SIGTERM (bench/drill.py;
+    """Reliability drills on loopback: load, soak, reload, SIGKILL, SIGTERM (bench/drill/;
     --help for options). Exits 1 when a drill lost or failed a request."""
-    from bench.drill import main
+    from bench.drill.run import main
 
     sys.exit(main(ctx.args))
 

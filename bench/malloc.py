@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.run import Pair, check_catalog, make_pairs
+from bench.pairs import Pair, check_catalog, make_pairs
 from service import malloc
 from service.pipeline import Pipeline
 from service.settings import Settings

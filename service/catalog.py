@@ -10,7 +10,7 @@ from tqdm import tqdm
 from index.store import CadModel, CategoryData
 from service.errors import InvalidPointCloud
 from service.features.base import FeatureExtractor, category_scale
-from service.pointcloud import SUPPORTED_SUFFIXES, read_point_cloud
+from service.pointcloud.readers import SUPPORTED_SUFFIXES, read_point_cloud
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from service.features.base import FeatureExtractor
-from service.registration.engine import EngineParams, RegistrationEngine
+from service.registration.engine import RegistrationEngine
+from service.registration.params import EngineParams
 from service.registration.ransac import RansacParams
 from service.settings import Settings
 

@@ -20,7 +20,7 @@ from service.errors import (
 )
 from service.features.base import FeatureExtractor, category_scale
 from service.pipeline import Pipeline
-from service.pointcloud import as_points
+from service.pointcloud.validation import as_points
 
 # cad_ids and category names become file and folder names: no separators, no leading dot.
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
@@ -70,8 +70,9 @@ class CadLibrary:
         symmetry_classes: int | None = None,
         source: str = "http-upload",
     ) -> ModelWrite:
-        """Encode `points` (array-like N x 3, the CAD model's own frame and units) and store it
-        as `cad_id` of `category`, replacing a model of that id; a new category is created with
+        """Encode `points` (array-like N x 3, the CAD model's own frame and units, or an
+        upload's ValidatedPoints, which as_points only counts) and store it as `cad_id` of
+        `category`, replacing a model of that id; a new category is created with
         G = `symmetry_classes` if given, else the configured G of that category name."""
         check_name("cad_id", cad_id)
         check_name("category", category)

@@ -33,6 +33,10 @@ class ModelCache:
             self._entries[key] = (weakref.ref(feats, drop), seg)
         return seg
 
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._entries)
+
     def _drop(self, key, _ref) -> None:
         with self._lock:
             self._entries.pop(key, None)

@@ -13,9 +13,11 @@ from index.store import CadIndex, CategoryIndex
 from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
 from service.factories import Extractors, get_engine, get_extractors, limit_blas_threads
 from service.features.base import FeatureExtractor, Features
-from service.pointcloud import as_points
+from service.pointcloud.validation import as_points
 from service.quality import assess, extent_warning
-from service.registration.engine import RegisterOptions, RegistrationEngine, RegistrationResult
+from service.registration.engine import RegistrationEngine
+from service.registration.params import RegisterOptions
+from service.registration.results import RegistrationResult
 from service.retrieval.rerank import RerankParams, ShapeReranker
 from service.retrieval.search import Hit, Retriever, model_features, retrieval_margin
 from service.settings import Settings
@@ -81,9 +83,11 @@ class Pipeline:
         self.settings = settings
         limit_blas_threads(settings)  # process-wide: what serving runs with, eval and bench too
         r = settings.retrieval
+        # The re-ranking reads the distance fields that registration verifies with: one
+        # CadGeometry, one field per model.
         reranker = ShapeReranker(
             RerankParams(r.rerank_pool, r.rerank_points, r.rerank_descriptor_weight),
-            engine.distance_field,
+            engine.geometry.distance_field,
         )
         self.retriever = Retriever(r, reranker)
         # Held by whoever writes the index folder and swaps the result in (the library) and by
@@ -185,7 +189,9 @@ class Pipeline:
             shortlist = hits_to_caller(hits, cat.scale)
             margin = retrieval_margin(shortlist)
             top_k = self.settings.retrieval.default_top_k if top_k is None else top_k
-            tried = [(h.cad_id, h.distance) for h in shortlist[:top_k]]
+            tried: list[tuple[str, float | None]] = [
+                (h.cad_id, h.distance) for h in shortlist[:top_k]
+            ]
         else:
             watch.lap("retrieve")
             margin, tried = None, [(cad_id, None)]

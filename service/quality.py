@@ -6,7 +6,7 @@ import numpy as np
 
 from index.store import CategoryIndex
 from service.features.base import bbox_diagonal
-from service.registration.engine import RegistrationResult
+from service.registration.results import RegistrationResult
 from service.settings import Settings
 
 # Median bounding-box diagonal of each category's models, computed once per loaded category.

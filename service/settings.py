@@ -45,8 +45,9 @@ class RetrievalSettings(BaseModel):
     default_top_k: PositiveInt = 3  # /register tries this many retrieved models, keeps the best SCD
     max_top_k: PositiveInt = 10
     max_candidates: PositiveInt = 10_000  # length of a request's `candidates` pool
-    # Re-ranking (service/retrieval/rerank.py): this many descriptor neighbours are aligned to the query
-    # and ordered by aligned Chamfer distance fused with the descriptor distance; 0 = off.
+    # Re-ranking (service/retrieval/rerank.py): this many descriptor neighbours are aligned to
+    # the query and ordered by aligned Chamfer distance fused with the descriptor distance;
+    # 0 = off.
     rerank_pool: int = Field(20, ge=0, le=100)
     rerank_points: int = Field(256, ge=8)  # subsample of each side in the Chamfer terms
     rerank_descriptor_weight: float = Field(0.5, ge=0.0)

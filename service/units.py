@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from service.registration.engine import RegistrationResult
+from service.registration.results import RegistrationResult
 from service.retrieval.search import Hit
 
 

@@ -114,7 +114,7 @@ def test_the_compiled_kernels_are_cached_where_the_service_user_can_write():
     runtime = stage("runtime")
     user = runtime.index(("USER", "corsair"))
     (compile_step,) = [
-        i for i, (k, a) in enumerate(runtime) if k == "RUN" and "service.registration.kernels" in a
+        i for i, (k, a) in enumerate(runtime) if k == "RUN" and "service.geometry.kernels" in a
     ]
     assert compile_step > user
     assert image_env()["NUMBA_CACHE_DIR"].startswith("/home/corsair/")
@@ -125,7 +125,7 @@ def test_the_compiled_kernels_are_cached_where_the_service_user_can_write():
         if "@compiled(" in path.read_text()
     }
     imported = set(re.findall(r"service(?:\.\w+)+", runtime[compile_step][1]))
-    cellgrid = {"service.cellgrid"}  # imported by the registration kernels
+    cellgrid = {"service.cellgrid"}  # imported by the ICP kernels (and geometry.distance)
     assert compiling - cellgrid <= imported, compiling - cellgrid - imported
 
 

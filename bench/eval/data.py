@@ -14,7 +14,7 @@ import numpy as np
 
 from bench.eval.metrics import MIN_SYMMETRY_POINTS, detect_rotation_order, symmetry_centre
 from service.catalog import model_files
-from service.pointcloud import read_point_cloud
+from service.pointcloud.readers import read_point_cloud
 
 log = logging.getLogger("corsair.eval")
 

@@ -2,21 +2,23 @@
 
 A multipart request carries the cloud as the file part `file` (.ply .pcd .npy .xyz .pts, or a
 mesh) and every other field as a form field; `points` must then be absent. Both forms end in the
-same pydantic model, so routes see one body type.
+same pydantic model, so routes see one body type: an upload's `points` is the file's cloud,
+already read into an array and validated (ValidatedPoints), never re-encoded for the wire.
 """
 
 import json
+from functools import cache
 from pathlib import PurePath
 from typing import TypeVar
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, InstanceOf, ValidationError, create_model
 
-from service.api.points import encode_points
 from service.errors import InvalidRequest
-from service.pointcloud import read_point_cloud_bytes
+from service.pointcloud.readers import read_point_cloud_bytes
+from service.pointcloud.validation import ValidatedPoints
 
 Body = TypeVar("Body", bound=BaseModel)
 FILE_FIELD = "file"
@@ -121,8 +123,17 @@ async def _parse_multipart(request: Request, model: type[Body], max_points: int)
         raise InvalidRequest("send the cloud either as the 'file' part or as 'points', not both")
     fields = {k: v for k, v in form.items() if k != FILE_FIELD and isinstance(v, str)}
     suffix = PurePath(upload.filename or "").suffix
+    # Read and validated here, by as_points, which names the file in its errors.
     xyz = read_point_cloud_bytes(await upload.read(), suffix, max_points=max_points)
-    return _validate(model, {**_decode_form_fields(fields), "points": encode_points(xyz)})
+    points = ValidatedPoints(xyz)
+    return _validate(_with_file_points(model), {**_decode_form_fields(fields), "points": points})
+
+
+@cache
+def _with_file_points(model: type[Body]) -> type[Body]:
+    """`model` whose `points` is an upload's cloud as read from its file: taken as it is."""
+    name = f"{model.__name__}FromFile"
+    return create_model(name, __base__=model, points=(InstanceOf[ValidatedPoints], ...))
 
 
 def _decode_form_fields(fields: dict[str, str]) -> dict:

@@ -3,6 +3,9 @@
 The base64 form is ``{"dtype": "float32", "shape": [N, 3], "data": "<base64>"}``: the raw
 little-endian, C-order bytes of the array (numpy: ``base64.b64encode(a.astype("<f4").tobytes())``).
 It is about 4x smaller than JSON lists and parses with no per-number work.
+
+`decode_points` is the API layer's one decoding of a request's points; their validation is
+as_points' (Pipeline.encode, CadLibrary.add), once.
 """
 
 import base64
@@ -13,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, Field, StrictFloat
 
 from service.errors import InvalidPointCloud, TooManyPoints
+from service.pointcloud.validation import ValidatedPoints
 
 _DTYPES = {"float32": "<f4", "float64": "<f8"}
 
@@ -31,8 +35,14 @@ POINTS_DESCRIPTION = (
 )
 
 
-def decode_points(points: Points, max_points: int | None = None) -> np.ndarray | list:
-    """The array behind either wire form (lists are returned as they are, for as_points)."""
+def decode_points(
+    points: Points | ValidatedPoints, max_points: int | None = None
+) -> np.ndarray | list | ValidatedPoints:
+    """The points of a request body, as as_points takes them: the base64 form decoded to an
+    array (a read-only view of its bytes, checked only as far as decoding needs: the shape it
+    claims, the count against `max_points` before decoding, the base64, the byte length).
+    Lists, which pydantic has parsed, and an upload's cloud, read and validated from its file
+    (parse_body), are returned as they are."""
     if not isinstance(points, EncodedPoints):
         return points
     n, cols = points.shape
@@ -54,7 +64,8 @@ def decode_points(points: Points, max_points: int | None = None) -> np.ndarray |
 
 
 def encode_points(xyz: np.ndarray, dtype: str = "float32") -> dict:
-    """The base64 wire form of xyz (N, 3), as a JSON-ready dict."""
+    """The base64 wire form of xyz (N, 3), as a JSON-ready dict: what a caller sends (tests,
+    benchmarks); the service itself never re-encodes a cloud."""
     arr = np.ascontiguousarray(xyz, dtype=_DTYPES[dtype])
     return {
         "dtype": dtype,

@@ -8,7 +8,7 @@ import numpy as np
 
 from service.errors import InvalidPointCloud
 from service.features.base import MIN_VOXELS, Features
-from service.pointcloud import voxel_downsample
+from service.pointcloud.voxels import voxel_downsample
 
 # Shape-distribution bins, in canonical units (objects with a bounding-box diagonal of about 1).
 _D2_BINS = np.linspace(0.0, 1.2, 25)

@@ -5,7 +5,7 @@ from pykdtree.kdtree import KDTree
 from scipy import ndimage
 
 from service.cellgrid import CellGrid
-from service.registration import kernels
+from service.geometry import kernels
 
 
 class NearestPoint:

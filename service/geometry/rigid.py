@@ -5,7 +5,7 @@ Pose convention everywhere: ``query ≈ R @ cad + p`` (R, p place the CAD model 
 
 import numpy as np
 
-from service.registration import kernels
+from service.geometry import kernels
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -2,11 +2,14 @@
 CAD points within the ICP distance, on the cell grid of the model's scorer (scd.BoundedNearest);
 with the rigid fit the whole loop is one compiled call (kernels.icp_rigid)."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from service.geometry.distance import ChamferScorer
 from service.geometry.rigid import kabsch
-from service.registration import kernels
+from service.registration.kernels import icp as kernels
+from service.registration.results import RegistrationResult
 
 
 def icp_refine(
@@ -45,6 +48,27 @@ def icp_refine(
         if converged:
             break
     return rot, trans
+
+
+def polish(
+    query_xyz: np.ndarray,
+    cad_xyz: np.ndarray,
+    scorer: ChamferScorer,
+    result: RegistrationResult,
+    max_distance: float,
+    iterations: int,
+    fit=kabsch,
+) -> RegistrationResult:
+    """The registration's last step: icp_refine of the picked pose on the whole query, kept
+    (refined=True) only when it lowers the exact SCD."""
+    r2, t2 = icp_refine(
+        query_xyz, cad_xyz, scorer, result.rotation, result.translation,
+        max_distance, iterations, fit,
+    )  # fmt: skip
+    scd2 = scorer.scd(query_xyz, r2, t2)
+    if scd2 >= result.scd:
+        return result
+    return replace(result, rotation=r2, translation=t2, scd=scd2, refined=True)
 
 
 def _close(a: np.ndarray, b: np.ndarray, atol: float) -> bool:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from service.registration import kernels
+from service.registration.kernels import matching as kernels
 
 _MAX_ENTRIES = 16_000_000  # float32 distances held at once (64 MB)
 

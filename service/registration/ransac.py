@@ -1,5 +1,5 @@
 """A seeded RANSAC over 3-point correspondence samples, batched, its inner loops compiled
-(kernels.py).
+(kernels/ransac.py).
 
 Why our own: Open3D's correspondence RANSAC is multi-threaded and gives different answers from
 run to run; this one is bit-identical for a seed whatever the thread count, and batched so that
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.geometry.rigid import kabsch
-from service.registration import kernels
+from service.registration.kernels import ransac as kernels
 
 
 @dataclass(frozen=True)

@@ -109,4 +109,3 @@ def retrieval_margin(hits: tuple[Hit, ...]) -> float | None:
     if first.chamfer is not None and second.chamfer is not None:
         return second.chamfer - first.chamfer
     return second.distance - first.distance
-

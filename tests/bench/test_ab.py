@@ -4,14 +4,14 @@ only which rows there are, and that one version against itself gives the same an
 import pytest
 
 from bench import ab as bench_ab
-from bench import run as bench
+from bench.pairs import make_pairs
 from service.pipeline import Pipeline
 
 
 @pytest.mark.parametrize("top_k", [0, 1])
 def test_two_versions_register_every_pair_in_turn_and_each_stage_is_compared(settings, top_k):
     base, new = Pipeline.from_settings(settings), Pipeline.from_settings(settings)
-    pairs = [p for p in bench.make_pairs(4, 1500) if p.cad_id in base.category(p.category)]
+    pairs = [p for p in make_pairs(4, 1500) if p.cad_id in base.category(p.category)]
     assert pairs, "the small index holds the first generated models"
     report = bench_ab.compare(base, new, pairs, top_k=top_k, passes=1)
     stages = {(category, stage) for category, stage, *_ in report["rows"]}

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from bench import malloc as bench_malloc
-from bench import run as bench
+from bench.pairs import make_pairs
 from service.pipeline import Pipeline
 
 glibc = pytest.mark.skipif(
@@ -20,7 +20,7 @@ glibc = pytest.mark.skipif(
 @pytest.mark.parametrize("top_k", [0, 1])
 def test_each_category_gets_both_settings_and_their_ratio(settings, top_k, monkeypatch):
     pipeline = Pipeline.from_settings(settings)
-    pairs = [p for p in bench.make_pairs(4, 1500) if p.cad_id in pipeline.category(p.category)]
+    pairs = [p for p in make_pairs(4, 1500) if p.cad_id in pipeline.category(p.category)]
     assert pairs, "the small index holds the first generated models"
     calls = []
     real = bench_malloc.set_thresholds

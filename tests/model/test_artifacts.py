@@ -11,7 +11,7 @@ from model.shapes import generate
 from service.factories import get_engine, get_extractors
 from service.features.learned import LearnedExtractor, read_manifest
 from service.geometry.rigid import random_rotation, rotation_error_up_to_symmetry
-from service.registration.engine import RegisterOptions
+from service.registration.params import RegisterOptions
 from service.settings import Settings, shipped_models
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "model" / "artifacts"

@@ -1,11 +1,12 @@
 """Faults on a real `corsair serve`: the index reloaded under load, SIGKILL during uploads,
-SIGTERM with requests in flight. bench/drill.py runs the same drills longer."""
+SIGTERM with requests in flight. `corsair drill` (bench/drill/) runs the same drills longer."""
 
 import shutil
 
 import pytest
 
-from bench.drill import kill_drill, reload_drill, start_server, term_drill
+from bench.drill.faults import kill_drill, reload_drill, term_drill
+from bench.drill.server import start_server
 from index.store import MANIFEST, CadIndex
 
 pytestmark = pytest.mark.slow

@@ -1,12 +1,13 @@
 """Load on a real `corsair serve` over loopback: about twice its capacity for a fixed time, then
-a closed-loop run of small requests for memory. bench/drill.py runs the same drills
+a closed-loop run of small requests for memory. `corsair drill` (bench/drill/) runs the same drills
 longer (`make drill`); docs/reliability.md has its figures."""
 
 import shutil
 
 import pytest
 
-from bench.drill import load_drill, p99_bound, soak_drill, start_server
+from bench.drill.load import load_drill, p99_bound, soak_drill
+from bench.drill.server import start_server
 
 pytestmark = pytest.mark.slow
 LOAD_SECONDS = 3.0

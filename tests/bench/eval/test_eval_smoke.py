@@ -10,9 +10,9 @@ from typer.testing import CliRunner
 
 from bench.eval import run
 from bench.eval.data import load_folder, symmetry_summary
+from bench.eval.database import build_index, load, pipelines
 from bench.eval.methods import features_label
 from bench.eval.report import table3_md, timing_md
-from bench.eval.runner import build_index, load, pipelines
 from bench.eval.tables import FULL
 from service.cli import command_line
 from service.factories import get_extractors

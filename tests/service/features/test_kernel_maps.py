@@ -11,7 +11,7 @@ from service.features.kernel_maps import (
     build_kernel_maps,
     voxelise,
 )
-from service.pointcloud import voxel_downsample
+from service.pointcloud.voxels import voxel_downsample
 
 
 def _reference(coords, batch):

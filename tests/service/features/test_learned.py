@@ -10,7 +10,7 @@ from service.errors import InvalidPointCloud
 from service.factories import get_extractor
 from service.features.base import MIN_VOXELS
 from service.features.learned import LearnedExtractor, file_sha256, manifest_path, read_manifest
-from service.pointcloud import voxel_downsample
+from service.pointcloud.voxels import voxel_downsample
 from service.settings import Settings
 
 VOXEL = 0.03

@@ -7,30 +7,28 @@ import pytest
 
 from model.shapes import generate
 from service.geometry.distance import ChamferScorer
+from service.geometry.kernels import kabsch_from_moments, pair_moments
 from service.geometry.rigid import (
     kabsch,
     kabsch_about_axis,
     random_rotation,
     rotation_error_deg,
 )
-from service.registration import kernels
 from service.registration.icp import icp_refine
 
 REACH = 0.06
 
 
 def _python_icp(query, cad, scorer, rot, trans, reach, steps):
-    """The per-step numpy loop kernels.icp_rigid replaced."""
+    """The per-step numpy loop kernels/icp.py's icp_rigid replaced."""
     query64, cad64 = query.astype(np.float64), cad.astype(np.float64)
     for _ in range(steps):
         dist, nearest = scorer.nearest(query, rot, trans, bound=reach)
         close = dist < reach
-        n, cad_mean, query_mean, cov = kernels.pair_moments(
-            cad64, query64, nearest.astype(np.int64), close
-        )
+        n, cad_mean, query_mean, cov = pair_moments(cad64, query64, nearest.astype(np.int64), close)
         if n < 3:
             break
-        new_rot, new_trans = kernels.kabsch_from_moments(cad_mean, query_mean, cov)
+        new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
         moved = not (
             np.all(np.abs(new_rot - rot) <= 1e-5 + 1e-5 * np.abs(rot))
             and np.all(np.abs(new_trans - trans) <= 1e-6 + 1e-5 * np.abs(trans))

@@ -13,7 +13,7 @@ from service.geometry.rigid import (
     rotation_about,
 )
 from service.pipeline import Pipeline
-from service.pointcloud import voxel_downsample
+from service.pointcloud.voxels import voxel_downsample
 from service.retrieval.rerank import RerankParams, ShapeReranker, aligned_chamfer, spread_subsample
 
 VOXEL, TRUNCATE = 0.03, 0.12

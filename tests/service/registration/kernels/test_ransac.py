@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from service.geometry.kernels import kabsch_from_moments, pair_moments
 from service.geometry.rigid import random_rotation
-from service.registration import kernels
+from service.registration.kernels import ransac as kernels
 from service.registration.ransac import RansacParams, _guided_numbers
 
 THR_SQ = 0.045**2
@@ -114,48 +115,15 @@ def test_kernels_refuse_arrays_of_another_type_or_layout():
         kernels.count_inliers(np.zeros((10, 3)).T, rows, rot, trans, THR_SQ)  # not C-ordered
 
 
-def test_pair_moments_fit_what_kabsch_fits_on_the_gathered_pairs():
-    """RANSAC's refinement (fixed pairs, the identity index) and an ICP step (nearest indices,
-    some points repeated, some left out) fit from the moments what kabsch fits on the pairs."""
-    from service.geometry.rigid import kabsch, kabsch_from_moments
-
-    rng = np.random.default_rng(5)
-    src, dst = _correspondences(rng, m=500)
-    for index in (np.arange(500), rng.integers(0, 500, size=500)):
-        keep = rng.random(500) < 0.4
-        n, src_mean, dst_mean, cov = kernels.pair_moments(src, dst, index, keep)
-        s, d = src[index[keep]], dst[keep]
-        assert n == keep.sum()
-        np.testing.assert_allclose(src_mean, s.mean(0), atol=1e-12)
-        np.testing.assert_allclose(cov, (s - s.mean(0)).T @ (d - d.mean(0)), atol=1e-10)
-        fitted = kabsch_from_moments(src_mean, dst_mean, cov)
-        for got, want in zip(fitted, kabsch(s, d), strict=True):
-            np.testing.assert_allclose(got, want, atol=1e-10)
-    assert kernels.pair_moments(src, dst, np.arange(500), np.zeros(500, bool))[0] == 0
-
-
 def _kabsch_from_moments_numpy(src_mean, dst_mean, cov):
-    """The numpy code kernels.kabsch_from_moments replaced."""
+    """The numpy code kernels.kabsch_from_moments replaced (a copy of
+    tests/service/geometry/test_kernels.py)."""
     u, _, vt = np.linalg.svd(cov)
     rot = vt.T @ u.T
     if np.linalg.det(rot) < 0:
         vt[2] = -vt[2]
         rot = vt.T @ u.T
     return rot, dst_mean - rot @ src_mean
-
-
-def test_compiled_kabsch_from_moments_is_numpys_to_the_bit():
-    rng = np.random.default_rng(8)
-    covs = [rng.normal(size=(3, 3)) for _ in range(200)]
-    covs.append(np.diag([1.0, 1.0, -1.0]))  # a reflection: the last axis flips
-    covs.append(np.diag([2.0, 1.0, 0.0]))  # a planar set: rank 2
-    for cov in covs:
-        src_mean, dst_mean = rng.normal(size=3), rng.normal(size=3)
-        got = kernels.kabsch_from_moments(src_mean, dst_mean, cov)
-        want = _kabsch_from_moments_numpy(src_mean, dst_mean, cov.copy())
-        for g, w in zip(got, want, strict=True):
-            assert np.array_equal(g, w)
-        assert np.linalg.det(got[0]) > 0
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
@@ -180,7 +148,7 @@ def _refine_reference(src, dst, rot, trans, thr_sq, rounds):
     rows = (np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T))
     inliers = kernels.inlier_mask(*rows, rot, trans, thr_sq)
     for _ in range(rounds):
-        _, sm, dm, cov = kernels.pair_moments(src, dst, np.arange(len(src)), inliers)
+        _, sm, dm, cov = pair_moments(src, dst, np.arange(len(src)), inliers)
         new_rot, new_trans = _kabsch_from_moments_numpy(sm, dm, cov)
         new_inliers = kernels.inlier_mask(*rows, new_rot, new_trans, thr_sq)
         if new_inliers.sum() < inliers.sum():
@@ -197,8 +165,8 @@ def test_the_compiled_polish_is_the_python_loop_to_the_bit(seed):
     rng = np.random.default_rng(seed)
     src, dst = _correspondences(rng, m=800, inlier_fraction=0.4)
     # A rough start: the true pose, turned a little.
-    true_rot, true_trans = kernels.kabsch_from_moments(
-        *kernels.pair_moments(src, dst, np.arange(800), np.ones(800, bool))[1:]
+    true_rot, true_trans = kabsch_from_moments(
+        *pair_moments(src, dst, np.arange(800), np.ones(800, bool))[1:]
     )
     start = random_rotation(rng) if seed == 2 else true_rot  # seed 2: a bad start
     for rounds in (0, 1, 3):

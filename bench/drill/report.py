@@ -1,0 +1,61 @@
+"""The drills' figures as a Markdown table, one row per drill, and that table written between the
+drill markers of a document (docs/reliability.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+DOC_BEGIN, DOC_END = "<!-- drill:begin -->", "<!-- drill:end -->"
+
+
+def table(results: dict) -> str:
+    """The figures as a Markdown table, one row per drill."""
+    rows = [
+        "| drill | what | tried | accepted | rejected (503) | failed | lost | other figures |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    what = {
+        "load": "POST /register at 2x capacity",
+        "soak": "POST /retrieve, closed loop",
+        "reload": "/register + /retrieve while the index is rewritten",
+        "kill": "POST /models, SIGKILL mid-upload, restart",
+        "term": "big /register in flight at SIGTERM",
+    }
+    for name, r in results["drills"].items():
+        lost = r["lost_models"] if name == "kill" else r["lost"]
+        extra = {
+            "load": lambda r: (f"single {r['single_request_median_s']} s, capacity "
+                               f"{r['capacity_rps']}/s, offered {r['offered_rps']}/s, served "
+                               f"{r['served_rps']}/s; p50 {r.get('p50_s')} s, p99 "
+                               f"{r.get('p99_s')} s (bound {r['p99_bound_s']} s)"),
+            "soak": lambda r: (f"RSS {r['rss_after_warmup_kb'] // 1024} MiB after warm-up, "
+                               f"{r['rss_end_kb'] // 1024} MiB at the end "
+                               f"({r['rss_growth_pct']:+.1f} %); p99 {r.get('p99_s')} s"),
+            "reload": lambda r: (f"{r['index_writes']} index writes, {r['reloads']} reloads "
+                                 f"({r['reload_retries']} retried); p99 {r.get('p99_s')} s"),
+            "kill": lambda r: (f"{r['kills']} kills; {r['acknowledged']} acknowledged, "
+                               f"{r['unanswered']} cut off by a kill (of which "
+                               f"{r['committed_anyway']} committed anyway); "
+                               f"{r['kills_mid_write']} kills mid-write; broken restarts "
+                               f"{r['broken_restarts']}"),
+            "term": lambda r: (f"exit code {r['exit_code']} after {r['exit_after_s']} s; "
+                               f"graceful shutdown logged: {r['graceful_shutdown_logged']}"),
+        }[name](r)  # fmt: skip
+        rows.append(
+            f"| {name} | {what[name]} | {r['tried']} | {r['accepted']} | {r['rejected']} | "
+            f"{r['failed']} | {lost} | {extra} |"
+        )
+    return "\n".join(rows)
+
+
+def write_doc(doc: Path, results: dict, command: str) -> None:
+    text = doc.read_text()
+    if DOC_BEGIN not in text or DOC_END not in text:
+        raise SystemExit(f"{doc} has no {DOC_BEGIN} ... {DOC_END} block to fill")
+    m = results["machine"]
+    block = (
+        f"{DOC_BEGIN}\n`{command}`, {results['date']}, on {m['cpus']} CPUs ({m['platform']}, "
+        f"Python {m['python']}):\n\n{table(results)}\n{DOC_END}"
+    )
+    head, rest = text.split(DOC_BEGIN, 1)
+    doc.write_text(head + block + rest.split(DOC_END, 1)[1])

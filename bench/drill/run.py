@@ -1,0 +1,102 @@
+"""Reliability drills against a real `corsair serve` on loopback: load, soak, reload, kill, term.
+
+    corsair drill --requests 2000 --out docs/reliability.json --doc docs/reliability.md
+
+(`make drill`; `python -m bench.drill` takes the same arguments.)
+
+Every drill returns a dict of figures: requests tried, accepted (2xx), rejected (503 with
+Retry-After), failed (any other answer) and lost (no answer at all; for the kill drill: a model
+acknowledged with 2xx that is missing after the restart). The command writes them as JSON and,
+with --doc, as the table between the drill markers of docs/reliability.md. The tests in
+tests/reliability run the same drills, smaller, and assert on the same figures.
+
+Only the loopback interface is used; each drill starts its own server on a free port, on its own
+copy of a generated index (8 chairs, 8 tables), and stops it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from bench.drill.faults import kill_drill, reload_drill, term_drill
+from bench.drill.load import load_drill, soak_drill
+from bench.drill.report import table, write_doc
+from bench.drill.server import Server, build_index, start_server
+
+
+def _fresh(base: Path, name: str, index: Path) -> Path:
+    return Path(shutil.copytree(index, base / name / "index"))
+
+
+def run_all(requests: int, load_seconds: float, kills: int, work: Path) -> dict:
+    index = build_index(work / "built")
+    drills: list[tuple[str, Callable[[], dict]]] = []
+
+    def with_server(name: str, drill: Callable[[Server, Path], dict], **settings) -> dict:
+        index_dir = _fresh(work, name, index)
+        server = start_server(index_dir, work / f"{name}.log", **settings)
+        try:
+            return drill(server, index_dir)
+        finally:
+            server.stop()
+
+    drills = [
+        ("load", lambda: with_server("load", lambda s, _: load_drill(s, seconds=load_seconds))),
+        ("soak", lambda: with_server("soak", lambda s, _: soak_drill(s, requests=requests))),
+        ("reload", lambda: with_server("reload", lambda s, d: reload_drill(s, d),
+                                       reload_interval_s=0.2)),
+        ("kill", lambda: kill_drill(_fresh(work, "kill", index), work / "kill.log", rounds=kills)),
+        ("term", lambda: with_server("term", lambda s, _: term_drill(s))),
+    ]  # fmt: skip
+    results = {}
+    for name, drill in drills:
+        print(f"drill {name} ...", file=sys.stderr, flush=True)
+        results[name] = drill()
+        print(json.dumps(results[name]), file=sys.stderr, flush=True)
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--requests", type=int, default=2000, help="soak drill: /retrieve count")
+    parser.add_argument("--load-seconds", type=float, default=10.0, help="load drill duration")
+    parser.add_argument("--kills", type=int, default=5, help="kill drill: SIGKILLs")
+    parser.add_argument("--out", type=Path, help="write the figures as JSON here")
+    parser.add_argument("--doc", type=Path, help="fill the drill block of this Markdown file")
+    args = parser.parse_args(argv)
+    command = "corsair drill " + " ".join(argv if argv is not None else sys.argv[1:])
+    with tempfile.TemporaryDirectory(prefix="corsair-drill-") as tmp:
+        drills = run_all(args.requests, args.load_seconds, args.kills, Path(tmp))
+    results = {
+        "command": command,
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+        },  # fmt: skip
+        "drills": drills,
+    }
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=2) + "\n")
+    if args.doc:
+        write_doc(args.doc, results, command)
+    print(table(results))
+    bad = [n for n, r in drills.items()
+           if r["server_errors"] or r["failed"] or (r["lost"] if n != "kill" else r["lost_models"])
+           or r.get("broken_restarts")]  # fmt: skip
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -184,34 +184,41 @@ class Pipeline:
         watch.lap("encode")
         # Retrieve the top_k models in global-feature space (Sec. IV-B, Eq. 9), re-ranked by
         # aligned Chamfer distance, unless the caller named one.
-        if cad_id is None:
-            hits = self.retriever.shortlist(cat, query, top_k, candidates, watch, options.up)
-            shortlist = hits_to_caller(hits, cat.scale)
-            margin = retrieval_margin(shortlist)
-            top_k = self.settings.retrieval.default_top_k if top_k is None else top_k
-            tried: list[tuple[str, float | None]] = [
-                (h.cad_id, h.distance) for h in shortlist[:top_k]
-            ]
-        else:
-            watch.lap("retrieve")
-            margin, tried = None, [(cad_id, None)]
+        tried, margin = self._to_register(cat, query, cad_id, top_k, candidates, watch, options)
         # Register each (Sec. IV-C, D): symmetry-aided matching (Algorithm 1), RANSAC, and the
-        # pose with the lowest single-direction Chamfer distance (SCD, Eq. 10).
-        models = [cat.get(cad) for cad, _ in tried]
-        cads = [
-            (model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes)
-            for m in models
-        ]  # fmt: skip
+        # pose with the lowest single-direction Chamfer distance (SCD, Eq. 10); the lowest SCD
+        # of all the models wins.
+        cads = [self._model(cat, cad, symmetry_classes) for cad, _ in tried]
         results, timing_ms = self.engine.register_many(query, cads, options)
         watch.add(timing_ms)
+        # Judge the winner in canonical units (the thresholds are in voxels); answer in the
+        # caller's.
+        return self._answer(cat, query, tried, results, margin, watch)
+
+    def _to_register(self, cat, query, cad_id, top_k, candidates, watch, options):
+        """[(cad_id, retrieval distance or None)] to register, and the retrieval margin (in the
+        caller's units; None when the caller named the model)."""
+        if cad_id is not None:
+            watch.lap("retrieve")
+            return [(cad_id, None)], None
+        hits = self.retriever.shortlist(cat, query, top_k, candidates, watch, options.up)
+        shortlist = hits_to_caller(hits, cat.scale)
+        top_k = self.settings.retrieval.default_top_k if top_k is None else top_k
+        return [(h.cad_id, h.distance) for h in shortlist[:top_k]], retrieval_margin(shortlist)
+
+    def _model(self, cat: CategoryIndex, cad_id: str, symmetry_classes: int | None):
+        """A model's features and its G: the request's, else the model's own, else the
+        category's."""
+        m = cat.get(cad_id)
+        return model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes
+
+    def _answer(self, cat, query, tried, results, margin, watch) -> Registration:
         attempts = [
             Attempt(cad, distance, result)
             for (cad, distance), result in zip(tried, results, strict=True)
         ]
         attempts.sort(key=lambda a: a.result.scd)  # failures (scd = inf) last, stable
-        # Judge the best in canonical units (the thresholds are in voxels); report in the
-        # caller's.
-        voxel = self.extractor_for(category).voxel_size
+        voxel = self.extractor_for(cat.category).voxel_size
         status, reason = assess(attempts[0].result, self.settings, voxel)
         attempts = [replace(a, result=result_to_caller(a.result, cat.scale)) for a in attempts]
         warnings = [extent_warning(query.xyz, cat)]
@@ -219,7 +226,7 @@ class Pipeline:
             warnings.append(TIMED_OUT)
         best, others = attempts[0], tuple(attempts[1:])
         return Registration(
-            category, status, reason, best, others, margin, tuple(w for w in warnings if w),
+            cat.category, status, reason, best, others, margin, tuple(w for w in warnings if w),
             watch.done(),
         )  # fmt: skip
 

@@ -70,10 +70,11 @@ def p99_bound(median: float) -> float:
     """How long an accepted request may take, from the single-request median: it waits behind
     at most MAX_QUEUED + MAX_CONCURRENT others, drained MAX_CONCURRENT at a time, each taking up
     to MAX_CONCURRENT x median while they share the CPU (no speed-up at all from the slots),
-    then runs itself likewise; x 1.5 for the client's and the scheduler's share of a busy
-    machine. Behind an unbounded queue at twice the capacity, the latency would grow with the
-    run's length and pass it within a few seconds."""
-    return 1.5 * (MAX_QUEUED + 2 * MAX_CONCURRENT) * median
+    then runs itself likewise; x 2 for the load generator, which runs on the same cores (a
+    thread per request, through the GIL), and the scheduler: at 30 ms a request, the client's
+    own share took the p99 to 13 medians. Behind an unbounded queue at twice the capacity, the
+    latency would grow with the run's length: a 3 s run ends about 1.5 s behind, 45 medians."""
+    return 2.0 * (MAX_QUEUED + 2 * MAX_CONCURRENT) * median
 
 
 def soak_drill(

@@ -32,7 +32,7 @@ def test_twice_the_capacity_is_served_or_refused_with_retry_after(server):
     assert r["accepted"] + r["rejected"] == r["tried"]
     assert r["rejected"] > 0, r  # the overload was real: the queue filled
     assert r["accepted"] >= 5, r  # and the service kept serving through it
-    # Bounded by the queue's length, relative to one request alone (drill.p99_bound): 12 x.
+    # Bounded by the queue's length, relative to one request alone (p99_bound): 16 x.
     assert r["p99_s"] <= p99_bound(r["single_request_median_s"]), r
 
 

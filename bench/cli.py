@@ -61,8 +61,12 @@ def evaluate(
     draws: Annotated[int, typer.Option(help="random poses (and views) per query")] = 1,
     seed: Annotated[int, typer.Option()] = 0,
     methods: Annotated[
-        str, typer.Option(help="comma-separated: open3d, nosym, sym, sym-icp")
-    ] = "open3d,nosym,sym,sym-icp",
+        str,
+        typer.Option(
+            help="comma-separated: open3d (FPFH + RANSAC), open3d-icp, fgr, fgr-icp, nosym, "
+            "sym, sym-icp"
+        ),
+    ] = "open3d,open3d-icp,fgr,fgr-icp,nosym,sym,sym-icp",
     cache: Annotated[bool, typer.Option(help="reuse OUT/index when it matches")] = False,
     gravity: Annotated[
         bool, typer.Option(help="give ours each query's true up direction (4-DoF search)")

@@ -1,6 +1,6 @@
-"""In process, on the benchmark's pairs: our engine against the Open3D FPFH + RANSAC baseline
-(taking turns on each pair), and the encoder time per object at several query sizes through the
-service's feature path (Pipeline.encode)."""
+"""In process, on the benchmark's pairs: our engine against Open3D's FPFH pipelines (RANSAC,
+RANSAC + ICP, FGR + ICP; taking turns on each pair), and the encoder time per object at several
+query sizes through the service's feature path (Pipeline.encode)."""
 
 import time
 from collections.abc import Callable, Sequence
@@ -58,18 +58,34 @@ def time_methods(
     }
 
 
+# Open3D's pipelines of the comparison, (solver, ICP polish): the tutorial's RANSAC, and RANSAC
+# or FGR polished by point-to-point ICP with our ICP's budget and reach (the refine settings).
+PEERS = {"open3d": ("ransac", False), "open3d-icp": ("ransac", True), "fgr-icp": ("fgr", True)}
+
+
 def compare_in_process(pipeline: Pipeline, pairs: list[Pair], repeats: int) -> dict[str, dict]:
     """Our pipeline (query encoding + symmetry-aided registration against the indexed model) and
-    Open3D (FPFH of both clouds + RANSAC), each told which CAD model to register, taking turns
-    on each pair."""
+    Open3D's (FPFH of both clouds + RANSAC or FGR, + ICP), each told which CAD model to
+    register, taking turns on each pair."""
+    refine = pipeline.settings.refine
 
     def ours(pair: Pair) -> np.ndarray:
         return pipeline.register(pair.query, pair.category, cad_id=pair.cad_id).best.result.rotation
 
-    def open3d(pair: Pair) -> np.ndarray:
-        return register_open3d(pair.query, pair.cad, seed=0)[0]
+    def peer(solver: str, icp: bool) -> Callable[[Pair], np.ndarray]:
+        iterations = refine.icp_iterations if icp else 0
+        reach = refine.icp_distance_voxels
 
-    return time_methods({"corsair": ours, "open3d": open3d}, pairs, repeats)
+        def solve(pair: Pair) -> np.ndarray:
+            return register_open3d(
+                pair.query, pair.cad, solver=solver, icp_iterations=iterations,
+                icp_reach_voxels=reach, seed=0,
+            )[0]  # fmt: skip
+
+        return solve
+
+    solvers = {"corsair": ours, **{name: peer(*how) for name, how in PEERS.items()}}
+    return time_methods(solvers, pairs, repeats)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -48,7 +48,12 @@ def markdown(report: dict) -> str:
         f"| RRE <= {SUCCESS_DEG:g} deg | median RRE deg |",
         "|---|---:|---:|---:|---:|",
     ]
-    names = {"corsair": "corsair (symmetry-aided)", "open3d": "Open3D FPFH + RANSAC 100k"}
+    names = {
+        "corsair": "corsair (symmetry-aided + ICP)",
+        "open3d": "Open3D FPFH + RANSAC 100k",
+        "open3d-icp": "Open3D FPFH + RANSAC 100k + ICP",
+        "fgr-icp": "Open3D FPFH + FGR + ICP",
+    }
     for key, row in report["in_process"].items():
         lines.append(
             f"| {names[key]} | {row['median_ms']} | {_per_category(row)} "
@@ -56,11 +61,11 @@ def markdown(report: dict) -> str:
         )
     lines += [
         "",
-        f"Time ratio corsair / Open3D: {report['ratio_ours_over_open3d']:.2f} (the two take "
-        "turns on each pair). Both times include "
+        f"Time ratio corsair / Open3D RANSAC + ICP: {report['ratio_ours_over_open3d']:.2f} (the "
+        "methods take turns on each pair). Every time includes "
         "the query's features (corsair: its category's extractor; Open3D: FPFH); Open3D's also "
-        "the CAD model's (corsair reads them from the index), and Open3D's pose is RANSAC only, "
-        "corsair's is ICP-polished.",
+        "the CAD model's (corsair reads them from the index). The +ICP rows polish with "
+        "corsair's ICP budget and reach (20 steps, pairs within 2 voxels).",
     ]
     lines += ["", *markdown_load(report), "", *markdown_encoder(report), ""]
     lines += markdown_memory(report)

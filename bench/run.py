@@ -57,7 +57,8 @@ def run(
         http, hits = time_http(url, pairs, repeats)
         load = time_load(url, pairs, opts.load_clients, opts.load_requests)
     in_process = compare_in_process(pipeline, pairs, repeats)
-    ratio = in_process["corsair"]["median_ms"] / in_process["open3d"]["median_ms"]
+    # Against the strongest peer: Open3D's tutorial pipeline, RANSAC + ICP.
+    ratio = in_process["corsair"]["median_ms"] / in_process["open3d-icp"]["median_ms"]
     categories = sorted(dict.fromkeys(p.category for p in pairs))
     encoder = time_encoder(pipeline, categories, opts.encode_sizes, opts.encode_repeats)
     memory = measure_memory(index, opts.memory_models)

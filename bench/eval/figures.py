@@ -8,7 +8,15 @@ import numpy as np
 
 from bench.eval.tables import GT_SIMILAR, RANDOM_POSITIVE, TOP1
 
-COLOURS = {"open3d": "tab:gray", "nosym": "tab:blue", "sym": "tab:red", "sym-icp": "tab:purple"}
+COLOURS = {
+    "open3d": "tab:gray",
+    "open3d-icp": "tab:brown",
+    "fgr": "tab:olive",
+    "fgr-icp": "tab:cyan",
+    "nosym": "tab:blue",
+    "sym": "tab:red",
+    "sym-icp": "tab:purple",
+}
 QUERY_COLOUR, CAD_COLOUR = "tab:orange", "tab:green"
 RENDER_POINTS = 1_500
 

@@ -2,7 +2,8 @@
 
 Each is timed around the whole call: ours encodes the query (and retrieves, when the protocol
 leaves the model to retrieval) and registers against the indexed features; Open3D computes the
-FPFH of both clouds and runs its RANSAC.
+FPFH of both clouds and runs its RANSAC or FGR, then, in the +ICP rows, its point-to-point ICP
+with our ICP's budget and reach (the settings' refine.icp_iterations and icp_distance_voxels).
 """
 
 import time
@@ -13,7 +14,8 @@ import numpy as np
 from bench.baselines.open3d_fpfh import register_open3d
 from service.pipeline import Pipeline
 
-METHODS = ("open3d", "nosym", "sym", "sym-icp")
+METHODS = ("open3d", "open3d-icp", "fgr", "fgr-icp", "nosym", "sym", "sym-icp")
+CLASSICAL = ("open3d", "open3d-icp", "fgr", "fgr-icp")  # Open3D's pipelines, no other_poses
 
 
 @dataclass(frozen=True)
@@ -51,8 +53,9 @@ class Ours:
 
 @dataclass(frozen=True)
 class Open3D:
-    """Open3D FPFH + RANSAC on the raw clouds; without a cad_id it takes our top-1 retrieval
-    (it has no retrieval of its own), timed with it."""
+    """Open3D FPFH + RANSAC or FGR on the raw clouds, ICP-polished when icp_iterations > 0;
+    without a cad_id it takes our top-1 retrieval (it has no retrieval of its own), timed
+    with it."""
 
     key: str
     label: str
@@ -60,6 +63,9 @@ class Open3D:
     cad_points: dict[tuple[str, str], np.ndarray]  # (category, cad_id) -> canonical xyz
     max_iterations: int
     seed: int
+    solver: str = "ransac"
+    icp_iterations: int = 0
+    icp_reach_voxels: float = 2.0
 
     def solve(self, points: np.ndarray, category: str, cad_id: str | None, up=None) -> Pose:
         """`up` is ignored: Open3D's RANSAC searches every rotation."""
@@ -71,7 +77,10 @@ class Open3D:
             points,
             self.cad_points[category, cad_id],
             voxel=self.pipeline.extractor_for(category).voxel_size * scale,
+            solver=self.solver,
             max_iterations=self.max_iterations,
+            icp_iterations=self.icp_iterations,
+            icp_reach_voxels=self.icp_reach_voxels,
             seed=self.seed,
         )
         ms = 1000 * (time.perf_counter() - start)
@@ -103,15 +112,18 @@ def build_methods(
     if unknown or not keys:
         raise ValueError(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
     ours = f"ours ({features_label(with_sym, [c for c, _ in cad_points])})"
+    refine = with_sym.settings.refine
+    icp = {"icp_iterations": refine.icp_iterations, "icp_reach_voxels": refine.icp_distance_voxels}
+    ransac = f"Open3D FPFH + RANSAC {open3d_iterations // 1000}k"
+
+    def open3d(key: str, label: str, **options) -> Open3D:
+        return Open3D(key, label, with_sym, cad_points, open3d_iterations, seed, **options)
+
     table = {
-        "open3d": lambda: Open3D(
-            "open3d",
-            f"Open3D FPFH + RANSAC {open3d_iterations // 1000}k",
-            with_sym,
-            cad_points,
-            open3d_iterations,
-            seed,
-        ),
+        "open3d": lambda: open3d("open3d", ransac),
+        "open3d-icp": lambda: open3d("open3d-icp", f"{ransac} + ICP", **icp),
+        "fgr": lambda: open3d("fgr", "Open3D FPFH + FGR", solver="fgr"),
+        "fgr-icp": lambda: open3d("fgr-icp", "Open3D FPFH + FGR + ICP", solver="fgr", **icp),
         "nosym": lambda: Ours("nosym", f"{ours} w/o sym", without_sym, False, seed),
         "sym": lambda: Ours("sym", f"{ours} w/ sym", with_sym, False, seed),
         "sym-icp": lambda: Ours("sym-icp", f"{ours} w/ sym + ICP", with_sym, True, seed),

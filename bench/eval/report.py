@@ -8,6 +8,7 @@ import numpy as np
 
 from bench.eval import paper
 from bench.eval.figures import plot_alignment, plot_rre_cdf
+from bench.eval.methods import CLASSICAL
 from bench.eval.tables import (
     D2,
     FULL,
@@ -195,7 +196,7 @@ def failures_md(result: dict) -> list[str]:
                                 f["not_found"],
                                 f.get("truth_fits_worse", "-"),
                                 f.get("right_among_other_poses", "-")
-                                if r["method"] != "open3d"
+                                if r["method"] not in CLASSICAL
                                 else "-",
                             ]
                         )  # fmt: skip

@@ -54,3 +54,18 @@ def test_time_encoder_uses_the_category_s_own_learned_model(per_category_setting
     assert out["chair"]["extractor"]["name"] == pipeline.extractor_for("chair").name
     assert out["chair"]["extractor"]["name"] != "classical-fpfh"
     assert out["table"]["extractor"]["name"] == "classical-fpfh"
+
+
+def test_ours_and_every_open3d_pipeline_register_the_same_pairs(settings):
+    from bench.inprocess import PEERS, compare_in_process
+    from bench.pairs import make_pairs
+    from service.pipeline import Pipeline
+
+    pipeline = Pipeline.from_settings(settings)
+    pairs = [p for p in make_pairs(2, 1500) if p.cad_id in pipeline.category(p.category)]
+    out = compare_in_process(pipeline, pairs, repeats=1)
+    assert list(out) == ["corsair", *PEERS] == ["corsair", "open3d", "open3d-icp", "fgr-icp"]
+    for row in out.values():
+        assert row["median_ms"] > 0 and 0 <= row["success_rate"] <= 1
+    # The polish can only tighten RANSAC's pose on a resampled model (within a 1.5-voxel fit).
+    assert out["open3d-icp"]["median_rre_deg"] <= out["open3d"]["median_rre_deg"] + 0.5

@@ -23,7 +23,7 @@ def test_markdown_has_a_table_for_every_measurement():
         "retrieval": {"top1": 1, "top5": 2},
         "in_process": {
             k: {"median_ms": 1.0, "success_rate": 1.0, "median_rre_deg": 0.1}
-            for k in ("corsair", "open3d")
+            for k in ("corsair", "open3d", "open3d-icp", "fgr-icp")
         },
         "ratio_ours_over_open3d": 1.0,
         "load": {"POST /register (default top_k=3)": [load_row]},
@@ -52,7 +52,9 @@ def test_markdown_has_a_table_for_every_measurement():
     report["in_process"]["corsair"]["median_ms_by_category"] = {"chair": 0.5, "table": 2.0}
     text = markdown(report)
     assert "| POST /retrieve (k=5) | 1.0 | 1.5 / 3.0 | 2.0 | 0.5 |" in text
-    assert "| corsair (symmetry-aided) | 1.0 | 0.5 / 2.0 | 100% | 0.1 |" in text
+    assert "| corsair (symmetry-aided + ICP) | 1.0 | 0.5 / 2.0 | 100% | 0.1 |" in text
+    assert "| Open3D FPFH + RANSAC 100k + ICP | 1.0 | - | 100% | 0.1 |" in text
+    assert "Time ratio corsair / Open3D RANSAC + ICP: 1.00" in text
     assert "| POST /register (default top_k=3) | 2 | 5.0 | 9.0 | 2.5 | 1/4 | 0 |" in text
     assert "| chair | classical-fpfh 1 | 2,000 | 4.0 | 5.0 | 700 |" in text
     assert "| 1,000 | 270.0 | 280.0 | 142.0 |" in text

@@ -45,3 +45,33 @@ def test_open3d_baseline_repeats_a_seed_to_within_its_precision(chair):
     assert abs(a[2] - b[2]) <= 0.02 * max(a[2], b[2])
     assert rotation_error_up_to_symmetry(a[0], b[0], [np.eye(3)]) < 5.0
     assert np.linalg.norm(a[1] - b[1]) < 0.045
+
+
+@pytest.mark.parametrize("pose_seed", [0, 1])
+def test_icp_polishes_ransacs_pose_to_well_under_its_inlier_threshold(chair, pose_seed):
+    # The tutorial's pipeline: RANSAC within 1.5 voxels (about 5 deg), then point-to-point ICP
+    # (20 iterations, pairs within 2 voxels, as ours) on the same downsampled clouds.
+    rng = np.random.default_rng(pose_seed)
+    rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, size=3)
+    cad, query = chair.sample(5000, seed=1), chair.sample(5000, seed=1001) @ rot.T + trans
+    rot_est, trans_est, _ = register_open3d(query, cad, seed=0, icp_iterations=20)
+    assert rotation_error_up_to_symmetry(rot_est, rot, chair.rotations_about_up()) < 2.0
+    assert np.linalg.norm(trans_est - trans) < 0.01
+
+
+def test_fgr_gives_a_pose_and_icp_polishes_it(chair):
+    rng = np.random.default_rng(3)
+    rot, trans = random_rotation(rng), rng.uniform(-0.5, 0.5, size=3)
+    cad, query = chair.sample(5000, seed=1), chair.sample(5000, seed=1001) @ rot.T + trans
+    rot_fgr, _, kept = register_open3d(query, cad, solver="fgr")
+    assert kept >= 3 and np.allclose(rot_fgr @ rot_fgr.T, np.eye(3), atol=1e-6)
+    rot_icp, trans_icp, _ = register_open3d(query, cad, solver="fgr", icp_iterations=20)
+    # FGR on the same resampled chair lands near enough for ICP to finish the job.
+    err = rotation_error_up_to_symmetry(rot_icp, rot, chair.rotations_about_up())
+    assert err < 2.0 and np.linalg.norm(trans_icp - trans) < 0.01
+
+
+def test_an_unknown_solver_is_refused(chair):
+    xyz = chair.sample(500, seed=0)
+    with pytest.raises(ValueError, match="unknown solver 'icp'; choose from ransac, fgr"):
+        register_open3d(xyz, xyz, solver="icp")

@@ -49,12 +49,15 @@ def test_the_report_json_and_pictures_are_written(report):
 def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
     _, result = report
     labels = result["config"]["labels"]
-    assert list(labels) == ["open3d", "nosym", "sym", "sym-icp"]
+    classical = ["open3d", "open3d-icp", "fgr", "fgr-icp"]
+    assert list(labels) == [*classical, "nosym", "sym", "sym-icp"]
+    assert labels["open3d-icp"] == "Open3D FPFH + RANSAC 1k + ICP"
+    assert labels["fgr-icp"] == "Open3D FPFH + FGR + ICP"
     assert result["config"]["features"] == "classical-fpfh"  # every category's extractor
-    assert all("ours (classical-fpfh)" in labels[k] for k in labels if k != "open3d")
+    assert all("ours (classical-fpfh)" in labels[k] for k in labels if k not in classical)
     assert set(result["config"]["extractors"]) == {"chair", "table"}
-    # 2 categories x 1 query: 1 Table I case + 2 Table II cases each, 4 methods each.
-    assert len(result["records"]) == 2 * 3 * 4
+    # 2 categories x 1 query: 1 Table I case + 2 Table II cases each, 7 methods each.
+    assert len(result["records"]) == 2 * 3 * 7
     for r in result["records"]:
         assert r["ms"] > 0
         if r["found"]:
@@ -62,7 +65,7 @@ def test_every_method_runs_every_case_and_the_numbers_are_in_range(report):
             assert r["rte"] >= 0 and r["scd"] >= 0
             assert 0 <= r["up_error_deg"] <= r["rre_plain_deg"] + 1e-4  # a tilt is a rotation
         other = r["rre_other_poses_deg"]  # the best of ours' other_poses; Open3D has none
-        assert other is None if r["method"] == "open3d" else other is None or 0 <= other <= 180
+        assert other is None if r["method"] in classical else other is None or 0 <= other <= 180
         # The truth's fit is measured for the wrong poses only.
         assert (r["scd_truth"] is not None) == (r["found"] and r["rre_deg"] > 15.0)
     for row in result["table1"] + result["table2"]:

@@ -1,10 +1,21 @@
 """One config tree: defaults run with no file; every value can be set from CORSAIR_* variables
 (nested with "__", e.g. CORSAIR_RANSAC__MAX_ITERATIONS=5000); invalid values fail at start-up."""
 
+import json
 from pathlib import Path
+from typing import Annotated, Literal
+from urllib.parse import urlsplit
 
-from pydantic import BaseModel, Field, PositiveFloat, PositiveInt, SecretStr
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import (
+    BaseModel,
+    Field,
+    PositiveFloat,
+    PositiveInt,
+    SecretStr,
+    field_validator,
+    model_validator,
+)
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 # The trained encoders that ship with corsair, one per category (`corsair export` writes them).
 # Beside service/ in a checkout and in site-packages alike (the wheel carries them as package data).
@@ -110,6 +121,12 @@ class LimitSettings(BaseModel):
     min_points: PositiveInt = 32
     max_points: PositiveInt = 500_000
     max_body_bytes: PositiveInt = 64 * 2**20  # larger request bodies get 413
+    # nginx's lingering close: after an answer sent before the request body was read (a 413,
+    # 401, 503, ...), read and discard the rest of the body for up to linger_s seconds and
+    # linger_bytes bytes before closing, so a client that writes its whole body before it reads
+    # (urllib) gets the answer instead of a connection reset. 0 = close at once.
+    linger_s: float = Field(5.0, ge=0.0)
+    linger_bytes: int = Field(128 * 2**20, ge=0)
     max_concurrent: PositiveInt = 2  # CPU-heavy requests running at once (one per core)
     # Threads one request runs its independent pieces on (the encoder's inputs, the feature
     # searches, RANSAC's sets, the verified poses; service/workers.py): its own and helpers
@@ -140,4 +157,78 @@ class Settings(BaseSettings):
     limits: LimitSettings = LimitSettings()
     # CORSAIR_API_KEY: when set, writes (POST/DELETE /models) need the header X-API-Key.
     api_key: SecretStr | None = None
-    protect_reads: bool = False  # CORSAIR_PROTECT_READS: require the key on reads too
+    # CORSAIR_PROTECT: what else needs the key. "writes": only POST/DELETE /models; "models":
+    # every /models operation (reads too); "all": every endpoint but /health and /ready
+    # (/retrieve, /register, /register/batch, /models, /version, /docs, /redoc, /openapi.json),
+    # and /metrics unless protect_metrics says otherwise. Needs api_key.
+    protect: Literal["writes", "models", "all"] = "writes"
+    # CORSAIR_PROTECT_READS=true: the older spelling of protect="models" (kept as it was).
+    protect_reads: bool = False
+    # CORSAIR_PROTECT_METRICS: GET /metrics needs the key; unset: exactly when protect="all".
+    # false keeps /metrics open under protect="all", for a scraper that cannot send X-API-Key.
+    protect_metrics: bool | None = None
+    # CORSAIR_ALLOWED_ORIGINS: web origins (scheme://host[:port]) other than the service's own
+    # whose pages may send POST/PUT/PATCH/DELETE, and get CORS headers; "*" = any. A JSON list
+    # or comma-separated. Empty: cross-site writes are refused with 403 (CSRF) and no CORS.
+    allowed_origins: Annotated[list[str], NoDecode] = []
+
+    @field_validator("allowed_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: object) -> object:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                return json.loads(text)
+            return [part for part in (p.strip() for p in text.split(",")) if part]
+        return value
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _normal_origins(cls, origins: list[str]) -> list[str]:
+        out = []
+        for origin in origins:
+            normal = "*" if origin.strip() == "*" else normal_origin(origin)
+            if normal is None:
+                raise ValueError(f"{origin!r} is not a web origin: use scheme://host[:port]")
+            out.append(normal)
+        return out
+
+    @model_validator(mode="after")
+    def _key_for_protection(self) -> "Settings":
+        if self.api_key is None and (self.protect != "writes" or self.protect_metrics):
+            raise ValueError(
+                "CORSAIR_PROTECT / CORSAIR_PROTECT_METRICS put the key on more endpoints, but "
+                "no CORSAIR_API_KEY is set"
+            )
+        return self
+
+    def key_required(self, scope: Literal["writes", "models", "all", "metrics"]) -> bool:
+        """Whether the endpoints of `scope` need X-API-Key: "writes" (POST/DELETE /models),
+        "models" (their reads), "all" (the rest but /health, /ready, /metrics), "metrics"."""
+        if self.api_key is None:
+            return False
+        if scope == "metrics":
+            return self.protect == "all" if self.protect_metrics is None else self.protect_metrics
+        protect = "models" if self.protect == "writes" and self.protect_reads else self.protect
+        levels = ("writes", "models", "all")
+        return levels.index(protect) >= levels.index(scope)
+
+
+def normal_origin(text: str) -> str | None:
+    """`text` as a web origin, lowercase and without its scheme's default port
+    ("HTTP://Host:80" -> "http://host"), or None when it is not an http(s) scheme://host[:port]
+    (a path, a query, user info, "null")."""
+    try:
+        parts = urlsplit(text.strip())
+        port = parts.port
+    except ValueError:
+        return None
+    host = parts.hostname
+    if parts.scheme not in ("http", "https") or not host or parts.username is not None:
+        return None
+    if parts.path not in ("", "/") or parts.query or parts.fragment:
+        return None
+    if ":" in host:
+        host = f"[{host}]"  # IPv6
+    default = {"http": 80, "https": 443}[parts.scheme]
+    return f"{parts.scheme}://{host}" + (f":{port}" if port not in (None, default) else "")

@@ -4,13 +4,19 @@ A multipart request carries the cloud as the file part `file` (.ply .pcd .npy .x
 mesh) and every other field as a form field; `points` must then be absent. Both forms end in the
 same pydantic model, so routes see one body type: an upload's `points` is the file's cloud,
 already read into an array and validated (ValidatedPoints), never re-encoded for the wire.
+
+Every JSON text the service decodes (a body, a multipart form field) is first checked for its
+nesting: arrays and objects more than MAX_JSON_DEPTH inside each other are a 422, before any
+parser can recurse on them.
 """
 
 import json
+import re
 from functools import cache
 from pathlib import PurePath
 from typing import TypeVar
 
+import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
@@ -23,24 +29,38 @@ from service.pointcloud.validation import ValidatedPoints
 Body = TypeVar("Body", bound=BaseModel)
 FILE_FIELD = "file"
 
+# Arrays and objects inside each other. The deepest body the API takes is a batch's,
+# {"objects": [{"points": [[x, y, z], ...]}]}: 5. json.loads recurses once per level (a
+# RecursionError near 1,000), pydantic's parser stops at about 200.
+MAX_JSON_DEPTH = 32
+_ESCAPE = re.compile(rb"\\.", re.DOTALL)  # a backslash escape in a JSON string
+_STRUCTURE = b'[]{}"'
+_NOT_STRUCTURE = bytes(b for b in range(256) if b not in _STRUCTURE)
+_STEP = np.zeros(256, dtype=np.int8)  # per byte: +1 opens, -1 closes an array or object
+_STEP[list(b"[{")], _STEP[list(b"]}")] = 1, -1
+_CHUNK = 2**20
+
 
 # Models of the routes that parse their own body: FastAPI does not see them, so
 # install_openapi adds their schemas to the document's components.
 _BODY_MODELS: list[type[BaseModel]] = []
 
 
-def openapi_body(model: type[BaseModel]) -> dict:
-    """`openapi_extra` documenting both content types of a route that parses its own body."""
+def openapi_body(model: type[BaseModel], upload: bool = True) -> dict:
+    """`openapi_extra` documenting the content types of a route that parses its own body: JSON,
+    and a multipart upload unless `upload` is False."""
     if model not in _BODY_MODELS:
         _BODY_MODELS.append(model)
     ref = {"$ref": f"#/components/schemas/{model.__name__}"}
-    upload = {
+    if not upload:
+        return {"requestBody": {"required": True, "content": {"application/json": {"schema": ref}}}}
+    form = {
         "type": "object",
         "properties": {FILE_FIELD: {"type": "string", "format": "binary"}},
         "required": [FILE_FIELD],
         "description": f"the cloud as a file, other fields of {model.__name__} as form fields",
     }
-    content = {"application/json": {"schema": ref}, "multipart/form-data": {"schema": upload}}
+    content = {"application/json": {"schema": ref}, "multipart/form-data": {"schema": form}}
     return {"requestBody": {"required": True, "content": content}}
 
 
@@ -81,6 +101,38 @@ def _document_error_body(schema: dict) -> None:
         components.pop("ValidationError", None)
 
 
+def json_depth(text: bytes) -> int:
+    """How deeply the arrays and objects of the JSON text nest (0 for a number or a string;
+    brackets inside strings do not count). About 2 ms per MB, without parsing: the brackets
+    and quotes are picked out with bytes.translate and the depth is a running sum, taken a
+    million of them at a time (a body of brackets only needs no more memory than that)."""
+    if b"\\" in text:
+        text = _ESCAPE.sub(b"", text)  # in valid JSON, backslashes occur inside strings only
+    tokens = np.frombuffer(text.translate(None, _NOT_STRUCTURE), dtype=np.uint8)
+    deepest = depth = quotes = 0
+    for start in range(0, len(tokens), _CHUNK):
+        chunk = tokens[start : start + _CHUNK]
+        steps = _STEP[chunk]
+        quote = chunk == ord('"')
+        if quote.any() or quotes % 2:  # brackets after an odd number of quotes are in a string
+            seen = np.cumsum(quote, dtype=np.int32) + quotes
+            steps[(seen & 1).astype(bool)] = 0
+            quotes = int(seen[-1])
+        running = np.cumsum(steps, dtype=np.int32) + depth
+        deepest, depth = max(deepest, int(running.max())), int(running[-1])
+    return deepest
+
+
+def check_json_depth(text: bytes, what: str = "body") -> None:
+    """InvalidRequest when the JSON text nests deeper than MAX_JSON_DEPTH."""
+    depth = json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise InvalidRequest(
+            f"{what} nests JSON arrays and objects {depth} levels deep; at most "
+            f"{MAX_JSON_DEPTH} are allowed"
+        )
+
+
 def _validate(model: type[Body], data: dict) -> Body:
     try:
         return model.model_validate(data)
@@ -98,7 +150,19 @@ async def parse_body(request: Request, model: type[Body], max_points: int) -> Bo
             f"unsupported content type {content_type!r}; send application/json or "
             "multipart/form-data with the cloud in a 'file' part"
         )
-    raw = await request.body()
+    return _parse_json(await request.body(), model)
+
+
+async def parse_json_body(request: Request, model: type[Body]) -> Body:
+    """The request's body as `model`, from JSON only (no content type: JSON too)."""
+    content_type = request.headers.get("content-type", "")
+    if content_type and not content_type.startswith("application/json"):
+        raise InvalidRequest(f"unsupported content type {content_type!r}; send application/json")
+    return _parse_json(await request.body(), model)
+
+
+def _parse_json(raw: bytes, model: type[Body]) -> Body:
+    check_json_depth(raw)
     try:
         # pydantic's own JSON parser: 2 ms for a 5,000-point body of nested lists, where
         # json.loads and validation take 8.
@@ -122,11 +186,12 @@ async def _parse_multipart(request: Request, model: type[Body], max_points: int)
     if "points" in form:
         raise InvalidRequest("send the cloud either as the 'file' part or as 'points', not both")
     fields = {k: v for k, v in form.items() if k != FILE_FIELD and isinstance(v, str)}
+    decoded = _decode_form_fields(fields)  # first: a field's JSON is cheaper than the file
     suffix = PurePath(upload.filename or "").suffix
     # Read and validated here, by as_points, which names the file in its errors.
     xyz = read_point_cloud_bytes(await upload.read(), suffix, max_points=max_points)
     points = ValidatedPoints(xyz)
-    return _validate(_with_file_points(model), {**_decode_form_fields(fields), "points": points})
+    return _validate(_with_file_points(model), {**decoded, "points": points})
 
 
 @cache
@@ -145,6 +210,7 @@ def _decode_form_fields(fields: dict[str, str]) -> dict:
         if text == "null":
             out[key] = None
         elif text[:1] in "[{" and text:
+            check_json_depth(text.encode("utf-8", "surrogatepass"), f"form field {key!r}")
             try:
                 out[key] = json.loads(text)
             except json.JSONDecodeError:

@@ -2,7 +2,7 @@
 
 import hmac
 import threading
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import Depends, Request, Security
 from fastapi.security import APIKeyHeader
@@ -10,6 +10,7 @@ from fastapi.security import APIKeyHeader
 from service.errors import Forbidden, NotReady, Unauthorized
 from service.library import CadLibrary
 from service.pipeline import Pipeline
+from service.settings import Settings
 
 
 def get_pipeline(request: Request) -> Pipeline:
@@ -39,14 +40,15 @@ LibraryDep = Annotated[CadLibrary, Depends(get_library)]
 api_key_header = APIKeyHeader(
     name="X-API-Key",
     auto_error=False,
-    description="CORSAIR_API_KEY; needed by POST/DELETE /models when it is set, and by reads "
-    "too when CORSAIR_PROTECT_READS is true",
+    description="CORSAIR_API_KEY; when it is set, POST/DELETE /models need it, GET /models too "
+    "with CORSAIR_PROTECT=models, every endpoint but /health and /ready with CORSAIR_PROTECT=all "
+    "(and /metrics as CORSAIR_PROTECT_METRICS says)",
 )
 ApiKey = Annotated[str | None, Security(api_key_header)]
 
 
-def _check_key(pipeline: Pipeline, given: str | None) -> None:
-    key = pipeline.settings.api_key
+def _check_key(settings: Settings, given: str | None) -> None:
+    key = settings.api_key
     if key is None:
         return
     if not given:
@@ -55,12 +57,25 @@ def _check_key(pipeline: Pipeline, given: str | None) -> None:
         raise Forbidden("the X-API-Key header does not match the configured API key")
 
 
-def require_write_key(pipeline: PipelineDep, given: ApiKey) -> None:
-    """401 without X-API-Key, 403 with a wrong one, when CORSAIR_API_KEY is set."""
-    _check_key(pipeline, given)
+def get_settings(request: Request) -> Settings:
+    """The app's settings (create_app keeps them in app.state): known before the index loads,
+    so a key is checked before a 503 not_ready."""
+    return request.app.state.settings
 
 
-def require_read_key(pipeline: PipelineDep, given: ApiKey) -> None:
-    """As require_write_key, but only when CORSAIR_PROTECT_READS is true."""
-    if pipeline.settings.protect_reads:
-        _check_key(pipeline, given)
+def _require_key(scope: Literal["writes", "models", "all", "metrics"]):
+    def require_key(request: Request, given: ApiKey) -> None:
+        settings = get_settings(request)
+        if settings.key_required(scope):
+            _check_key(settings, given)
+
+    require_key.__doc__ = f"401 without X-API-Key, 403 with a wrong one, when {scope} need it."
+    return require_key
+
+
+# 401 without X-API-Key, 403 with a wrong one, when CORSAIR_API_KEY is set and (Settings.
+# key_required) CORSAIR_PROTECT puts the key on the endpoint.
+require_write_key = _require_key("writes")  # POST/DELETE /models: whenever a key is set
+require_read_key = _require_key("models")  # GET /models...: CORSAIR_PROTECT=models or all
+require_key = _require_key("all")  # the others but /health, /ready: CORSAIR_PROTECT=all
+require_metrics_key = _require_key("metrics")  # /metrics: CORSAIR_PROTECT_METRICS

@@ -10,7 +10,7 @@ from fastapi import FastAPI
 from service import __version__
 from service.api import errors, middleware
 from service.api.body import install_openapi
-from service.api.routes import health, models, ops, register, retrieve
+from service.api.routes import docs, health, models, ops, register, retrieve
 from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
 from service.reload import IndexWatcher
@@ -25,7 +25,7 @@ def create_app(settings: Settings | None = None, pipeline: Pipeline | None = Non
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         keep_freed_memory()  # a request's arrays reuse the last one's pages (service/malloc.py)
-        app.state.pipeline = pipeline or Pipeline.from_settings(settings or Settings())
+        app.state.pipeline = pipeline or Pipeline.from_settings(app_settings)
         cats = {k: len(v) for k, v in app.state.pipeline.index.categories.items()}
         log.info("corsair ready: %s", cats)
         config = app.state.pipeline.settings
@@ -38,10 +38,16 @@ def create_app(settings: Settings | None = None, pipeline: Pipeline | None = Non
             task.cancel()
         app.state.pipeline = None
 
-    app = FastAPI(title="corsair", version=__version__, lifespan=lifespan)
+    app_settings = settings or (pipeline.settings if pipeline else Settings())
+    # The documentation routes are routes/docs.py's, which CORSAIR_PROTECT=all can guard.
+    app = FastAPI(
+        title="corsair", version=__version__, lifespan=lifespan,
+        openapi_url=None, docs_url=None, redoc_url=None,
+    )  # fmt: skip
+    app.state.settings = app_settings  # what the key checks and the middleware read
     errors.install(app)
-    middleware.install(app, (settings or (pipeline.settings if pipeline else Settings())).limits)
-    for module in (health, retrieve, register, models, ops):
+    middleware.install(app, app_settings)
+    for module in (health, retrieve, register, models, ops, docs):
         app.include_router(module.router)
     install_openapi(app)
     return app

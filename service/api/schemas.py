@@ -158,9 +158,10 @@ class ErrorBody(BaseModel):
     error: ErrorDetail
 
 
-# The error answers of the point-taking routes, for their OpenAPI `responses`.
+# The error answers of the point-taking routes, for their OpenAPI `responses`: 401/403 for the
+# key (CORSAIR_PROTECT=all) and 403 cross_site_request too.
 POINT_ROUTE_ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorBody} for code in (404, 413, 422)
+    code: {"model": ErrorBody} for code in (401, 403, 404, 413, 422)
 }
 
 

@@ -7,6 +7,8 @@ import shutil
 import socket
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
@@ -42,12 +44,10 @@ class Synced:
         self._loop.close()
 
 
-@pytest.fixture(scope="session")
-def server(small_index, tmp_path_factory) -> Server:
-    """A uvicorn server in a thread, on a private copy of the small index (the tests write)."""
-    index = shutil.copytree(small_index, tmp_path_factory.mktemp("sdk") / "index")
-    limits = {"min_points": 32, "max_points": Server.max_points}
-    app = create_app(Settings(index_dir=index, limits=limits, api_key=Server.api_key))
+@contextmanager
+def serving(settings: Settings) -> Iterator[str]:
+    """create_app(settings) under uvicorn in a thread on a free loopback port: its URL."""
+    app = create_app(settings)
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False))
@@ -58,9 +58,20 @@ def server(small_index, tmp_path_factory) -> Server:
         if time.monotonic() > deadline or not thread.is_alive():
             raise RuntimeError("the test server did not start")
         time.sleep(0.02)
-    yield Server(f"http://127.0.0.1:{sock.getsockname()[1]}")
-    server.should_exit = True
-    thread.join(10)
+    try:
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
+@pytest.fixture(scope="session")
+def server(small_index, tmp_path_factory) -> Iterator[Server]:
+    """A uvicorn server in a thread, on a private copy of the small index (the tests write)."""
+    index = shutil.copytree(small_index, tmp_path_factory.mktemp("sdk") / "index")
+    limits = {"min_points": 32, "max_points": Server.max_points}
+    with serving(Settings(index_dir=index, limits=limits, api_key=Server.api_key)) as url:
+        yield Server(url)
 
 
 def make_client(kind: str, **kwargs):

@@ -1,7 +1,9 @@
 """The retry policy as a table, on a mocked transport: what the server does on each try ->
-how many tries the client makes and how the call ends. Sleeps are recorded, not slept."""
+how many tries the client makes and how the call ends. Sleeps are recorded, not slept. And the
+check against the server's limits (GET /version, read once) before a body is sent."""
 
 import httpx
+import numpy as np
 import pytest
 
 import corsair_client
@@ -16,6 +18,7 @@ from corsair_client import (
     NotFoundError,
     OverloadedError,
     PayloadTooLargeError,
+    RequestTooLargeError,
     ServerError,
     UnauthorizedError,
     _async_client,
@@ -23,6 +26,9 @@ from corsair_client import (
 )
 
 HEALTH = {"status": "ok", "version": "0", "extractor": "x", "categories": {"chair": 1}}
+VERSION = {"service": "0", "extractor": {"name": "x", "version": "1"}, "index": {}, "libraries": {}}
+INFO = {"cad_id": "a", "category": "c", "source": "s", "n_points": 1, "symmetry_classes": None}
+WRITTEN = {**INFO, "result": "created", "category_created": False}
 CONNECT, TIMEOUT = httpx.ConnectError("refused"), httpx.ReadTimeout("slow")
 
 
@@ -46,12 +52,19 @@ def sleeps(monkeypatch) -> list[float]:
 @pytest.fixture
 def mocked(kind, connect, sleeps):
     """mocked(outcomes, **client kwargs) -> (client, tries): each try takes the next outcome,
-    an HTTP status (an error body), a Response, or an exception to raise."""
+    an HTTP status (an error body), a Response, or an exception to raise. GET /version (the
+    limits, read before the first body is sent) answers `version` (a body, or a function that
+    makes the response) and is no try; its requests are in client.version_requests."""
 
-    def _mocked(outcomes, **kwargs):
+    def _mocked(outcomes, version=None, **kwargs):
         tries: list[httpx.Request] = []
+        version_requests: list[httpx.Request] = []
 
         def handler(request):
+            if request.url.path == "/version":
+                version_requests.append(request)
+                answer = VERSION if version is None else version
+                return answer() if callable(answer) else _json(answer)
             tries.append(request)
             outcome = outcomes[len(tries) - 1]
             if isinstance(outcome, Exception):
@@ -65,9 +78,14 @@ def mocked(kind, connect, sleeps):
         client = connect(
             base_url="http://corsair.test", http_client=http(transport=transport), **kwargs
         )
+        client.version_requests = version_requests
         return client, tries
 
     return _mocked
+
+
+def _json(body: dict) -> httpx.Response:
+    return httpx.Response(200, json=body)
 
 
 @pytest.mark.parametrize(
@@ -169,9 +187,7 @@ def test_a_foreign_error_page_is_still_typed(mocked):
 
 def test_a_retried_upload_resends_the_same_body_and_headers(mocked, tmp_path):
     (tmp_path / "q.npy").write_bytes(b"not really npy")
-    info = {"cad_id": "a", "category": "c", "source": "s", "n_points": 1, "symmetry_classes": None}
-    written = {**info, "result": "created", "category_created": False}
-    client, seen = mocked([503, httpx.Response(201, json=written)], api_key="k")
+    client, seen = mocked([503, httpx.Response(201, json=WRITTEN)], api_key="k")
     assert client.add_model(tmp_path / "q.npy", "a", "c").result == "created"
     # The same parts each time (the multipart boundary is drawn afresh).
     first, second = (
@@ -179,3 +195,86 @@ def test_a_retried_upload_resends_the_same_body_and_headers(mocked, tmp_path):
     )
     assert first == second and b"not really npy" in first and b'name="cad_id"' in first
     assert all(r.headers["x-api-key"] == "k" for r in seen)
+
+
+# -- 413, and the server's limits -----------------------------------------------------------
+
+LIMITS = {"max_points": 100, "max_body_bytes": 5_000, "max_batch": 2}
+LIMITED = {**VERSION, "limits": LIMITS}
+
+
+@pytest.mark.parametrize("form", ["array", "lists", "file"])
+def test_a_413_for_a_body_is_never_retried(mocked, sleeps, tmp_path, form):
+    (tmp_path / "q.npy").write_bytes(b"x" * 100)
+    points = {"array": np.zeros((50, 3)), "lists": [[0.0, 0.0, 0.0]] * 50}.get(form)
+    client, seen = mocked([413, 201], version=LIMITED)
+    with pytest.raises(PayloadTooLargeError) as excinfo:
+        client.add_model(tmp_path / "q.npy" if points is None else points, "a", "c")
+    assert excinfo.value.status_code == 413 and len(seen) == 1 and sleeps == []
+
+
+@pytest.mark.parametrize(
+    "call,limit,value",
+    [
+        (lambda c: c.register(np.zeros((101, 3)), "chair"), "max_points", 101),
+        (lambda c: c.retrieve([[0.0, 0.0, 0.0]] * 101, "chair"), "max_points", 101),
+        (lambda c: c.add_model(np.zeros((101, 3)), "a", "chair"), "max_points", 101),
+        (lambda c: c.register_batch([{"points": np.zeros((5, 3)), "category": "chair"},
+                                     {"points": np.zeros((101, 3)), "category": "chair"}]),
+         "max_points", 101),
+        (lambda c: c.register_batch([{"points": np.zeros((5, 3)), "category": "chair"}] * 3),
+         "max_batch", 3),
+        # a file the server would read: its count is unknown here, its bytes are not
+        (lambda c: c.retrieve(c.big_file, "chair"), "max_body_bytes", None),
+        (lambda c: c.add_model(c.big_file, "a", "chair"), "max_body_bytes", None),
+    ],
+)  # fmt: skip
+def test_a_request_over_the_published_limits_is_refused_before_it_is_sent(
+    mocked, tmp_path, call, limit, value
+):
+    client, seen = mocked([200], version=LIMITED)
+    client.big_file = tmp_path / "big.npy"
+    client.big_file.write_bytes(b"x" * 5_000)  # plus the multipart framing: over 5,000
+    with pytest.raises(RequestTooLargeError) as excinfo:
+        call(client)
+    err = excinfo.value
+    assert seen == [] and len(client.version_requests) == 1  # asked for the limits, sent nothing
+    assert err.limit == limit and err.maximum == LIMITS[limit]
+    assert value is None or err.value == value
+    assert f"({limit} in GET /version); not sent" in str(err)
+    assert err.value > err.maximum
+
+
+def test_the_limits_are_read_once_and_a_request_within_them_is_sent(mocked):
+    batch = [httpx.Response(200, json={"results": [], "timing_ms": {}}) for _ in range(3)]
+    client, seen = mocked([*batch, 200], version=LIMITED)
+    for _ in range(3):
+        client.register_batch([{"points": np.zeros((100, 3)), "category": "chair"}] * 2)
+    assert len(seen) == 3 and len(client.version_requests) == 1
+    client.health()  # no body: no limits needed
+    assert len(client.version_requests) == 1
+
+
+@pytest.mark.parametrize(
+    "version,asks",
+    [
+        (VERSION, 1),  # an older server, without limits: nothing to check, asked once
+        (lambda: _error(401), 1),  # the request itself will say what is wrong with the key
+        (lambda: _error(503), 2),  # not settled: asked again next time
+        (lambda: httpx.Response(200, text="not json"), 1),
+    ],
+)  # fmt: skip
+def test_unknown_limits_check_nothing(mocked, version, asks):
+    written = [httpx.Response(201, json=WRITTEN) for _ in range(2)]
+    client, seen = mocked(written, version=version)
+    big = np.zeros((1_000, 3))
+    for _ in range(2):
+        client.add_model(big, "a", "c")
+    assert len(seen) == 2 and len(client.version_requests) == asks
+
+
+def test_check_limits_false_never_asks(mocked):
+    client, seen = mocked([413], version=LIMITED, check_limits=False)
+    with pytest.raises(PayloadTooLargeError):
+        client.register(np.zeros((1_000, 3)), "chair")
+    assert len(seen) == 1 and client.version_requests == []

@@ -223,8 +223,10 @@ def test_writes_need_the_right_key(connect, server):
     ],
 )  # fmt: skip
 def test_error_answers_raise_typed_exceptions(connect, server, call, error, status, etype, match):
+    """The server's own answers: check_limits=False, so the client sends the cloud over
+    max_points instead of refusing it (test_limits.py)."""
     with pytest.raises(error) as excinfo:
-        call(connect(base_url=server.url))
+        call(connect(base_url=server.url, check_limits=False))
     _assert_error(excinfo, status, etype, match)
 
 

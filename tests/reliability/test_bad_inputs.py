@@ -1,6 +1,9 @@
 """The bad-input catalogue, complete for every endpoint that takes points: POST /retrieve,
 /register, /register/batch and /models. Each bad input is a 4xx with the one error body, its
-type, and a message that says what is wrong.
+type, and a message that says what is wrong. Hostile requests too: JSON nested 100,000 deep,
+bodies over the size limit sent by a client that writes the whole body before it reads (urllib,
+against a real `corsair serve`), writes from another site's page (CSRF), and requests without
+the key under CORSAIR_PROTECT=all.
 
 tests/service/api/test_api.py already runs its BAD_INPUTS (and NaN/inf, too many points) on
 /retrieve and /register: here the same list runs on /register/batch and POST /models, and the
@@ -11,11 +14,15 @@ import base64
 import io
 import json
 import shutil
+import time
+import urllib.error
+import urllib.request
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from bench.drill.server import start_server
 from service.api.main import create_app
 from service.settings import Settings
 from tests.service.api.test_api import BAD_INPUTS, GOOD
@@ -72,6 +79,13 @@ def _error(response, status: int, code: str, match: str) -> None:
     assert error["type"] == code, error
     assert match in error["message"], error["message"]
     assert error["request_id"] == response.headers["X-Request-ID"]
+
+
+def _exactly(response, status: int, code: str, message: str) -> None:
+    """The whole answer: the status and the one error body, word for word."""
+    assert response.status_code == status, response.text
+    rid = response.headers["X-Request-ID"]
+    assert response.json() == {"error": {"type": code, "message": message, "request_id": rid}}
 
 
 # -- test_api.py's list, on the two endpoints it does not run on -------------------------------
@@ -377,6 +391,217 @@ def test_an_upload_over_the_size_limit_is_413(small_body_client, endpoint):
     )
 
 
+# -- JSON nested deeper than any body needs ------------------------------------------------------
+
+
+def _nested(depth: int, inner: str = "1") -> str:
+    return "[" * depth + inner + "]" * depth
+
+
+def _deep_message(depth: int, where: str = "body") -> str:
+    return f"{where} nests JSON arrays and objects {depth} levels deep; at most 32 are allowed"
+
+
+DEEP_BODIES = [  # (id, body, its depth)
+    ("100000-arrays", _nested(100_000, ""), 100_000),  # json.loads: RecursionError, was a 500
+    ("100000-objects", '{"a": ' * 100_000 + "1" + "}" * 100_000, 100_000),
+    ("deep-points", '{"category": "chair", "points": ' + _nested(40) + "}", 41),
+    ("33-levels", json.dumps({"category": "chair", "points": GOOD})[:-1]
+     + ', "extra": ' + _nested(32) + "}", 33),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "endpoint,raw,depth",
+    [
+        pytest.param(endpoint, raw, depth, id=f"{endpoint}-{case}")
+        for case, raw, depth in DEEP_BODIES
+        for endpoint in ENDPOINTS
+    ],
+)
+def test_json_nested_too_deep_is_422_on_every_json_endpoint(client, endpoint, raw, depth):
+    if endpoint == "/register/batch" and raw.startswith("{"):
+        raw = '{"objects": [' + raw + "]}"
+        depth += 2
+    _exactly(post_raw(client, endpoint, raw), 422, "invalid_request", _deep_message(depth))
+
+
+def post_raw(client, endpoint: str, raw: str):
+    return client.post(endpoint, content=raw.encode(), headers=JSON)
+
+
+def test_32_levels_are_still_taken(client):
+    """The bound's other side: an ignored field 31 arrays deep in the object is depth 32."""
+    body = json.dumps({"category": "chair", "points": GOOD})[:-1] + ', "x": ' + _nested(31) + "}"
+    assert post_raw(client, "/retrieve", body).status_code == 200
+
+
+@pytest.mark.parametrize(
+    "endpoint,field",
+    [(endpoint, field) for endpoint in UPLOADS for field in ("up", "candidates")],
+)
+def test_a_form_field_of_json_nested_too_deep_is_422(client, endpoint, field):
+    form = {"category": "chair", field: _nested(100_000, "")}
+    form |= {"cad_id": CAD_ID} if endpoint == "/models" else {}
+    files = {"file": ("scan.ply", FILES["scan.ply"], "application/octet-stream")}
+    r = client.post(endpoint, files=files, data=form)
+    _exactly(r, 422, "invalid_request", _deep_message(100_000, f"form field {field!r}"))
+
+
+# -- over the size limit, to a client that writes its whole body before it reads ---------------
+
+REAL_BODY_LIMIT = 2**20  # 1 MiB
+OVERSIZED = 8 * 2**20
+
+
+@pytest.fixture(scope="module")
+def real_server(index_dir, tmp_path_factory):
+    """`corsair serve` on a loopback port: body limit 1 MiB, the API key on writes."""
+    log = tmp_path_factory.mktemp("real-server") / "serve.log"
+    server = start_server(index_dir, log, limits__max_body_bytes=REAL_BODY_LIMIT, api_key=KEY)
+    yield server
+    server.stop()
+
+
+def _urllib(url: str, data, content_type: str = "application/json", headers=None):
+    """POST with urllib, which sends `Connection: close` and reads only once the whole body is
+    written: (status, body with request_id checked, seconds). A body iterator is sent chunked."""
+    request = urllib.request.Request(url, data=data, method="POST")
+    request.add_header("Content-Type", content_type)
+    for name, value in (headers or {}).items():
+        request.add_header(name, value)
+    start = time.perf_counter()
+    try:
+        with urllib.request.urlopen(request, timeout=30) as answer:
+            status, body, rid = answer.status, answer.read(), answer.headers["X-Request-ID"]
+    except urllib.error.HTTPError as exc:
+        status, body, rid = exc.code, exc.read(), exc.headers["X-Request-ID"]
+    answer = json.loads(body)
+    assert answer.get("error", {}).get("request_id", rid) == rid
+    return status, answer, time.perf_counter() - start
+
+
+def _multipart(size: int) -> tuple[bytes, str]:
+    boundary = "corsair-test-boundary"
+    head = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"category\"\r\n\r\nchair\r\n"
+            f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"scan.ply\""
+            "\r\nContent-Type: application/octet-stream\r\n\r\n").encode()  # fmt: skip
+    tail = f"\r\n--{boundary}--\r\n".encode()
+    return head + b"x" * (
+        size - len(head) - len(tail)
+    ) + tail, f"multipart/form-data; boundary={boundary}"
+
+
+def _chunks(size: int, chunk: int = 2**16):
+    for _ in range(size // chunk):
+        yield b" " * chunk
+
+
+TOO_LARGE = f"the request body is larger than the limit of {REAL_BODY_LIMIT:,} bytes"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "endpoint,form",
+    [(endpoint, "json") for endpoint in ENDPOINTS]
+    + [(endpoint, "upload") for endpoint in UPLOADS]
+    + [(endpoint, "chunked") for endpoint in ENDPOINTS],
+)
+def test_a_body_over_the_limit_gets_its_413_also_when_the_client_writes_it_all_first(
+    real_server, endpoint, form
+):
+    """The 413 goes out at once (from Content-Length, or when a chunked body passes the limit);
+    the server then reads and discards the rest before it closes (the lingering close). Closing
+    with the body unread made the kernel reset the connection, and urllib saw "connection reset
+    by peer" instead of the 413."""
+    if form == "upload":
+        data, content_type = _multipart(OVERSIZED)
+    else:
+        data = _chunks(OVERSIZED) if form == "chunked" else b" " * OVERSIZED
+        content_type = "application/json"
+    key = {"X-API-Key": KEY}  # a chunked write's key is checked before its body is read
+    status, body, seconds = _urllib(real_server.url + endpoint, data, content_type, key)
+    assert status == 413, body
+    assert body == {"error": {"type": "payload_too_large", "message": TOO_LARGE,
+                              "request_id": body["error"]["request_id"]}}  # fmt: skip
+    assert seconds < 5, seconds  # the discarding ends with the body, not at its time cap
+
+
+@pytest.mark.slow
+def test_a_write_refused_before_its_body_is_read_gets_its_answer(real_server):
+    """A 401 (no key) is sent before the body is read, too: the same lingering close (chunked,
+    so that no Content-Length gets the 413 in first)."""
+    status, body, _ = _urllib(real_server.url + "/models", _chunks(OVERSIZED))
+    assert (status, body["error"]["type"]) == (401, "unauthorized"), body
+    assert body["error"]["message"] == (
+        "this operation needs an API key: send it in the X-API-Key header"
+    )
+
+
+# -- writes from another site's page (CSRF) ---------------------------------------------------
+
+OWN = "http://testserver"  # the TestClient's Host
+
+
+def _writes(client, headers: dict) -> dict:
+    """Every state-changing operation, as a browser's page could send it without a preflight
+    (JSON bodies too: text/plain would be the simple form, and is refused after the guard)."""
+    files = {"file": ("scan.ply", FILES["scan.ply"], "application/octet-stream")}
+    form = {"category": "chair", "cad_id": CAD_ID}
+    obj = {"category": "chair", "points": GOOD}
+    out = {endpoint: post(client, endpoint, obj, headers=headers) for endpoint in ENDPOINTS}
+    out["/models multipart"] = client.post("/models", files=files, data=form, headers=headers)
+    out["DELETE /models"] = client.delete(f"/models/{CAD_ID}", headers=headers)
+    return out
+
+
+CROSS_SITE = [  # (id, headers, message after "cross-site <METHOD> refused: ")
+    ("other-origin", {"Origin": "https://evil.example"},
+     f"Origin 'https://evil.example' is neither this service's own ({OWN}) nor in "
+     "CORSAIR_ALLOWED_ORIGINS"),
+    ("other-port", {"Origin": "http://testserver:8080"},
+     f"Origin 'http://testserver:8080' is neither this service's own ({OWN}) nor in "
+     "CORSAIR_ALLOWED_ORIGINS"),
+    ("other-scheme", {"Origin": "https://testserver"},
+     f"Origin 'https://testserver' is neither this service's own ({OWN}) nor in "
+     "CORSAIR_ALLOWED_ORIGINS"),
+    ("null-origin", {"Origin": "null"},
+     f"Origin 'null' is neither this service's own ({OWN}) nor in CORSAIR_ALLOWED_ORIGINS"),
+    ("sec-fetch-site", {"Sec-Fetch-Site": "cross-site"},
+     "it comes from a page of another site (Sec-Fetch-Site: cross-site)"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "headers,reason", [c[1:] for c in CROSS_SITE], ids=[c[0] for c in CROSS_SITE]
+)
+def test_a_write_from_another_site_is_403_before_anything_else(client, headers, reason):
+    for name, r in _writes(client, headers).items():
+        method = "DELETE" if name.startswith("DELETE") else "POST"
+        _exactly(r, 403, "cross_site_request", f"cross-site {method} refused: {reason}")
+
+
+@pytest.mark.parametrize(
+    "headers",
+    [{}, {"Origin": OWN}, {"Origin": "HTTP://TESTSERVER:80"}, {"Sec-Fetch-Site": "same-origin"},
+     {"Origin": OWN, "Sec-Fetch-Site": "same-origin"}],
+    ids=["no-origin", "same-origin", "same-origin-spelt-otherwise", "sec-fetch", "both"],
+)  # fmt: skip
+def test_writes_from_the_service_itself_and_from_no_browser_pass_the_guard(client, headers):
+    """curl and the SDK send no Origin; the service's own pages (/docs) send their own."""
+    answers = _writes(client, headers)
+    assert answers["/retrieve"].status_code == 200, answers["/retrieve"].text
+    assert answers["/register/batch"].status_code == 200
+    assert answers["/models"].status_code in (200, 201)
+    assert answers["DELETE /models"].status_code == 204
+
+
+def test_reads_from_another_site_are_not_refused(client):
+    """A read changes nothing; without CORS headers the page cannot read the answer."""
+    r = client.get("/models", headers={"Origin": "https://evil.example"})
+    assert r.status_code == 200 and "access-control-allow-origin" not in r.headers
+
+
 # -- the API key on writes ---------------------------------------------------------------------
 
 
@@ -406,6 +631,44 @@ def test_a_write_without_the_api_key_is_401_before_its_body_is_read(keyed_client
     else:
         r = c.delete("/models/nope")
     _error(r, 401, "unauthorized", "this operation needs an API key: send it in the X-API-Key")
+
+
+# -- every endpoint but /health and /ready under CORSAIR_PROTECT=all --------------------------
+
+PROTECTED = [
+    ("POST", "/retrieve"), ("POST", "/register"), ("POST", "/register/batch"),
+    ("GET", "/models"), ("GET", "/models/demo-chair-0001"), ("POST", "/models"),
+    ("DELETE", "/models/demo-chair-0001"), ("GET", "/version"), ("GET", "/metrics"),
+    ("GET", "/docs"), ("GET", "/docs/oauth2-redirect"), ("GET", "/redoc"), ("GET", "/openapi.json"),
+]  # fmt: skip
+NEEDS_KEY = "this operation needs an API key: send it in the X-API-Key header"
+WRONG_KEY = "the X-API-Key header does not match the configured API key"
+
+
+@pytest.fixture(scope="module")
+def protected_client(index_dir):
+    with TestClient(create_app(_settings(index_dir, api_key=KEY, protect="all"))) as c:
+        yield c
+
+
+@pytest.mark.parametrize("method,path", PROTECTED, ids=[f"{m} {p}" for m, p in PROTECTED])
+def test_protect_all_puts_the_key_on_every_endpoint_but_health_and_ready(
+    protected_client, method, path
+):
+    c = protected_client
+    _exactly(c.request(method, path), 401, "unauthorized", NEEDS_KEY)
+    _exactly(c.request(method, path, headers={"X-API-Key": "x"}), 403, "forbidden", WRONG_KEY)
+
+
+def test_protect_all_leaves_health_and_ready_open_and_takes_the_key(protected_client):
+    c = protected_client
+    assert c.get("/health").status_code == 200 and c.get("/ready").status_code == 200
+    key = {"X-API-Key": KEY}
+    assert c.get("/version", headers=key).json()["limits"]["max_points"] == MAX_POINTS
+    assert c.get("/openapi.json", headers=key).json()["info"]["title"] == "corsair"
+    assert c.post("/retrieve", json={"category": "chair", "points": GOOD}, headers=key).json()[
+        "results"
+    ]
 
 
 def test_no_bad_input_reached_the_index(client, index_dir):

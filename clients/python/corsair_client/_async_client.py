@@ -10,7 +10,7 @@ import httpx
 
 from corsair_client import _base as calls
 from corsair_client import _models as m
-from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout
+from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout, refuse_over_limits
 from corsair_client._errors import transport_error
 from corsair_client._points import PointsLike
 from corsair_client._retry import DEFAULT_MAX_RETRIES
@@ -32,18 +32,27 @@ class AsyncCorsairClient(BaseClient):
         api_key: str | None = None,
         timeout: Timeout = DEFAULT_TIMEOUT,
         max_retries: int = DEFAULT_MAX_RETRIES,
+        check_limits: bool = True,
         http_client: httpx.AsyncClient | None = None,
     ) -> None:
         super().__init__(
-            base_url=base_url, api_key=api_key, timeout=timeout, max_retries=max_retries
+            base_url=base_url,
+            api_key=api_key,
+            timeout=timeout,
+            max_retries=max_retries,
+            check_limits=check_limits,
         )
         self._owns_http = http_client is None
         self._http = http_client if http_client is not None else httpx.AsyncClient()
 
     async def _send(self, call: Call, timeout: Timeout | None) -> Any:
+        request = self._request(self._http, call, timeout)
+        if call.limited:
+            limits = await self._server_limits(timeout)
+            if limits is not None:
+                refuse_over_limits(call, request, limits)
         retry = 0
         while True:
-            request = self._request(self._http, call, timeout)  # afresh: a body resends whole
             try:
                 response = await self._http.send(request)
             except httpx.TransportError as exc:
@@ -56,6 +65,18 @@ class AsyncCorsairClient(BaseClient):
                     return self._parse(call, response)
             await sleep(delay)
             retry += 1
+            request = self._request(self._http, call, timeout)  # afresh: a body resends whole
+
+    async def _server_limits(self, timeout: Timeout | None) -> m.Limits | None:
+        """The server's limits from GET /version, read once (one try, no retries: a failure
+        leaves them unknown for this call and asks again on the next)."""
+        if self._limits_read:
+            return self._limits
+        try:
+            response = await self._http.send(self._request(self._http, calls.version(), timeout))
+        except httpx.TransportError:
+            return None
+        return self._note_limits(response)
 
     async def retrieve(
         self,

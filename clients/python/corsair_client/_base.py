@@ -1,5 +1,6 @@
 """What the sync and async clients share: configuration, the request of every endpoint (a
-`Call`), the retry decision and the reading of answers. The clients add only the sending."""
+`Call`), the check against the server's limits, the retry decision and the reading of answers.
+The clients add only the sending."""
 
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ import httpx
 from pydantic import BaseModel, ValidationError
 
 from corsair_client import _models as m
-from corsair_client._errors import ResponseValidationError, status_error
-from corsair_client._points import PointsLike, to_json_points, to_payload
+from corsair_client._errors import RequestTooLargeError, ResponseValidationError, status_error
+from corsair_client._points import PointsLike, to_json_payload, to_payload
 from corsair_client._retry import retry_delay, should_retry
 
 log = logging.getLogger("corsair_client")
@@ -44,6 +45,12 @@ class Call:
     json: Any = None
     form: dict[str, str] | None = None  # with `file`: a multipart upload
     file: tuple[str, bytes] | None = None
+    # A body the server limits (CORSAIR_LIMITS__*): checked against GET /version's `limits`
+    # before it is sent. `counts`: the points of each cloud it carries, where known (not of a
+    # file the server reads); `objects`: a batch's length.
+    limited: bool = False
+    counts: tuple[int, ...] = ()
+    objects: int | None = None
 
 
 def _given(**values: Any) -> dict[str, Any]:
@@ -61,10 +68,12 @@ def _with_points(
     method: str, path: str, model: type[BaseModel], points: PointsLike, fields: dict
 ) -> Call:
     payload = to_payload(points)
+    counts = () if payload.count is None else (payload.count,)
     if payload.file is not None:
         form = {k: _form_value(v) for k, v in fields.items()}
-        return Call(method, path, model, form=form, file=payload.file)
-    return Call(method, path, model, json={**fields, "points": payload.points})
+        return Call(method, path, model, form=form, file=payload.file, limited=True)
+    body = {**fields, "points": payload.points}
+    return Call(method, path, model, json=body, limited=True, counts=counts)
 
 
 def _register_fields(category: str, options: Mapping[str, Any]) -> dict[str, Any]:
@@ -102,12 +111,17 @@ def register(points: PointsLike, category: str, options: Mapping[str, Any]) -> C
 
 
 def register_batch(objects: Sequence[Mapping[str, Any]]) -> Call:
-    bodies = []
+    bodies, counts = [], []
     for obj in objects:
         options = {k: v for k, v in obj.items() if k not in ("points", "category")}
         fields = _register_fields(obj["category"], options)
-        bodies.append({**fields, "points": to_json_points(obj["points"])})
-    return Call("POST", "/register/batch", m.RegisterBatchResponse, json={"objects": bodies})
+        payload = to_json_payload(obj["points"])
+        bodies.append({**fields, "points": payload.points})
+        counts += [] if payload.count is None else [payload.count]
+    return Call(
+        "POST", "/register/batch", m.RegisterBatchResponse, json={"objects": bodies},
+        limited=True, counts=tuple(counts), objects=len(bodies),
+    )  # fmt: skip
 
 
 def list_models(category: str | None, offset: int, limit: int) -> Call:
@@ -143,6 +157,33 @@ def version() -> Call:
     return Call("GET", "/version", m.Version)
 
 
+def refuse_over_limits(call: Call, request: httpx.Request, limits: m.Limits) -> None:
+    """RequestTooLargeError when the request is over one of the server's limits: a cloud with
+    more than max_points points, a batch of more than max_batch objects, a body of more than
+    max_body_bytes bytes (as the server counts them: its Content-Length)."""
+    where = f"{call.method} {call.path}"
+    for count in call.counts:
+        if count > limits.max_points:
+            raise RequestTooLargeError(
+                f"{where}: a cloud of {count:,} points; the server takes at most "
+                f"{limits.max_points:,} (max_points in GET /version); not sent",
+                "max_points", count, limits.max_points,
+            )  # fmt: skip
+    if call.objects is not None and call.objects > limits.max_batch:
+        raise RequestTooLargeError(
+            f"{where}: a batch of {call.objects} objects; the server takes at most "
+            f"{limits.max_batch} (max_batch in GET /version); not sent",
+            "max_batch", call.objects, limits.max_batch,
+        )  # fmt: skip
+    size = int(request.headers.get("content-length", 0))
+    if size > limits.max_body_bytes:
+        raise RequestTooLargeError(
+            f"{where}: a body of {size:,} bytes; the server takes at most "
+            f"{limits.max_body_bytes:,} (max_body_bytes in GET /version); not sent",
+            "max_body_bytes", size, limits.max_body_bytes,
+        )  # fmt: skip
+
+
 class BaseClient:
     def __init__(
         self,
@@ -151,6 +192,7 @@ class BaseClient:
         api_key: str | None,
         timeout: Timeout,
         max_retries: int,
+        check_limits: bool = True,
     ) -> None:
         if max_retries < 0:
             raise ValueError(f"max_retries must be >= 0; got {max_retries}")
@@ -159,6 +201,11 @@ class BaseClient:
         self.api_key = api_key if api_key is not None else os.environ.get("CORSAIR_API_KEY")
         self.timeout = timeout
         self.max_retries = max_retries
+        self.check_limits = check_limits
+        # The server's limits, read from GET /version by the first call that sends a body they
+        # bound; _limits_read once an answer settled them (None: the server publishes none).
+        self._limits: m.Limits | None = None
+        self._limits_read = not check_limits
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(base_url={self.base_url!r})"  # never the key
@@ -179,6 +226,21 @@ class BaseClient:
             headers=headers,
             timeout=self.timeout if timeout is None else timeout,
         )
+
+    def _note_limits(self, response: httpx.Response | None) -> m.Limits | None:
+        """Keep the limits of a GET /version answer. No answer or a 5xx (a transient fault)
+        settles nothing, so the next call asks again; any other answer settles them: its
+        `limits`, or none (an older server; a 401 or 403: the key is the request's problem)."""
+        if response is None or response.status_code >= 500 or response.status_code == 429:
+            return None
+        self._limits_read = True
+        if response.is_success:
+            try:
+                raw = json.loads(response.content).get("limits")
+                self._limits = None if raw is None else m.Limits.model_validate(raw)
+            except (ValueError, AttributeError):
+                self._limits = None
+        return self._limits
 
     def _retry_delay(self, retry: int, response: httpx.Response | None) -> float | None:
         """Seconds before the next try, or None when this outcome is final."""

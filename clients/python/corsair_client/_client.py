@@ -10,7 +10,7 @@ import httpx
 
 from corsair_client import _base as calls
 from corsair_client import _models as m
-from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout
+from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout, refuse_over_limits
 from corsair_client._errors import transport_error
 from corsair_client._points import PointsLike
 from corsair_client._retry import DEFAULT_MAX_RETRIES
@@ -21,9 +21,12 @@ class CorsairClient(BaseClient):
 
     base_url and api_key default to CORSAIR_BASE_URL / CORSAIR_API_KEY, then to
     http://127.0.0.1:8000 and no key. `timeout` (seconds or an httpx.Timeout) applies to every
-    request, with a per-call `timeout=` override; failures worth another try (408, 409, 429,
-    5xx, no answer) are retried up to `max_retries` times (corsair_client._retry). Pass
-    `http_client` to use your own httpx.Client (proxies, TLS, ...): it is not closed by close().
+    request, with a per-call `timeout=` override; failures worth another try (408, 429, 5xx,
+    no answer; never a 413) are retried up to `max_retries` times (corsair_client._retry).
+    With `check_limits` (the default) the first call that sends points reads the server's
+    limits from GET /version, once, and a request over them raises RequestTooLargeError
+    without being sent. Pass `http_client` to use your own httpx.Client (proxies, TLS, ...): it
+    is not closed by close().
 
         with CorsairClient(base_url="http://robot-server:8000") as corsair:
             pose = corsair.register(xyz, "chair", seed=0)
@@ -37,18 +40,27 @@ class CorsairClient(BaseClient):
         api_key: str | None = None,
         timeout: Timeout = DEFAULT_TIMEOUT,
         max_retries: int = DEFAULT_MAX_RETRIES,
+        check_limits: bool = True,
         http_client: httpx.Client | None = None,
     ) -> None:
         super().__init__(
-            base_url=base_url, api_key=api_key, timeout=timeout, max_retries=max_retries
+            base_url=base_url,
+            api_key=api_key,
+            timeout=timeout,
+            max_retries=max_retries,
+            check_limits=check_limits,
         )
         self._owns_http = http_client is None
         self._http = http_client if http_client is not None else httpx.Client()
 
     def _send(self, call: Call, timeout: Timeout | None) -> Any:
+        request = self._request(self._http, call, timeout)
+        if call.limited:
+            limits = self._server_limits(timeout)
+            if limits is not None:
+                refuse_over_limits(call, request, limits)
         retry = 0
         while True:
-            request = self._request(self._http, call, timeout)  # afresh: a body resends whole
             try:
                 response = self._http.send(request)
             except httpx.TransportError as exc:
@@ -61,6 +73,18 @@ class CorsairClient(BaseClient):
                     return self._parse(call, response)
             sleep(delay)
             retry += 1
+            request = self._request(self._http, call, timeout)  # afresh: a body resends whole
+
+    def _server_limits(self, timeout: Timeout | None) -> m.Limits | None:
+        """The server's limits from GET /version, read once (one try, no retries: a failure
+        leaves them unknown for this call and asks again on the next)."""
+        if self._limits_read:
+            return self._limits
+        try:
+            response = self._http.send(self._request(self._http, calls.version(), timeout))
+        except httpx.TransportError:
+            return None
+        return self._note_limits(response)
 
     def retrieve(
         self,

@@ -10,6 +10,7 @@ CorsairError
 │   ├── PayloadTooLargeError  413 (too_many_points, payload_too_large)
 │   ├── OverloadedError       429, 503 (overloaded, not_ready)
 │   └── ServerError           other 5xx
+├── RequestTooLargeError      refused before sending: over the server's published limits
 ├── ResponseValidationError   a success answer that does not parse
 └── APIConnectionError        no answer: refused, reset, DNS, ...
     └── APITimeoutError       no answer in time
@@ -70,6 +71,17 @@ class OverloadedError(APIStatusError):
 
 class ServerError(APIStatusError):
     pass
+
+
+class RequestTooLargeError(CorsairError):
+    """A request the client did not send because it is over a limit the server publishes in
+    GET /version: `limit` is its name (max_points, max_body_bytes or max_batch), `value` what
+    the request has, `maximum` what the server takes. The server would answer 413 (422 for
+    max_batch)."""
+
+    def __init__(self, message: str, limit: str, value: int, maximum: int) -> None:
+        super().__init__(message)
+        self.limit, self.value, self.maximum = limit, value, maximum
 
 
 class ResponseValidationError(CorsairError):

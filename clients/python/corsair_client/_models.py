@@ -155,12 +155,22 @@ class IndexCategory(_Model):
     extractor: dict[str, Any]
 
 
+class Limits(_Model):
+    """The server's request limits (CORSAIR_LIMITS__*); the client refuses a request over them
+    before sending it (RequestTooLargeError)."""
+
+    max_points: int  # points per cloud
+    max_body_bytes: int  # bytes per request body
+    max_batch: int  # objects per register_batch
+
+
 class Version(_Model):
     service: str
     extractor: ExtractorVersion  # the default one
     extractors: dict[str, ExtractorVersion] = {}  # the one serving each indexed category
     index: dict[str, IndexCategory]
     libraries: dict[str, str]
+    limits: Limits | None = None  # None from servers before they published them
 
 
 class ErrorDetail(_Model):

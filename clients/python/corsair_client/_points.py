@@ -22,10 +22,12 @@ PointsLike = np.ndarray | Sequence[Sequence[float]] | str | os.PathLike | Any
 
 @dataclass(frozen=True)
 class Payload:
-    """Either `points` (a JSON value) or `file` (name, bytes) for a multipart upload."""
+    """Either `points` (a JSON value) or `file` (name, bytes) for a multipart upload; `count`
+    is the number of points when the client knows it (not for a file the server reads)."""
 
     points: Any = None
     file: tuple[str, bytes] | None = None
+    count: int | None = None
 
 
 def encode_points(xyz: np.ndarray) -> dict:
@@ -45,19 +47,21 @@ def to_payload(points: PointsLike) -> Payload:
         path = Path(points)
         return Payload(file=(path.name, path.read_bytes()))  # bytes, so a retry can resend them
     if isinstance(points, np.ndarray):
-        return Payload(points=encode_points(points))
+        return Payload(points=encode_points(points), count=len(points))
     if hasattr(points, "points"):  # an Open3D PointCloud, duck-typed: Open3D is never imported
-        return Payload(points=encode_points(np.asarray(points.points)))
+        xyz = np.asarray(points.points)
+        return Payload(points=encode_points(xyz), count=len(xyz))
     if isinstance(points, Sequence):
-        return Payload(points=[list(row) for row in points])  # the server checks the rows
+        rows = [list(row) for row in points]  # the server checks the rows
+        return Payload(points=rows, count=len(rows))
     raise TypeError(
         "points must be an (N, 3) numpy array, nested lists, an Open3D point cloud or a file "
         f"path; got {type(points).__name__}"
     )
 
 
-def to_json_points(points: PointsLike) -> Any:
+def to_json_payload(points: PointsLike) -> Payload:
     """The JSON form only, for bodies that cannot carry a file (POST /register/batch)."""
     if isinstance(points, (str, os.PathLike)):
         raise ValueError("register_batch takes arrays, lists or point clouds, not file paths")
-    return to_payload(points).points
+    return to_payload(points)

@@ -16,11 +16,14 @@ MAX_RETRY_AFTER = 60.0  # seconds; a longer Retry-After is ignored in favour of 
 JITTER = 0.25  # each backoff delay is scaled by a random factor in [1 - JITTER, 1]
 
 # 408 request timeout, 429 too many requests; and 5xx. Not 409: corsair's conflict (a cad_id in
-# several categories) is a property of the request, so a retry can only repeat it.
+# several categories) is a property of the request, so a retry can only repeat it. Nor 413: a
+# body or cloud over the server's limit stays over it (the clients refuse one before sending
+# when they know the limits, from GET /version).
 RETRY_STATUSES = frozenset({408, 429})
 
 
 def should_retry(status_code: int) -> bool:
+    """Whether an error answer is worth another try: 408, 429 and 5xx; never another 4xx."""
     return status_code in RETRY_STATUSES or status_code >= 500
 
 

@@ -34,7 +34,9 @@ def _info(m: CadModel) -> ModelInfo:
     )
 
 
-@router.get("/models", response_model=ModelList, dependencies=READ, responses=_errors(401, 404))
+@router.get(
+    "/models", response_model=ModelList, dependencies=READ, responses=_errors(401, 403, 404)
+)
 def list_models(
     library: LibraryDep,
     category: Annotated[str | None, Query(description="only this category")] = None,
@@ -48,7 +50,10 @@ def list_models(
 
 
 @router.get(
-    "/models/{cad_id}", response_model=ModelInfo, dependencies=READ, responses=_errors(404, 409)
+    "/models/{cad_id}",
+    response_model=ModelInfo,
+    dependencies=READ,
+    responses=_errors(401, 403, 404, 409),
 )
 def get_model(cad_id: str, library: LibraryDep, category: CategoryQuery = None) -> ModelInfo:
     """One model; 409 when the cad_id is in several categories and no category is given."""

@@ -3,11 +3,11 @@
 from importlib import metadata
 from typing import Any, Literal
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Depends, Request, Response
 from pydantic import BaseModel, Field
 
 from service import __version__
-from service.api.deps import PipelineDep
+from service.api.deps import PipelineDep, require_key, require_metrics_key
 from service.api.metrics import CONTENT_TYPE
 from service.api.schemas import ErrorBody
 from service.features.base import FeatureExtractor
@@ -15,6 +15,10 @@ from service.features.base import FeatureExtractor
 router = APIRouter(tags=["operations"])
 NOT_READY: dict[int | str, dict[str, Any]] = {
     503: {"model": ErrorBody, "description": "not_ready: the index is not loaded"}
+}
+KEYED: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorBody, "description": "unauthorized: X-API-Key needed"},
+    403: {"model": ErrorBody, "description": "forbidden: a wrong X-API-Key"},
 }
 
 # Library -> the distributions that provide it, first installed one reported. Read from the
@@ -43,6 +47,12 @@ class IndexCategory(BaseModel):
     extractor: dict[str, Any] = Field(description="the extractor that computed its features")
 
 
+class Limits(BaseModel):
+    max_points: int = Field(description="points per cloud; more: 413 too_many_points")
+    max_body_bytes: int = Field(description="bytes per request body; more: 413 payload_too_large")
+    max_batch: int = Field(description="objects per POST /register/batch; more: 422")
+
+
 class Version(BaseModel):
     service: str = Field(description="corsair service version", examples=[__version__])
     extractor: ExtractorVersion = Field(
@@ -53,6 +63,10 @@ class Version(BaseModel):
     )
     index: dict[str, IndexCategory] = Field(description="per category")
     libraries: dict[str, str] = Field(description="installed versions; absent when not installed")
+    limits: Limits = Field(
+        description="the request limits (CORSAIR_LIMITS__*), so a client can refuse a request "
+        "over them before sending it"
+    )
 
 
 @router.get("/ready", response_model=Ready, responses=NOT_READY)
@@ -62,10 +76,16 @@ def ready(pipeline: PipelineDep) -> Ready:
     return Ready(status="ready", categories=cats)
 
 
-@router.get("/version", response_model=Version, responses=NOT_READY)
+@router.get(
+    "/version",
+    response_model=Version,
+    responses=NOT_READY | KEYED,
+    dependencies=[Depends(require_key)],
+)
 def version(pipeline: PipelineDep) -> Version:
     """Service, feature extractor, index and library versions."""
     categories = pipeline.index.categories  # one snapshot
+    limits = pipeline.settings.limits
     index = {
         name: IndexCategory(models=len(cat), extractor=cat.extractor)
         for name, cat in categories.items()
@@ -76,13 +96,22 @@ def version(pipeline: PipelineDep) -> Version:
         extractors={name: _version(pipeline.extractor_for(name)) for name in categories},
         index=index,
         libraries=library_versions(),
+        limits=Limits(
+            max_points=limits.max_points,
+            max_body_bytes=limits.max_body_bytes,
+            max_batch=limits.max_batch,
+        ),
     )
 
 
 @router.get(
     "/metrics",
     response_class=Response,
-    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}},
+    responses={
+        200: {"content": {"text/plain": {}}, "description": "Prometheus text format"},
+        **KEYED,
+    },
+    dependencies=[Depends(require_metrics_key)],
 )
 async def metrics(request: Request) -> Response:
     """Request counts and latencies by route, stage latencies, requests in flight, refusals."""

@@ -1,12 +1,12 @@
 import math
 import time
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from starlette.concurrency import run_in_threadpool
 
-from service.api.body import openapi_body, parse_body
+from service.api.body import openapi_body, parse_body, parse_json_body
 from service.api.context import annotate
-from service.api.deps import PipelineDep
+from service.api.deps import PipelineDep, require_key
 from service.api.metrics import observe_stages
 from service.api.points import decode_points
 from service.api.schemas import (
@@ -22,7 +22,7 @@ from service.errors import CorsairError, InvalidRequest
 from service.geometry.rigid import to_matrix
 from service.pipeline import Pipeline, Registration
 
-router = APIRouter(tags=["registration"])
+router = APIRouter(tags=["registration"], dependencies=[Depends(require_key)])
 
 
 def _finite(x: float) -> float | None:
@@ -120,11 +120,18 @@ def _run_batch(pipeline: Pipeline, body: RegisterBatchRequest) -> RegisterBatchR
     return RegisterBatchResponse(results=results, timing_ms={"total": total})
 
 
-@router.post("/register/batch", response_model=RegisterBatchResponse, responses=POINT_ROUTE_ERRORS)
-async def register_batch(body: RegisterBatchRequest, pipeline: PipelineDep):
+@router.post(
+    "/register/batch",
+    response_model=RegisterBatchResponse,
+    responses=POINT_ROUTE_ERRORS,
+    openapi_extra=openapi_body(RegisterBatchRequest, upload=False),
+)
+async def register_batch(request: Request, pipeline: PipelineDep) -> RegisterBatchResponse:
     """Register several objects of one frame; each object is a /register body.
 
     One invalid object fails the whole batch with a 4xx that names it (objects[i])."""
+    # Parsed here, not by FastAPI: after the key, with the nesting bound of every JSON body.
+    body = await parse_json_body(request, RegisterBatchRequest)
     limit = pipeline.settings.limits.max_batch
     if len(body.objects) > limit:
         raise InvalidRequest(f"a batch holds at most {limit} objects; got {len(body.objects)}")

@@ -1,14 +1,14 @@
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from starlette.concurrency import run_in_threadpool
 
 from service.api.body import openapi_body, parse_body
 from service.api.context import annotate
-from service.api.deps import PipelineDep
+from service.api.deps import PipelineDep, require_key
 from service.api.metrics import observe_stages
 from service.api.points import decode_points
 from service.api.schemas import POINT_ROUTE_ERRORS, RetrieveHit, RetrieveRequest, RetrieveResponse
 
-router = APIRouter(tags=["retrieval"])
+router = APIRouter(tags=["retrieval"], dependencies=[Depends(require_key)])
 
 
 @router.post(

@@ -137,11 +137,21 @@ def test_a_chunked_body_over_the_limit_is_413(small_body_client):
     _error(r, 413, "payload_too_large", "limit of 1,000 bytes")
 
 
-def test_a_chunked_body_is_not_read_past_the_limit(settings, pipeline):
-    app, chunks, sent = _app(settings, pipeline, max_body_bytes=1000), iter([b"x" * 400] * 10), []
+@pytest.mark.parametrize(
+    "linger_bytes,read", [(0, 3), (1000, 6), (10_000, 10)], ids=["no-linger", "capped", "all"]
+)
+def test_a_chunked_body_is_not_kept_past_the_limit(settings, pipeline, linger_bytes, read):
+    """The app stops at the limit (3 of 10 chunks of 400 bytes); after its 413 the lingering
+    close reads and discards the rest, up to linger_bytes (0: none; 1000: 3 more chunks), and
+    only then ends the response, with Connection: close."""
+    app = _app(settings, pipeline, max_body_bytes=1000, linger_bytes=linger_bytes)
+    chunks, sent = iter([b"x" * 400] * 10), []
 
     async def receive():
-        return {"type": "http.request", "body": next(chunks), "more_body": True}
+        body = next(chunks, None)
+        if body is None:
+            return {"type": "http.request", "body": b"", "more_body": False}
+        return {"type": "http.request", "body": body, "more_body": True}
 
     async def send(message):
         sent.append(message)
@@ -149,8 +159,58 @@ def test_a_chunked_body_is_not_read_past_the_limit(settings, pipeline):
     headers = [(b"transfer-encoding", b"chunked")]
     scope = dict(type="http", method="POST", path="/echo", query_string=b"", headers=headers)
     asyncio.run(app(scope, receive, send))
-    assert sent[0]["status"] == 413 and len(list(chunks)) == 7  # 3 of 10 chunks read
+    assert sent[0]["status"] == 413 and len(list(chunks)) == 10 - read
+    assert ((b"connection", b"close") in sent[0]["headers"]) == (linger_bytes > 0)
     assert json.loads(sent[1]["body"])["error"]["type"] == "payload_too_large"
+    assert sent[-1]["type"] == "http.response.body" and not sent[-1].get("more_body", False)
+
+
+def _call(app, headers, receive):
+    """One request straight through the ASGI app: the messages it sent."""
+    sent = []
+
+    async def send(message):
+        sent.append(message)
+
+    scope = dict(type="http", method="POST", path="/echo", query_string=b"", headers=headers)
+    asyncio.run(app(scope, receive, send))
+    return sent
+
+
+def test_a_client_waiting_for_100_continue_is_answered_without_waiting_for_its_body(
+    settings, pipeline
+):
+    """It was answered before it got a 100 Continue (the app never asked for the body), so it
+    sends no body: nothing to discard, and the response ends at once."""
+    app = _app(settings, pipeline, max_body_bytes=1000)
+    calls = []
+
+    async def receive():
+        calls.append(1)
+        await asyncio.sleep(60)
+
+    headers = [(b"content-length", b"5000"), (b"expect", b"100-continue")]
+    start = time.perf_counter()
+    sent = _call(app, headers, receive)
+    assert time.perf_counter() - start < 1 and calls == []
+    assert sent[0]["status"] == 413 and not sent[-1].get("more_body", False)
+
+
+def test_the_discarding_stops_at_its_time_cap(settings, pipeline):
+    """A client that stalls mid-body holds the connection linger_s at most."""
+    app = _app(settings, pipeline, max_body_bytes=1000, linger_s=0.2)
+
+    async def receive():  # one chunk, then nothing
+        if not receive.sent:
+            receive.sent = True
+            return {"type": "http.request", "body": b"x" * 100, "more_body": True}
+        await asyncio.sleep(60)
+
+    receive.sent = False
+    start = time.perf_counter()
+    sent = _call(app, [(b"content-length", b"5000")], receive)
+    assert 0.15 < time.perf_counter() - start < 2
+    assert sent[0]["status"] == 413 and not sent[-1].get("more_body", False)
 
 
 @pytest.fixture
@@ -218,6 +278,8 @@ def test_version_names_service_extractor_index_and_libraries(client):
     assert body["index"]["chair"]["models"] == 8
     assert body["index"]["table"]["extractor"]["name"] == "classical-fpfh"
     assert body["libraries"]["numpy"] == np.__version__
+    # the limits a client checks before sending (conftest's settings: max_points 20,000)
+    assert body["limits"] == {"max_points": 20_000, "max_body_bytes": 64 * 2**20, "max_batch": 16}
     assert {"numpy", "faiss", "open3d", "fastapi"} <= set(body["libraries"])
 
 

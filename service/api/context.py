@@ -1,8 +1,9 @@
 """The current request's id and the fields its route adds to the access log line.
 
 The request middleware (service/api/middleware/request_context.py) starts one `RequestState`
-per HTTP request and keeps it in a context variable. Sync routes run in Starlette's thread pool on a copy of the
-context, which still points at the same `RequestState`, so `annotate` works from there too.
+per HTTP request and keeps it in a context variable. Sync routes run in Starlette's thread pool
+on a copy of the context, which still points at the same `RequestState`, so `annotate` works
+from there too.
 """
 
 import re

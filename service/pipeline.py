@@ -10,14 +10,25 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from index.store import CadIndex, CategoryIndex
-from service.errors import IndexMismatch, InvalidRequest, UnknownCategory, UnknownModel
+from service.errors import (
+    IndexMismatch,
+    InvalidRequest,
+    UnknownCategory,
+    UnknownModel,
+)
 from service.factories import Extractors, get_engine, get_extractors, limit_blas_threads
 from service.features.base import FeatureExtractor, Features
-from service.pointcloud.validation import as_points
+from service.pointcloud.validation import ValidatedPoints, as_points
 from service.quality import assess, extent_warning
 from service.registration.engine import RegistrationEngine
 from service.registration.params import RegisterOptions
 from service.registration.results import RegistrationResult
+from service.retrieval.categories import (
+    CategoryChoice,
+    category_of,
+    choose_category,
+    no_category_needs_reranking,
+)
 from service.retrieval.rerank import RerankParams, ShapeReranker
 from service.retrieval.search import Hit, Retriever, model_features, retrieval_margin
 from service.settings import Settings
@@ -31,6 +42,7 @@ class Retrieval:
     hits: tuple[Hit, ...]
     warnings: tuple[str, ...] = ()
     timing_ms: dict[str, float] = field(default_factory=dict)
+    category_choice: CategoryChoice | None = None  # None: the caller named the category
 
 
 @dataclass(frozen=True)
@@ -54,6 +66,7 @@ class Registration:
     retrieval_margin: float | None  # second-best minus best retrieval (Chamfer) distance
     warnings: tuple[str, ...] = ()
     timing_ms: dict[str, float] = field(default_factory=dict)
+    category_choice: CategoryChoice | None = None  # None: the caller named the category
 
 
 def unit_up(up) -> np.ndarray:
@@ -138,26 +151,60 @@ class Pipeline:
     def retrieve(
         self,
         points,
-        category: str,
+        category: str | None,
         k: int | None = None,
         candidates: list[str] | None = None,
         up=None,
     ) -> Retrieval:
         """The k best models for `points`; `up`: the gravity-up direction in the query frame,
-        which the re-ranking then uses (upright poses only)."""
-        watch, cat = Stopwatch(), self.category(category)
+        which the re-ranking then uses (upright poses only). category None: search every
+        category and answer from the one that fits best (CategoryChoice)."""
+        watch = Stopwatch()
         up = None if up is None else unit_up(up)
-        query = self.encode(points, category, cat.scale)
-        watch.lap("encode")
         k = k or self.settings.retrieval.default_k
-        hits = self.retriever.search(cat, query, k, candidates, watch, up)
+        if category is None:
+            no_category_needs_reranking(candidates, self.retriever.reranker.enabled)
+            ranked = [
+                (cat, query, self.retriever.search(cat, query, k, None, watch, up))
+                for cat, query in self._encoded_per_category(points, self.index, watch)
+            ]
+            cat, query, hits, choice = choose_category(ranked)
+        else:
+            cat, choice = self.category(category), None
+            query = self.encode(points, category, cat.scale)
+            watch.lap("encode")
+            hits = self.retriever.search(cat, query, k, candidates, watch, up)
         warnings = tuple(w for w in [extent_warning(query.xyz, cat)] if w)
-        return Retrieval(category, hits_to_caller(hits, cat.scale), warnings, watch.done())
+        return Retrieval(
+            cat.category, hits_to_caller(hits, cat.scale), warnings, watch.done(), choice
+        )
+
+    def _encoded_per_category(
+        self, points, index: CadIndex, watch: Stopwatch
+    ) -> list[tuple[CategoryIndex, Features]]:
+        """Every category of `index` with the query encoded for it: the points validated once,
+        encoded once per distinct extractor and category scale. Laps "encode"."""
+        if not index.categories:
+            raise UnknownCategory("the index has no categories")
+        limits = self.settings.limits
+        xyz = ValidatedPoints(
+            as_points(points, min_points=limits.min_points, max_points=limits.max_points)
+        )
+        encoded: dict[tuple[int, float], Features] = {}
+        out = []
+        for name in sorted(index.categories):
+            cat = index.categories[name]
+            key = (id(self.extractor_for(name)), cat.scale)
+            if key not in encoded:
+                encoded[key] = self.encode(xyz, name, cat.scale)
+                watch.lap("encode")
+            out.append((cat, encoded[key]))
+        return out
 
     def register(
         self,
         points,
-        category: str,
+        category: str | None,
         cad_id: str | None = None,
         *,
         top_k: int | None = None,
@@ -168,23 +215,38 @@ class Pipeline:
         up=None,
         time_budget_ms: float | None = None,
     ) -> Registration:
-        """Retrieve (unless cad_id is given) and register; the best of top_k by SCD wins."""
+        """Retrieve (unless cad_id is given) and register; the best of top_k by SCD wins.
+        category None: the category of cad_id, else the best-fitting one (CategoryChoice)."""
         watch, index = Stopwatch(), self.index  # one index snapshot for the whole request
-        cat = self.category(category, index)
-        if cad_id is not None and cad_id not in cat:
-            raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}")
+        if category is None and cad_id is not None:
+            category = category_of(cad_id, index)
+        if category is None:
+            no_category_needs_reranking(candidates, self.retriever.reranker.enabled)
+        else:
+            cat = self.category(category, index)
+            if cad_id is not None and cad_id not in cat:
+                raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}")
         if symmetry_classes is not None and not 1 <= symmetry_classes <= 8:
             raise InvalidRequest(
                 f"symmetry_classes must be between 1 and 8; got {symmetry_classes}"
             )
         options = self._options(seed, refine, up, time_budget_ms)
         # Encode the query (Sec. IV-A): local features F^X and global feature g^X, in the
-        # category's canonical units.
-        query = self.encode(points, category, cat.scale)
-        watch.lap("encode")
-        # Retrieve the top_k models in global-feature space (Sec. IV-B, Eq. 9), re-ranked by
-        # aligned Chamfer distance, unless the caller named one.
-        tried, margin = self._to_register(cat, query, cad_id, top_k, candidates, watch, options)
+        # category's canonical units. Retrieve the top_k models in global-feature space (Sec.
+        # IV-B, Eq. 9), re-ranked by aligned Chamfer distance, unless the caller named one.
+        # Without a category: in every category, keeping the one whose best model fits best.
+        if category is None:
+            ranked = [
+                (cat, query, self.retriever.shortlist(cat, query, top_k, None, watch, options.up))
+                for cat, query in self._encoded_per_category(points, index, watch)
+            ]
+            cat, query, hits, choice = choose_category(ranked)
+            tried, margin = self._shortlisted(cat, hits, top_k)
+        else:
+            query = self.encode(points, category, cat.scale)
+            watch.lap("encode")
+            tried, margin = self._to_register(cat, query, cad_id, top_k, candidates, watch, options)
+            choice = None
         # Register each (Sec. IV-C, D): symmetry-aided matching (Algorithm 1), RANSAC, and the
         # pose with the lowest single-direction Chamfer distance (SCD, Eq. 10); the lowest SCD
         # of all the models wins.
@@ -193,7 +255,7 @@ class Pipeline:
         watch.add(timing_ms)
         # Judge the winner in canonical units (the thresholds are in voxels); answer in the
         # caller's.
-        return self._answer(cat, query, tried, results, margin, watch)
+        return self._answer(cat, query, tried, results, margin, watch, choice)
 
     def _to_register(self, cat, query, cad_id, top_k, candidates, watch, options):
         """[(cad_id, retrieval distance or None)] to register, and the retrieval margin (in the
@@ -202,6 +264,9 @@ class Pipeline:
             watch.lap("retrieve")
             return [(cad_id, None)], None
         hits = self.retriever.shortlist(cat, query, top_k, candidates, watch, options.up)
+        return self._shortlisted(cat, hits, top_k)
+
+    def _shortlisted(self, cat: CategoryIndex, hits: tuple[Hit, ...], top_k: int | None):
         shortlist = hits_to_caller(hits, cat.scale)
         top_k = self.settings.retrieval.default_top_k if top_k is None else top_k
         return [(h.cad_id, h.distance) for h in shortlist[:top_k]], retrieval_margin(shortlist)
@@ -212,7 +277,7 @@ class Pipeline:
         m = cat.get(cad_id)
         return model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes
 
-    def _answer(self, cat, query, tried, results, margin, watch) -> Registration:
+    def _answer(self, cat, query, tried, results, margin, watch, choice) -> Registration:
         attempts = [
             Attempt(cad, distance, result)
             for (cad, distance), result in zip(tried, results, strict=True)
@@ -227,7 +292,7 @@ class Pipeline:
         best, others = attempts[0], tuple(attempts[1:])
         return Registration(
             cat.category, status, reason, best, others, margin, tuple(w for w in warnings if w),
-            watch.done(),
+            watch.done(), choice,
         )  # fmt: skip
 
     def _options(self, seed, refine, up, time_budget_ms) -> RegisterOptions:

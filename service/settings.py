@@ -134,7 +134,11 @@ class LimitSettings(BaseModel):
     # answers for any number; 1 = none.
     request_threads: PositiveInt = Field(2, le=64)
     max_queued: int = Field(4, ge=0)  # waiting for a slot; beyond this, 503 with Retry-After
+    # A 503 overloaded's Retry-After: the time the requests running and queued need to drain
+    # (x the recent median service time / max_concurrent), in whole seconds, at least
+    # retry_after_s (also the answer before any request was served), at most retry_after_max_s.
     retry_after_s: PositiveInt = 1
+    retry_after_max_s: PositiveInt = 30
     time_budget_ms: PositiveFloat = 5_000  # per /register request; RANSAC stops early past it
     max_batch: PositiveInt = 16  # objects per POST /register/batch
 

@@ -16,6 +16,8 @@ def table(results: dict) -> str:
     ]
     what = {
         "load": "POST /register at 2x capacity",
+        "fleet": "16 SDK clients, POST /register back to back",
+        "fleet_raw": "16 raw httpx clients (no retries), POST /register back to back",
         "soak": "POST /retrieve, closed loop",
         "reload": "/register + /retrieve while the index is rewritten",
         "kill": "POST /models, SIGKILL mid-upload, restart",
@@ -28,6 +30,14 @@ def table(results: dict) -> str:
                                f"{r['capacity_rps']}/s, offered {r['offered_rps']}/s, served "
                                f"{r['served_rps']}/s; p50 {r.get('p50_s')} s, p99 "
                                f"{r.get('p99_s')} s (bound {r['p99_bound_s']} s)"),
+            "fleet": lambda r: (f"{r['requests_per_client']} each, deadline {r['deadline_s']} s; "
+                                f"p50 {r.get('p50_s')} s, p99 {r.get('p99_s')} s; served "
+                                f"{r['served_rps']}/s{_steady(r)}; {r['retried_503']:.0f} 503s "
+                                f"retried by the SDK ({r['displaced']:.0f} displaced)"),
+            "fleet_raw": lambda r: (f"{r['duration_s']} s; served {r['served_rps']}/s"
+                                    f"{_steady(r)}; Retry-After {r['retry_after_min_s']}-"
+                                    f"{r['retry_after_max_s']} s; p50 {r.get('p50_s')} s, p99 "
+                                    f"{r.get('p99_s')} s of the accepted"),
             "soak": lambda r: (f"RSS {r['rss_after_warmup_kb'] // 1024} MiB after warm-up, "
                                f"{r['rss_end_kb'] // 1024} MiB at the end "
                                f"({r['rss_growth_pct']:+.1f} %); p99 {r.get('p99_s')} s"),
@@ -46,6 +56,14 @@ def table(results: dict) -> str:
             f"{r['failed']} | {lost} | {extra} |"
         )
     return "\n".join(rows)
+
+
+def _steady(r: dict) -> str:
+    """The served rate per second of the run: min / median / max, when it lasted a second."""
+    if "served_rps_min" not in r:
+        return ""
+    return (f" (per second: min {r['served_rps_min']:g}, median {r['served_rps_median']:g}, "
+            f"max {r['served_rps_max']:g})")  # fmt: skip
 
 
 def write_doc(doc: Path, results: dict, command: str) -> None:

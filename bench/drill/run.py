@@ -1,4 +1,5 @@
-"""Reliability drills against a real `corsair serve` on loopback: load, soak, reload, kill, term.
+"""Reliability drills against a real `corsair serve` on loopback: load, fleet, fleet_raw, soak,
+reload, kill, term.
 
     corsair drill --requests 2000 --out docs/reliability.json --doc docs/reliability.md
 
@@ -28,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from bench.drill.faults import kill_drill, reload_drill, term_drill
+from bench.drill.fleet import fleet_drill, raw_fleet_drill
 from bench.drill.load import load_drill, soak_drill
 from bench.drill.report import table, write_doc
 from bench.drill.server import Server, build_index, start_server
@@ -37,7 +39,9 @@ def _fresh(base: Path, name: str, index: Path) -> Path:
     return Path(shutil.copytree(index, base / name / "index"))
 
 
-def run_all(requests: int, load_seconds: float, kills: int, work: Path) -> dict:
+def run_all(
+    requests: int, load_seconds: float, kills: int, work: Path, fleet_requests: int = 200
+) -> dict:
     index = build_index(work / "built")
     drills: list[tuple[str, Callable[[], dict]]] = []
 
@@ -51,6 +55,10 @@ def run_all(requests: int, load_seconds: float, kills: int, work: Path) -> dict:
 
     drills = [
         ("load", lambda: with_server("load", lambda s, _: load_drill(s, seconds=load_seconds))),
+        ("fleet", lambda: with_server("fleet",
+                                      lambda s, _: fleet_drill(s, requests=fleet_requests))),
+        ("fleet_raw", lambda: with_server("fleet_raw",
+                                          lambda s, _: raw_fleet_drill(s, seconds=load_seconds))),
         ("soak", lambda: with_server("soak", lambda s, _: soak_drill(s, requests=requests))),
         ("reload", lambda: with_server("reload", lambda s, d: reload_drill(s, d),
                                        reload_interval_s=0.2)),
@@ -68,14 +76,19 @@ def run_all(requests: int, load_seconds: float, kills: int, work: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--requests", type=int, default=2000, help="soak drill: /retrieve count")
-    parser.add_argument("--load-seconds", type=float, default=10.0, help="load drill duration")
+    parser.add_argument("--load-seconds", type=float, default=10.0,
+                        help="load and fleet_raw drills' duration")  # fmt: skip
+    parser.add_argument("--fleet-requests", type=int, default=200,
+                        help="fleet drill: registrations per SDK client (16 clients)")  # fmt: skip
     parser.add_argument("--kills", type=int, default=5, help="kill drill: SIGKILLs")
     parser.add_argument("--out", type=Path, help="write the figures as JSON here")
     parser.add_argument("--doc", type=Path, help="fill the drill block of this Markdown file")
     args = parser.parse_args(argv)
     command = "corsair drill " + " ".join(argv if argv is not None else sys.argv[1:])
     with tempfile.TemporaryDirectory(prefix="corsair-drill-") as tmp:
-        drills = run_all(args.requests, args.load_seconds, args.kills, Path(tmp))
+        drills = run_all(
+            args.requests, args.load_seconds, args.kills, Path(tmp), args.fleet_requests
+        )
     results = {
         "command": command,
         "date": time.strftime("%Y-%m-%d"),

@@ -19,7 +19,7 @@ from service.api import context
 
 CONTENT_TYPE = CONTENT_TYPE_LATEST
 UNMATCHED = "unmatched"
-REJECTION_REASONS = ("overloaded", "payload_too_large")
+REJECTION_REASONS = ("overloaded", "displaced", "payload_too_large", "cross_site_request")
 METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
 REQUEST_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
 STAGE_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
@@ -60,6 +60,18 @@ class Metrics:
         )
         for reason in REJECTION_REASONS:
             self.rejections.labels(reason)  # exported as 0 from the start
+        self.heavy_running = Gauge(
+            "corsair_admission_running",
+            "CPU-heavy requests (/retrieve, /register, /register/batch, POST /models) holding "
+            "one of the limits.max_concurrent slots now.",
+            registry=r,
+        )
+        self.queue_depth = Gauge(
+            "corsair_admission_queue_depth",
+            "CPU-heavy requests waiting for a slot now, admitted in arrival order (at most "
+            "limits.max_queued; beyond that, 503 overloaded).",
+            registry=r,
+        )
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
         method = method if method in METHODS else "other"
@@ -74,6 +86,11 @@ class Metrics:
 
     def reject(self, reason: str) -> None:
         self.rejections.labels(reason).inc()
+
+    def admission(self, running: int, queued: int) -> None:
+        """The admission queue's state: heavy requests running and waiting."""
+        self.heavy_running.set(running)
+        self.queue_depth.set(queued)
 
     def render(self) -> bytes:
         """The Prometheus text exposition of every metric of this app."""

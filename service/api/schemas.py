@@ -25,8 +25,41 @@ def up_field(description: str):
     )
 
 
+CATEGORY = Field(
+    None,
+    description="CAD category to search; omitted: every category is searched and the one whose "
+    "best model fits the query best (aligned Chamfer distance) answers (`category_choice`)",
+    examples=["chair"],
+)
+
+
+class CategoryChoice(BaseModel):
+    chamfer: float = Field(
+        description="aligned Chamfer distance of the chosen category's best model to the query, "
+        "query units"
+    )
+    runner_up: str | None = Field(description="the next-best category; null when only one")
+    runner_up_chamfer: float | None = Field(description="its best model's aligned Chamfer")
+
+
+def choice_of(choice) -> CategoryChoice | None:
+    """The answer's `category_choice` from the pipeline's (service.retrieval.categories)."""
+    if choice is None:
+        return None
+    return CategoryChoice(
+        chamfer=choice.chamfer,
+        runner_up=choice.runner_up,
+        runner_up_chamfer=choice.runner_up_chamfer,
+    )
+
+
+CATEGORY_CHOICE = Field(
+    None, description="how the category was chosen when the request named none; else null"
+)
+
+
 class RetrieveRequest(BaseModel):
-    category: str = Field(description="CAD category to search", examples=["chair"])
+    category: str | None = CATEGORY
     points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])
     k: int | None = Field(None, ge=1, description="how many models to return (default 5)")
     candidates: list[str] | None = CANDIDATES
@@ -48,6 +81,7 @@ class RetrieveHit(BaseModel):
 
 class RetrieveResponse(BaseModel):
     category: str = Field(description="the category searched")
+    category_choice: CategoryChoice | None = CATEGORY_CHOICE
     results: list[RetrieveHit] = Field(
         description="best first: by aligned Chamfer distance fused with the descriptor distance "
         "(re-ranked), or by descriptor distance"
@@ -59,7 +93,13 @@ class RetrieveResponse(BaseModel):
 
 
 class RegisterRequest(BaseModel):
-    category: str = Field(description="CAD category to search", examples=["chair"])
+    category: str | None = Field(
+        None,
+        description="CAD category to search; omitted: the category of `cad_id`, else every "
+        "category is searched and the one whose best model fits the query best (aligned Chamfer "
+        "distance) is registered (`category_choice`)",
+        examples=["chair"],
+    )
     points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])
     cad_id: str | None = Field(None, description="register this model; default: retrieve")
     top_k: int | None = Field(
@@ -96,6 +136,7 @@ class OtherPose(BaseModel):
 
 class RegisterResponse(BaseModel):
     category: str = Field(description="the category searched")
+    category_choice: CategoryChoice | None = CATEGORY_CHOICE
     cad_id: str = Field(description="the registered CAD model (lowest SCD of the candidates)")
     status: Literal["ok", "low_confidence", "failed"] = Field(
         description="ok; low_confidence: a pose whose SCD or inlier count says it may be wrong; "

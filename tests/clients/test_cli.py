@@ -73,3 +73,12 @@ def test_errors_are_one_line_and_exit_1(server, tmp_path, query):
     assert r.exit_code == 1 and "401 unauthorized" in r.output
     r = _run(server, "retrieve", tmp_path / "missing.npy", "--category", "chair")
     assert r.exit_code == 1 and "error:" in r.output
+
+
+def test_without_a_category_the_chosen_one_is_printed(server, query):
+    r = _run(server, "register", query, "--seed", "0")
+    assert r.exit_code == 0, r.output
+    assert "category chair" in r.output and "cad_id   demo-chair-0003" in r.output
+    assert "runner-up table" in r.output  # the choice, on stderr
+    r = _run(server, "retrieve", query, "--k", "1")
+    assert r.exit_code == 0 and r.output.splitlines()[1].split()[:2] == ["1", "demo-chair-0003"]

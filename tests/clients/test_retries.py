@@ -1,5 +1,6 @@
 """The retry policy as a table, on a mocked transport: what the server does on each try ->
-how many tries the client makes and how the call ends. Sleeps are recorded, not slept. And the
+how many tries the client makes and how the call ends. Sleeps are recorded, not slept, and
+advance a fake clock, so the deadline is checked on the time the waits would take. And the
 check against the server's limits (GET /version, read once) before a body is sent."""
 
 import httpx
@@ -22,6 +23,7 @@ from corsair_client import (
     ServerError,
     UnauthorizedError,
     _async_client,
+    _base,
     _client,
 )
 
@@ -39,13 +41,18 @@ def _error(status: int, headers=None) -> httpx.Response:
 
 @pytest.fixture
 def sleeps(monkeypatch) -> list[float]:
+    """The waits, recorded; the clients' clock (for the deadline) is their sum."""
     slept: list[float] = []
+
+    def sync_sleep(seconds):
+        slept.append(seconds)
 
     async def async_sleep(seconds):
         slept.append(seconds)
 
-    monkeypatch.setattr(_client, "sleep", slept.append)
+    monkeypatch.setattr(_client, "sleep", sync_sleep)
     monkeypatch.setattr(_async_client, "sleep", async_sleep)
+    monkeypatch.setattr(_base, "monotonic", lambda: 1000.0 + sum(slept))
     return slept
 
 
@@ -151,8 +158,77 @@ def test_retry_after_is_honoured(mocked, sleeps, status, retry_after, expected):
     client.health()
     if expected is None:
         assert INITIAL_RETRY_DELAY * 0.75 <= sleeps[0] <= INITIAL_RETRY_DELAY
-    else:
-        assert sleeps == [expected]
+    else:  # never earlier than asked; up to a quarter later, so a wave of clients spreads out
+        assert len(sleeps) == 1 and expected <= sleeps[0] <= expected * 1.25
+
+
+def test_retry_after_is_jittered_so_refused_clients_do_not_return_together(mocked, sleeps):
+    busy = _error(503, {"Retry-After": "2"})
+    client, _ = mocked([busy] * 40 + [200], deadline=None, max_retries=100)
+    client.health()
+    assert len(sleeps) == 40 and all(2.0 <= s <= 2.5 for s in sleeps)
+    assert len({round(s, 6) for s in sleeps}) > 30  # spread, not one instant
+
+
+# -- the deadline ----------------------------------------------------------------------------
+
+OVERLOADED = {"Retry-After": "1"}
+BUSY = "503 overloaded, Retry-After: 1"  # made afresh for each try: a Response is read once
+
+
+@pytest.mark.parametrize(
+    "outcomes,kwargs,tries,served",
+    [
+        # The default: no count, 30 s of retrying. 1 s (and up to 0.25 s of jitter) a wait.
+        ([BUSY] * 40, {}, None, False),
+        # Overloaded many times over, then served: within the deadline, nothing is lost.
+        ([BUSY] * 12 + [200], {}, 13, True),
+        # max_retries set as well: whichever runs out first.
+        ([BUSY] * 12 + [200], {"max_retries": 3}, 4, False),
+        ([BUSY] * 12 + [200], {"deadline": 3.0, "max_retries": 50}, None, False),
+        # deadline 0: one try, no retry.
+        ([BUSY, 200], {"deadline": 0}, 1, False),
+        # Connections refused (a restart): the backoff, the last wait cut short at the deadline.
+        ([CONNECT] * 40, {"deadline": 10.0}, 6, False),
+        ([CONNECT] * 5 + [200], {"deadline": 10.0}, 6, True),
+    ],
+)  # fmt: skip
+def test_retries_are_bounded_by_the_deadline(mocked, sleeps, outcomes, kwargs, tries, served):
+    outcomes = [_error(503, OVERLOADED) if o == BUSY else o for o in outcomes]
+    client, seen = mocked(outcomes, **kwargs)
+    deadline = kwargs.get("deadline", corsair_client.DEFAULT_DEADLINE)
+    if served:
+        assert client.health().status == "ok"
+    else:  # the deadline or the count ran out: the last failure is raised
+        with pytest.raises((OverloadedError, APIConnectionError)):
+            client.health()
+    assert tries is None or len(seen) == tries
+    assert len(seen) < len(outcomes) or served
+    assert sum(sleeps) <= deadline + 1e-9  # no wait runs past it
+    assert len(sleeps) == len(seen) - 1
+
+
+def test_a_per_call_deadline_overrides_the_clients(mocked, sleeps):
+    client, seen = mocked([_error(503, OVERLOADED)] * 40, deadline=60.0)
+    with pytest.raises(OverloadedError):
+        client.health(deadline=2.5)
+    assert sum(sleeps) <= 2.5 and 2 <= len(seen) <= 3
+
+
+def test_a_retry_after_longer_than_the_time_left_ends_the_call_at_once(mocked, sleeps):
+    client, seen = mocked([_error(503, {"Retry-After": "5"}), 200], deadline=4.0)
+    with pytest.raises(OverloadedError):
+        client.health()
+    assert len(seen) == 1 and sleeps == []  # not retried earlier than the server asked
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"deadline": -1.0}, {"deadline": float("nan")}, {"deadline": None}]
+)
+def test_a_deadline_must_be_seconds_or_none_with_a_count(connect, kwargs):
+    with pytest.raises(ValueError):
+        connect(base_url="http://corsair.test", **kwargs)
+    connect(base_url="http://corsair.test", deadline=None, max_retries=2)  # a count alone
 
 
 def test_retry_after_on_a_client_error_does_not_cause_a_retry(mocked, sleeps):
@@ -278,3 +354,12 @@ def test_check_limits_false_never_asks(mocked):
     with pytest.raises(PayloadTooLargeError):
         client.register(np.zeros((1_000, 3)), "chair")
     assert len(seen) == 1 and client.version_requests == []
+
+
+def test_a_retry_says_how_long_the_call_has_been_trying(mocked, sleeps):
+    """X-Corsair-Waited lets the service's queue admit it before later arrivals."""
+    client, seen = mocked([_error(503, OVERLOADED), CONNECT, 200])
+    client.health()
+    assert "x-corsair-waited" not in seen[0].headers
+    waited = [float(r.headers["x-corsair-waited"]) for r in seen[1:]]
+    assert waited == pytest.approx([sleeps[0], sleeps[0] + sleeps[1]], abs=1e-3)

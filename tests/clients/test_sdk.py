@@ -278,3 +278,13 @@ def test_the_example_registers_a_generated_chair(server):
     assert out.stdout.startswith("cad_id demo-chair-0007, status ok"), out.stdout
     angle = float(out.stdout.split("true pose: ")[1].split(" degrees")[0])
     assert angle < 5, out.stdout
+
+
+def test_a_cloud_without_a_category_gets_the_best_fitting_one(connect, server):
+    client = connect(base_url=server.url)
+    out = client.register(_query("table", seed=2), seed=0)
+    assert out.category == "table" and out.category_choice.runner_up == "chair"
+    assert 0 < out.category_choice.chamfer < out.category_choice.runner_up_chamfer
+    hits = client.retrieve(_query("table", seed=2), k=1)
+    assert hits.category == "table" and hits.category_choice == out.category_choice
+    assert client.register(_query("chair"), "chair", seed=0).category_choice is None

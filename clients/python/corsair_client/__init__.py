@@ -28,6 +28,7 @@ from corsair_client._errors import (
 )
 from corsair_client._models import (
     Alternative,
+    CategoryChoice,
     ErrorBody,
     ErrorDetail,
     ExtractorVersion,
@@ -47,12 +48,18 @@ from corsair_client._models import (
     Version,
 )
 from corsair_client._points import encode_points
-from corsair_client._retry import DEFAULT_MAX_RETRIES, INITIAL_RETRY_DELAY, MAX_RETRY_DELAY
+from corsair_client._retry import (
+    DEFAULT_DEADLINE,
+    DEFAULT_MAX_RETRIES,
+    INITIAL_RETRY_DELAY,
+    MAX_RETRY_DELAY,
+)
 
 __version__ = VERSION
 
 __all__ = [
     "DEFAULT_BASE_URL",
+    "DEFAULT_DEADLINE",
     "DEFAULT_MAX_RETRIES",
     "DEFAULT_TIMEOUT",
     "INITIAL_RETRY_DELAY",
@@ -61,6 +68,7 @@ __all__ = [
     "APIStatusError",
     "APITimeoutError",
     "Alternative",
+    "CategoryChoice",
     "AsyncCorsairClient",
     "BadRequestError",
     "ConflictError",

@@ -13,7 +13,7 @@ from corsair_client import _models as m
 from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout, refuse_over_limits
 from corsair_client._errors import transport_error
 from corsair_client._points import PointsLike
-from corsair_client._retry import DEFAULT_MAX_RETRIES
+from corsair_client._retry import DEFAULT_DEADLINE, DEFAULT_MAX_RETRIES
 
 
 class AsyncCorsairClient(BaseClient):
@@ -31,7 +31,8 @@ class AsyncCorsairClient(BaseClient):
         base_url: str | None = None,
         api_key: str | None = None,
         timeout: Timeout = DEFAULT_TIMEOUT,
-        max_retries: int = DEFAULT_MAX_RETRIES,
+        deadline: float | None = DEFAULT_DEADLINE,
+        max_retries: int | None = DEFAULT_MAX_RETRIES,
         check_limits: bool = True,
         http_client: httpx.AsyncClient | None = None,
     ) -> None:
@@ -41,11 +42,15 @@ class AsyncCorsairClient(BaseClient):
             timeout=timeout,
             max_retries=max_retries,
             check_limits=check_limits,
+            deadline=deadline,
         )
         self._owns_http = http_client is None
         self._http = http_client if http_client is not None else httpx.AsyncClient()
 
-    async def _send(self, call: Call, timeout: Timeout | None) -> Any:
+    async def _send(
+        self, call: Call, timeout: Timeout | None, deadline: float | None = None
+    ) -> Any:
+        started, deadline_at = self._start(deadline)
         request = self._request(self._http, call, timeout)
         if call.limited:
             limits = await self._server_limits(timeout)
@@ -56,16 +61,16 @@ class AsyncCorsairClient(BaseClient):
             try:
                 response = await self._http.send(request)
             except httpx.TransportError as exc:
-                delay = self._retry_delay(retry, None)
+                delay = self._retry_delay(retry, None, deadline_at)
                 if delay is None:
                     raise transport_error(exc, request) from exc
             else:
-                delay = self._retry_delay(retry, response)
+                delay = self._retry_delay(retry, response, deadline_at)
                 if delay is None:
                     return self._parse(call, response)
             await sleep(delay)
             retry += 1
-            request = self._request(self._http, call, timeout)  # afresh: a body resends whole
+            request = self._retry_request(self._http, call, timeout, started)
 
     async def _server_limits(self, timeout: Timeout | None) -> m.Limits | None:
         """The server's limits from GET /version, read once (one try, no retries: a failure
@@ -81,24 +86,29 @@ class AsyncCorsairClient(BaseClient):
     async def retrieve(
         self,
         points: PointsLike,
-        category: str,
+        category: str | None = None,
         *,
         k: int | None = None,
         candidates: Sequence[str] | None = None,
         up: Sequence[float] | None = None,
         timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> m.RetrieveResponse:
-        """The k CAD models of `category` most similar to `points`, best first.
+        """The k CAD models of `category` most similar to `points`, best first. Without a
+        category, every category is searched and the best-fitting one answers (the answer's
+        `category` and `category_choice` say which).
 
         points: an (N, 3) array (sent as base64 float32), nested lists, an Open3D point cloud,
         or a file path (uploaded). candidates: restrict the search to these cad_ids. up: the
         gravity-up direction in the query frame (the re-ranking then aligns models upright)."""
-        return await self._send(calls.retrieve(points, category, k, candidates, up), timeout)
+        return await self._send(
+            calls.retrieve(points, category, k, candidates, up), timeout, deadline
+        )
 
     async def register(
         self,
         points: PointsLike,
-        category: str,
+        category: str | None = None,
         *,
         cad_id: str | None = None,
         top_k: int | None = None,
@@ -109,23 +119,29 @@ class AsyncCorsairClient(BaseClient):
         candidates: Sequence[str] | None = None,
         time_budget_ms: float | None = None,
         timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> m.RegisterResponse:
         """Retrieve (unless cad_id is given) and register: the CAD model's pose in the query
-        frame, `query ≈ R @ cad_point + p`. None leaves an option to the server's default.
+        frame, `query ≈ R @ cad_point + p`. None leaves an option to the server's default;
+        no category: cad_id's, else the best-fitting one (`category_choice`).
 
         A registration that finds no pose is no exception: status FAILED, R/p/T None."""
         options = dict(
             cad_id=cad_id, top_k=top_k, seed=seed, up=up, symmetry_classes=symmetry_classes,
             refine=refine, candidates=candidates, time_budget_ms=time_budget_ms,
         )  # fmt: skip
-        return await self._send(calls.register(points, category, options), timeout)
+        return await self._send(calls.register(points, category, options), timeout, deadline)
 
     async def register_batch(
-        self, objects: Sequence[Mapping[str, Any]], *, timeout: Timeout | None = None
+        self,
+        objects: Sequence[Mapping[str, Any]],
+        *,
+        timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> m.RegisterBatchResponse:
         """Register the objects of one frame in one request; each object is a dict with
         `points`, `category` and any register() option. Points may not be file paths here."""
-        return await self._send(calls.register_batch(objects), timeout)
+        return await self._send(calls.register_batch(objects), timeout, deadline)
 
     async def list_models(
         self,
@@ -134,15 +150,21 @@ class AsyncCorsairClient(BaseClient):
         offset: int = 0,
         limit: int = 100,
         timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> m.ModelList:
         """One page of the CAD library, ordered by category, then cad_id (limit <= 1000)."""
-        return await self._send(calls.list_models(category, offset, limit), timeout)
+        return await self._send(calls.list_models(category, offset, limit), timeout, deadline)
 
     async def get_model(
-        self, cad_id: str, *, category: str | None = None, timeout: Timeout | None = None
+        self,
+        cad_id: str,
+        *,
+        category: str | None = None,
+        timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> m.ModelInfo:
         """One model; ConflictError when the cad_id is in several categories and none is given."""
-        return await self._send(calls.get_model(cad_id, category), timeout)
+        return await self._send(calls.get_model(cad_id, category), timeout, deadline)
 
     async def add_model(
         self,
@@ -153,28 +175,40 @@ class AsyncCorsairClient(BaseClient):
         symmetry_classes: int | None = None,
         source: str | None = None,
         timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> m.ModelWritten:
         """Add a CAD model, or replace the model of that cad_id (`result` says which).
 
         path_or_points: a mesh or point-cloud file (uploaded) or points as for retrieve()."""
         call = calls.add_model(path_or_points, cad_id, category, symmetry_classes, source)
-        return await self._send(call, timeout)
+        return await self._send(call, timeout, deadline)
 
     async def delete_model(
-        self, cad_id: str, *, category: str | None = None, timeout: Timeout | None = None
+        self,
+        cad_id: str,
+        *,
+        category: str | None = None,
+        timeout: Timeout | None = None,
+        deadline: float | None = None,
     ) -> None:
         """Remove a model; the last model of a category takes the category with it."""
-        await self._send(calls.delete_model(cad_id, category), timeout)
+        await self._send(calls.delete_model(cad_id, category), timeout, deadline)
 
-    async def health(self, *, timeout: Timeout | None = None) -> m.Health:
-        return await self._send(calls.health(), timeout)
+    async def health(
+        self, *, timeout: Timeout | None = None, deadline: float | None = None
+    ) -> m.Health:
+        return await self._send(calls.health(), timeout, deadline)
 
-    async def ready(self, *, timeout: Timeout | None = None) -> m.Ready:
+    async def ready(
+        self, *, timeout: Timeout | None = None, deadline: float | None = None
+    ) -> m.Ready:
         """Ready, or OverloadedError (503 not_ready) once the retries are spent."""
-        return await self._send(calls.ready(), timeout)
+        return await self._send(calls.ready(), timeout, deadline)
 
-    async def version(self, *, timeout: Timeout | None = None) -> m.Version:
-        return await self._send(calls.version(), timeout)
+    async def version(
+        self, *, timeout: Timeout | None = None, deadline: float | None = None
+    ) -> m.Version:
+        return await self._send(calls.version(), timeout, deadline)
 
     async def aclose(self) -> None:
         if self._owns_http:

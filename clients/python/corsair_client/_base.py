@@ -9,6 +9,7 @@ import logging
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from time import monotonic
 from typing import Any
 from urllib.parse import quote
 
@@ -18,12 +19,13 @@ from pydantic import BaseModel, ValidationError
 from corsair_client import _models as m
 from corsair_client._errors import RequestTooLargeError, ResponseValidationError, status_error
 from corsair_client._points import PointsLike, to_json_payload, to_payload
-from corsair_client._retry import retry_delay, should_retry
+from corsair_client._retry import DEFAULT_DEADLINE, retry_delay, should_retry
 
 log = logging.getLogger("corsair_client")
 
 VERSION = "0.2.0"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
+WAITED_HEADER = "X-Corsair-Waited"  # on a retry: seconds since the call's first try
 # A registration runs up to the server's time budget (5 s by default) per object, so reads
 # may take a while; a dead host should fail fast.
 DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
@@ -76,7 +78,7 @@ def _with_points(
     return Call(method, path, model, json=body, limited=True, counts=counts)
 
 
-def _register_fields(category: str, options: Mapping[str, Any]) -> dict[str, Any]:
+def _register_fields(category: str | None, options: Mapping[str, Any]) -> dict[str, Any]:
     unknown = set(options) - set(REGISTER_OPTIONS)
     if unknown:
         raise TypeError(f"unknown register options {sorted(unknown)}; known: {REGISTER_OPTIONS}")
@@ -94,7 +96,7 @@ def _model_path(cad_id: str) -> str:
 
 def retrieve(
     points: PointsLike,
-    category: str,
+    category: str | None,
     k: int | None,
     candidates: Sequence[str] | None,
     up: Sequence[float] | None = None,
@@ -105,7 +107,7 @@ def retrieve(
     return _with_points("POST", "/retrieve", m.RetrieveResponse, points, fields)
 
 
-def register(points: PointsLike, category: str, options: Mapping[str, Any]) -> Call:
+def register(points: PointsLike, category: str | None, options: Mapping[str, Any]) -> Call:
     fields = _register_fields(category, options)
     return _with_points("POST", "/register", m.RegisterResponse, points, fields)
 
@@ -114,7 +116,7 @@ def register_batch(objects: Sequence[Mapping[str, Any]]) -> Call:
     bodies, counts = [], []
     for obj in objects:
         options = {k: v for k, v in obj.items() if k not in ("points", "category")}
-        fields = _register_fields(obj["category"], options)
+        fields = _register_fields(obj.get("category"), options)
         payload = to_json_payload(obj["points"])
         bodies.append({**fields, "points": payload.points})
         counts += [] if payload.count is None else [payload.count]
@@ -184,6 +186,11 @@ def refuse_over_limits(call: Call, request: httpx.Request, limits: m.Limits) -> 
         )  # fmt: skip
 
 
+def _check_deadline(deadline: float | None) -> None:
+    if deadline is not None and not deadline >= 0:  # NaN too
+        raise ValueError(f"deadline must be seconds >= 0 or None; got {deadline}")
+
+
 class BaseClient:
     def __init__(
         self,
@@ -191,16 +198,21 @@ class BaseClient:
         base_url: str | None,
         api_key: str | None,
         timeout: Timeout,
-        max_retries: int,
+        max_retries: int | None,
         check_limits: bool = True,
+        deadline: float | None = DEFAULT_DEADLINE,
     ) -> None:
-        if max_retries < 0:
+        if max_retries is not None and max_retries < 0:
             raise ValueError(f"max_retries must be >= 0; got {max_retries}")
+        _check_deadline(deadline)
+        if deadline is None and max_retries is None:
+            raise ValueError("deadline=None needs a max_retries: else a failure is retried forever")
         base_url = base_url or os.environ.get("CORSAIR_BASE_URL") or DEFAULT_BASE_URL
         self.base_url = base_url.rstrip("/")
         self.api_key = api_key if api_key is not None else os.environ.get("CORSAIR_API_KEY")
         self.timeout = timeout
         self.max_retries = max_retries
+        self.deadline = deadline
         self.check_limits = check_limits
         # The server's limits, read from GET /version by the first call that sends a body they
         # bound; _limits_read once an answer settled them (None: the server publishes none).
@@ -242,15 +254,49 @@ class BaseClient:
                 self._limits = None
         return self._limits
 
-    def _retry_delay(self, retry: int, response: httpx.Response | None) -> float | None:
-        """Seconds before the next try, or None when this outcome is final."""
-        if retry >= self.max_retries:
+    def _start(self, deadline: float | None) -> tuple[float, float]:
+        """A call's start and the monotonic time past which it starts no retry (inf: none);
+        `deadline` is the call's own, None for the client's."""
+        _check_deadline(deadline)
+        seconds = self.deadline if deadline is None else deadline
+        now = monotonic()
+        return now, float("inf") if seconds is None else now + seconds
+
+    def _retry_request(
+        self,
+        http: httpx.Client | httpx.AsyncClient,
+        call: Call,
+        timeout: Timeout | None,
+        started: float,
+    ) -> httpx.Request:
+        """The request of a retry, built afresh (a body resends whole). It says how long the
+        call has been trying (X-Corsair-Waited, seconds), so that the service's queue admits
+        it before requests that arrived after its first try."""
+        request = self._request(http, call, timeout)
+        request.headers[WAITED_HEADER] = f"{max(monotonic() - started, 0.0):.3f}"
+        return request
+
+    def _retry_delay(
+        self, retry: int, response: httpx.Response | None, deadline_at: float = float("inf")
+    ) -> float | None:
+        """Seconds before the next try, or None when this outcome is final: a success, an
+        answer not worth another try, max_retries spent, or the deadline reached (or nearer
+        than the server's Retry-After)."""
+        if self.max_retries is not None and retry >= self.max_retries:
             return None
         if response is not None and not (response.is_error and should_retry(response.status_code)):
             return None
-        delay = retry_delay(retry, response.headers.get("retry-after") if response else None)
+        delay, earliest = retry_delay(
+            retry, response.headers.get("retry-after") if response else None
+        )
+        left = deadline_at - monotonic()
         why = f"status {response.status_code}" if response is not None else "no answer"
-        log.info("corsair: %s; retry %d of %d in %.2f s", why, retry + 1, self.max_retries, delay)
+        if left <= 0 or earliest > left:
+            log.info("corsair: %s; deadline reached after %d retries, giving up", why, retry)
+            return None
+        delay = min(delay, left)
+        of = "" if self.max_retries is None else f" of {self.max_retries}"
+        log.info("corsair: %s; retry %d%s in %.2f s (%.1f s left)", why, retry + 1, of, delay, left)
         return delay
 
     @staticmethod

@@ -56,8 +56,17 @@ class RetrieveHit(_Model):
     chamfer: float | None = None  # aligned Chamfer distance of the re-ranking; None when off
 
 
+class CategoryChoice(_Model):
+    """How the server chose the category of a request that named none."""
+
+    chamfer: float  # the chosen category's best model's aligned Chamfer distance, query units
+    runner_up: str | None  # the next-best category
+    runner_up_chamfer: float | None
+
+
 class RetrieveResponse(_Model):
     category: str
+    category_choice: CategoryChoice | None = None  # None: the request named the category
     results: list[RetrieveHit]  # best first
     warnings: list[str]
     timing_ms: dict[str, float]
@@ -79,6 +88,7 @@ class OtherPose(_Model):
 
 class RegisterResponse(_Model):
     category: str
+    category_choice: CategoryChoice | None = None  # None: the request named the category
     cad_id: str
     status: RegistrationStatus
     reason: str  # why the status is not ok; empty when ok

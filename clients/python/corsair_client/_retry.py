@@ -1,5 +1,12 @@
 """The retry policy: which failures are worth another try, and how long to wait before it.
 
+Retries are bounded by a deadline, not a count: a call retries its failures for up to
+`deadline` seconds (DEFAULT_DEADLINE, 30 s) from its start, and `max_retries`, when set, bounds
+their number as well (whichever runs out first ends the retrying). No wait runs past the
+deadline: a backoff is cut short at it, and when the server's Retry-After asks for longer than
+is left, no retry is made and the failure is raised at once.
+Each try keeps its own `timeout`, so a call ends at most one try's timeout after the deadline.
+
 Every endpoint is safe to retry. /retrieve and /register compute without side effects, and the
 two writes are idempotent by cad_id: POST /models puts that model (a repeat replaces it with the
 same points) and DELETE removes it (a repeat whose first try landed answers 404 unknown_model).
@@ -9,11 +16,15 @@ from __future__ import annotations
 
 import random
 
-DEFAULT_MAX_RETRIES = 2  # retries after the first try: 3 tries in all
+DEFAULT_DEADLINE = 30.0  # seconds a call may spend retrying, from its start
+DEFAULT_MAX_RETRIES: int | None = None  # no count of its own: the deadline bounds the retries
 INITIAL_RETRY_DELAY = 0.5  # seconds before the first retry; doubled before each next one
 MAX_RETRY_DELAY = 8.0  # seconds, the cap of the doubling
 MAX_RETRY_AFTER = 60.0  # seconds; a longer Retry-After is ignored in favour of the backoff
-JITTER = 0.25  # each backoff delay is scaled by a random factor in [1 - JITTER, 1]
+# Jitter, so that a wave of clients refused together does not come back together: a backoff
+# delay is scaled by a random factor in [1 - JITTER, 1], a Retry-After by one in [1, 1 + JITTER]
+# (never earlier than the server asked).
+JITTER = 0.25
 
 # 408 request timeout, 429 too many requests; and 5xx. Not 409: corsair's conflict (a cad_id in
 # several categories) is a property of the request, so a retry can only repeat it. Nor 413: a
@@ -38,11 +49,12 @@ def parse_retry_after(value: str | None) -> float | None:
     return seconds
 
 
-def retry_delay(retry: int, retry_after: str | None = None) -> float:
-    """Seconds to wait before retry number `retry` (0 for the first): the server's Retry-After
-    when it gives a usable one, else exponential backoff with jitter."""
+def retry_delay(retry: int, retry_after: str | None = None) -> tuple[float, float]:
+    """Seconds to wait before retry number `retry` (0 for the first), and the least wait the
+    server asked for (0 when it asked for none). The server's Retry-After when it gives a usable
+    one, stretched by up to JITTER; else exponential backoff with jitter."""
     seconds = parse_retry_after(retry_after)
     if seconds is not None:
-        return seconds
+        return seconds * (1 + JITTER * random.random()), seconds
     backoff = min(INITIAL_RETRY_DELAY * 2**retry, MAX_RETRY_DELAY)
-    return backoff * (1 - JITTER * random.random())
+    return backoff * (1 - JITTER * random.random()), 0.0

@@ -34,6 +34,7 @@ ApiKeyOption = Annotated[
 AsJson = Annotated[bool, typer.Option("--json", help="print the answer as JSON")]
 CloudFile = Annotated[Path, typer.Argument(help="point cloud or mesh (.npy .ply .pcd .xyz .obj)")]
 DEFAULT_URL = "http://127.0.0.1:8000"
+CLI_DEADLINE_S = 10.0
 
 
 def _client_errors(command):
@@ -52,7 +53,18 @@ def _client_errors(command):
 
 
 def _connect(url: str, api_key: str | None) -> CorsairClient:
-    return CorsairClient(base_url=url, api_key=api_key or None)
+    # A person at a terminal waits less than a robot: retries stop after CLI_DEADLINE_S.
+    return CorsairClient(base_url=url, api_key=api_key or None, deadline=CLI_DEADLINE_S)
+
+
+def _chosen(out) -> None:
+    """On stderr, how the server chose the category when the command named none."""
+    c = out.category_choice
+    if c is not None:
+        other = (
+            "" if c.runner_up is None else f"; runner-up {c.runner_up} {c.runner_up_chamfer:.4f}"
+        )
+        typer.echo(f"category {out.category} (chamfer {c.chamfer:.4f}{other})", err=True)
 
 
 def _table(headers: list[str], rows: list[list]) -> None:
@@ -71,7 +83,9 @@ def _warn(warnings: list[str]) -> None:
 @_client_errors
 def retrieve(
     file: CloudFile,
-    category: Annotated[str, typer.Option(help="CAD category, e.g. chair")],
+    category: Annotated[
+        str | None, typer.Option(help="CAD category, e.g. chair (default: the best-fitting)")
+    ] = None,
     k: Annotated[int | None, typer.Option(help="how many models (server default 5)")] = None,
     up: Annotated[str | None, typer.Option(help="gravity-up in the query frame: x,y,z")] = None,
     url: Url = DEFAULT_URL,
@@ -92,6 +106,7 @@ def retrieve(
         for i, h in enumerate(out.results, 1)
     ]
     _table(["rank", "cad_id", "distance", "chamfer"], rows)
+    _chosen(out)
     _warn(out.warnings)
 
 
@@ -108,7 +123,9 @@ def _parse_up(up: str | None) -> list[float] | None:
 @_client_errors
 def register(
     file: CloudFile,
-    category: Annotated[str, typer.Option(help="CAD category, e.g. chair")],
+    category: Annotated[
+        str | None, typer.Option(help="CAD category, e.g. chair (default: the best-fitting)")
+    ] = None,
     cad_id: Annotated[
         str | None, typer.Option(help="register this model (default: retrieve)")
     ] = None,
@@ -136,6 +153,7 @@ def register(
         return np.array2string(a, precision=4, suppress_small=True).replace("\n", "\n" + " " * 9)
 
     rows = [
+        ["category", out.category],
         ["cad_id", out.cad_id],
         ["status", out.status.value + (f" ({out.reason})" if out.reason else "")],
         ["scd", "-" if out.scd is None else f"{out.scd:.5f}"],
@@ -148,6 +166,7 @@ def register(
         rows.append(["others", f"{len(out.other_poses)} more poses, scd {scds} (--json: R, p)"])
     for name, value in rows:
         typer.echo(f"{name:<8} {value}")
+    _chosen(out)
     _warn(out.warnings)
 
 

@@ -17,6 +17,7 @@ from service.api.schemas import (
     RegisterBatchResponse,
     RegisterRequest,
     RegisterResponse,
+    choice_of,
 )
 from service.errors import CorsairError, InvalidRequest
 from service.geometry.rigid import to_matrix
@@ -43,6 +44,7 @@ def to_response(out: Registration) -> RegisterResponse:
     ]
     return RegisterResponse(
         category=out.category,
+        category_choice=choice_of(out.category_choice),
         cad_id=out.best.cad_id,
         status=out.status,  # type: ignore[arg-type]
         reason=out.reason,

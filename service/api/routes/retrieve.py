@@ -6,7 +6,13 @@ from service.api.context import annotate
 from service.api.deps import PipelineDep, require_key
 from service.api.metrics import observe_stages
 from service.api.points import decode_points
-from service.api.schemas import POINT_ROUTE_ERRORS, RetrieveHit, RetrieveRequest, RetrieveResponse
+from service.api.schemas import (
+    POINT_ROUTE_ERRORS,
+    RetrieveHit,
+    RetrieveRequest,
+    RetrieveResponse,
+    choice_of,
+)
 
 router = APIRouter(tags=["retrieval"], dependencies=[Depends(require_key)])
 
@@ -18,7 +24,8 @@ router = APIRouter(tags=["retrieval"], dependencies=[Depends(require_key)])
     openapi_extra=openapi_body(RetrieveRequest),
 )
 async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
-    """The k CAD models of `category` most similar to the query, nearest first.
+    """The k CAD models of `category` (every category, when omitted) most similar to the query,
+    nearest first.
 
     Body: JSON (points as lists or base64) or multipart with the cloud as the `file` part.
     """
@@ -32,6 +39,7 @@ async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
     observe_stages("/retrieve", out.timing_ms)
     return RetrieveResponse(
         category=out.category,
+        category_choice=choice_of(out.category_choice),
         results=[
             RetrieveHit(cad_id=h.cad_id, distance=h.distance, chamfer=h.chamfer) for h in out.hits
         ],

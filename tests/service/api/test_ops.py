@@ -307,7 +307,10 @@ def test_metrics_count_requests_by_route_template_and_stage(settings, pipeline):
     assert not any(k[0].startswith("corsair_stage") and ("stage", "total") in k[1] for k in m)
     assert m[("corsair_rejections_total", (("reason", "payload_too_large"),))] == 1
     assert m[("corsair_rejections_total", (("reason", "overloaded"),))] == 0
+    assert m[("corsair_rejections_total", (("reason", "displaced"),))] == 0
     assert m[("corsair_http_requests_in_flight", ())] == 1  # this /metrics request
+    # the admission queue (test_admission.py): nothing heavy running or waiting now
+    assert m[("corsair_admission_queue_depth", ())] == m[("corsair_admission_running", ())] == 0
 
 
 def test_one_access_log_line_per_request(client, caplog):

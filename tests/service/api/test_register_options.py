@@ -277,3 +277,33 @@ def test_every_documented_field_has_a_description(client):
     }  # fmt: skip
     assert {k: v for k, v in undocumented.items() if v} == {}
     assert "HTTPValidationError" not in schemas  # 422s use the one error body
+
+
+def test_without_a_category_the_best_fitting_one_answers_and_says_so(client):
+    _, query, _, _ = _posed("table", 4)
+    body = _register(client, points=query.tolist(), seed=0)
+    named = _register(client, points=query.tolist(), seed=0, category="table")
+    assert body["category"] == "table" and named["category_choice"] is None
+    choice = body["category_choice"]
+    assert set(choice) == {"chamfer", "runner_up", "runner_up_chamfer"}
+    assert choice["runner_up"] == "chair" and 0 < choice["chamfer"] < choice["runner_up_chamfer"]
+    assert (body["cad_id"], body["R"], body["p"]) == (named["cad_id"], named["R"], named["p"])
+    r = client.post("/retrieve", json={"points": query.tolist(), "k": 2})
+    assert r.status_code == 200 and r.json()["category"] == "table"
+    assert r.json()["category_choice"] == choice
+    batch = client.post("/register/batch", json={"objects": [{"points": query.tolist()}]})
+    assert batch.json()["results"][0]["category_choice"] == choice
+
+
+def test_a_request_without_a_category_that_cannot_be_answered_gets_its_error(client):
+    _, query, _, _ = _posed("chair", 2)
+    r = client.post("/register", json={"points": query.tolist(), "candidates": ["demo-chair-0002"]})
+    assert r.status_code == 422 and r.json()["error"]["type"] == "invalid_request"
+    assert r.json()["error"]["message"] == (
+        "candidates are cad_ids of one category: give its category too"
+    )
+    r = client.post("/register", json={"points": query.tolist(), "cad_id": "no-such-model"})
+    assert r.status_code == 404 and r.json()["error"]["type"] == "unknown_model"
+    assert r.json()["error"]["message"] == "cad_id 'no-such-model' is in no category of the index"
+    r = client.post("/register", json={"points": query.tolist(), "cad_id": "demo-chair-0002"})
+    assert r.status_code == 200 and r.json()["category"] == "chair"

@@ -39,8 +39,8 @@ def bench(ctx: typer.Context) -> None:
 
 
 def drill(ctx: typer.Context) -> None:
-    """Reliability drills on loopback: load, soak, reload, SIGKILL, SIGTERM (bench/drill/;
-    --help for options). Exits 1 when a drill lost or failed a request."""
+    """Reliability drills on loopback: load, soak, reload, SIGKILL, SIGTERM and a fleet of 16
+    clients (bench/drill/; --help for options). Exits 1 when a drill lost or failed a request."""
     from bench.drill.run import main
 
     sys.exit(main(ctx.args))

@@ -6,6 +6,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from service.registration.engine import RegistrationEngine
 from service.registration.params import RegisterOptions
 from service.registration.results import RegistrationResult
 from service.retrieval.categories import (
+    NEIGHBOURS,
     CategoryChoice,
     category_of,
     choose_category,
@@ -164,11 +166,13 @@ class Pipeline:
         k = k or self.settings.retrieval.default_k
         if category is None:
             no_category_needs_reranking(candidates, self.retriever.reranker.enabled)
+            n = max(k, NEIGHBOURS)  # the first k do not depend on how many follow
             ranked = [
-                (cat, query, self.retriever.search(cat, query, k, None, watch, up))
+                (cat, query, self.retriever.search(cat, query, n, None, watch, up))
                 for cat, query in self._encoded_per_category(points, self.index, watch)
             ]
             cat, query, hits, choice = choose_category(ranked)
+            hits = hits[:k]
         else:
             cat, choice = self.category(category), None
             query = self.encode(points, category, cat.scale)
@@ -234,12 +238,12 @@ class Pipeline:
         # Encode the query (Sec. IV-A): local features F^X and global feature g^X, in the
         # category's canonical units. Retrieve the top_k models in global-feature space (Sec.
         # IV-B, Eq. 9), re-ranked by aligned Chamfer distance, unless the caller named one.
-        # Without a category: in every category, keeping the one whose best model fits best.
+        # Without a category: in every category, keeping the one whose few best models fit best.
         if category is None:
-            ranked = [
-                (cat, query, self.retriever.shortlist(cat, query, top_k, None, watch, options.up))
-                for cat, query in self._encoded_per_category(points, index, watch)
-            ]
+            search = partial(self.retriever.shortlist, top_k=top_k, candidates=None, watch=watch,
+                             up=options.up, at_least=NEIGHBOURS)  # fmt: skip
+            encoded = self._encoded_per_category(points, index, watch)
+            ranked = [(cat, query, search(cat, query)) for cat, query in encoded]
             cat, query, hits, choice = choose_category(ranked)
             tried, margin = self._shortlisted(cat, hits, top_k)
         else:

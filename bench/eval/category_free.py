@@ -3,11 +3,16 @@ category is right, and the registration accuracy beside the same requests with t
 given.
 
     python -m bench.eval.category_free [--data DIR] [--queries 20] [--draws 3] [--seed 0]
+    python -m bench.eval.category_free --database-loo     # how the category score was chosen
 
 The cases are `corsair eval`'s (bench/eval/tables.py make_cases, the same seeds): the partial
 noisy views of Table II and the full shapes of Table I under their random poses, each
 registered with the top-1 retrieved model (top_k=1, as `corsair eval` runs ours), once with the
 category named and once without. A case whose chosen category is wrong counts as a wrong pose.
+
+--database-loo scores categories on the database shapes instead, each left out of its own
+category in turn and posed (and viewed) as the queries are: the split on which the category
+score (service/retrieval/categories.py) was chosen, disjoint from the queries.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from bench.eval.database import fresh_or_cached_index, load, pipelines, warm_cad
 from bench.eval.methods import Pose
 from bench.eval.runner import chamfer_matrices
 from bench.eval.tables import FULL, PARTIAL, RRE_DEG, TOP1, make_cases, score
+from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
 from service.factories import get_extractors
 from service.pipeline import Pipeline
 from service.settings import Settings
@@ -103,6 +109,60 @@ def run(data: Path | None, queries: int, database: int, draws: int, seed: int) -
     }
 
 
+# Category scores compared by --database-loo: over the re-ranked hits' aligned Chamfer
+# distances, best first (the service uses the mean of the first 3).
+SCORES = {
+    "nearest": lambda c: c[0],
+    "mean of 3": lambda c: float(np.mean(c[:3])),
+    "mean of 5": lambda c: float(np.mean(c[:5])),
+    "median of 10": lambda c: float(np.median(c[:10])),
+}
+
+
+def database_loo(data: Path | None, database: int, seed: int) -> dict:
+    """Per (kind, category), the % of database shapes whose category each of SCORES picks,
+    the shape left out of its own category's search."""
+    settings = Settings()
+    splits = load(data, database, 1, seed)
+    extractors = get_extractors(settings)
+    with tempfile.TemporaryDirectory(prefix="corsair-category-loo-") as tmp:
+        index = fresh_or_cached_index(splits, extractors, settings, Path(tmp), cache=False)
+    pipeline, _ = pipelines(index, extractors, settings)
+    ids = {s.category: [x.shape_id for x in s.database] for s in splits}
+    right: dict[tuple[str, str], dict[str, int]] = {}
+    for c_no, split in enumerate(splits):
+        scale = float(np.median([diagonal(x.xyz) for x in split.database]))
+        for i, shape in enumerate(split.database):
+            for kind in (FULL, PARTIAL):
+                rng = np.random.default_rng([seed, c_no, i, kind == FULL, 3])
+                rot, trans = random_pose(rng, scale)
+                if kind == FULL:
+                    points = posed(subsample(shape.xyz, 5_000, rng), rot, trans)
+                else:
+                    points = posed(partial_view(shape.xyz, rng, 0.005, 5_000), rot, trans)
+                chamfers = {
+                    c: [
+                        h.chamfer
+                        for h in pipeline.retrieve(
+                            points, c, k=10, candidates=[x for x in pool if x != shape.shape_id]
+                        ).hits
+                    ]
+                    for c, pool in ids.items()
+                }
+                row = right.setdefault((kind, split.category), {"n": 0})
+                row["n"] += 1
+                for name, of in SCORES.items():
+                    picked = min(chamfers, key=lambda c: of(chamfers[c]))
+                    row[name] = row.get(name, 0) + int(picked == split.category)
+    return {
+        f"{kind}, {category}": {
+            "n": row["n"],
+            **{k: round(100 * row[k] / row["n"], 1) for k in SCORES},
+        }
+        for (kind, category), row in sorted(right.items())
+    }
+
+
 def summarise(row: dict) -> dict:
     n = row["n"]
     out = {"n": n, "right_category_pct": round(100 * row["right_category"] / n, 1)}
@@ -139,8 +199,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--draws", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the numbers here")
+    parser.add_argument(
+        "--database-loo", action="store_true", help="score categories on the database shapes"
+    )
     args = parser.parse_args(argv)
     data = args.data if args.data is not None else default_data()
+    if args.database_loo:
+        loo = database_loo(data, args.database, args.seed)
+        print("| cases | " + " | ".join(f"right by {k}" for k in SCORES) + " |")
+        print("|---|" + "---:|" * len(SCORES))
+        for name, row in loo.items():
+            cells = " | ".join(f"{row[k]}%" for k in SCORES)
+            print(f"| {name} ({row['n']}) | {cells} |")
+        return
     result = run(data, args.queries, args.database, args.draws, args.seed)
     print(markdown(result))
     if args.json:

@@ -28,18 +28,19 @@ def up_field(description: str):
 CATEGORY = Field(
     None,
     description="CAD category to search; omitted: every category is searched and the one whose "
-    "best model fits the query best (aligned Chamfer distance) answers (`category_choice`)",
+    "3 best models fit the query best (mean aligned Chamfer distance) answers "
+    "(`category_choice`)",
     examples=["chair"],
 )
 
 
 class CategoryChoice(BaseModel):
     chamfer: float = Field(
-        description="aligned Chamfer distance of the chosen category's best model to the query, "
-        "query units"
+        description="mean aligned Chamfer distance of the chosen category's 3 best models to the "
+        "query, query units"
     )
     runner_up: str | None = Field(description="the next-best category; null when only one")
-    runner_up_chamfer: float | None = Field(description="its best model's aligned Chamfer")
+    runner_up_chamfer: float | None = Field(description="the same mean for the runner-up")
 
 
 def choice_of(choice) -> CategoryChoice | None:
@@ -96,8 +97,8 @@ class RegisterRequest(BaseModel):
     category: str | None = Field(
         None,
         description="CAD category to search; omitted: the category of `cad_id`, else every "
-        "category is searched and the one whose best model fits the query best (aligned Chamfer "
-        "distance) is registered (`category_choice`)",
+        "category is searched and the one whose 3 best models fit the query best (mean aligned "
+        "Chamfer distance) is registered (`category_choice`)",
         examples=["chair"],
     )
     points: Points = Field(description=POINTS_DESCRIPTION, examples=[EXAMPLE_POINTS])

@@ -76,16 +76,18 @@ class Retriever:
         candidates: list[str] | None,
         watch: Stopwatch,
         up: np.ndarray | None,
+        at_least: int = 2,
     ) -> tuple[Hit, ...]:
         """The models /register tries (top_k of them, the settings' default when None), and
-        the runner-up behind them (at least two hits when the category has two models): the
-        retrieval margin needs it."""
+        the runners-up behind them (at least `at_least` hits when the category has as many
+        models): the retrieval margin needs the second, the category choice a few more. The
+        first hits do not depend on how many follow."""
         top_k = self.settings.default_top_k if top_k is None else top_k
         if not 1 <= top_k <= self.settings.max_top_k:
             raise InvalidRequest(
                 f"top_k must be between 1 and {self.settings.max_top_k}; got {top_k}"
             )
-        return self.search(cat, query, max(top_k, 2), candidates, watch, up)
+        return self.search(cat, query, max(top_k, at_least), candidates, watch, up)
 
     def _pool(self, cat: CategoryIndex, candidates: list[str]) -> list[str]:
         limit = self.settings.max_candidates

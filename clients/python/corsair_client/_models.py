@@ -59,7 +59,7 @@ class RetrieveHit(_Model):
 class CategoryChoice(_Model):
     """How the server chose the category of a request that named none."""
 
-    chamfer: float  # the chosen category's best model's aligned Chamfer distance, query units
+    chamfer: float  # mean aligned Chamfer distance of the category's 3 best models, query units
     runner_up: str | None  # the next-best category
     runner_up_chamfer: float | None
 

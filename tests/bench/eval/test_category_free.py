@@ -16,3 +16,13 @@ def test_every_case_is_registered_with_and_without_its_category():
         if r["right_category_pct"] == 100:
             assert r["free_rre_le_15_pct"] == r["named_rre_le_15_pct"]
     assert "| right category |" in markdown(result)
+
+
+def test_the_database_left_out_scores_every_shape_by_every_score():
+    from bench.eval.category_free import SCORES, database_loo
+
+    rows = database_loo(None, database=4, seed=0)
+    assert len(rows) == 4  # full and partial, chairs and tables
+    for row in rows.values():
+        assert row["n"] == 4 and set(row) == {"n", *SCORES}
+        assert all(0 <= row[k] <= 100 for k in SCORES)

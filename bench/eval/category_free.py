@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -27,7 +26,13 @@ import numpy as np
 
 from bench.eval import metrics
 from bench.eval.data import default_data
-from bench.eval.database import fresh_or_cached_index, load, pipelines, warm_cad_splits
+from bench.eval.database import (
+    fresh_index,
+    load,
+    pipelines,
+    shape_symmetries,
+    warm_cad_splits,
+)
 from bench.eval.methods import Pose
 from bench.eval.runner import chamfer_matrices
 from bench.eval.tables import FULL, PARTIAL, RRE_DEG, TOP1, make_cases, score
@@ -60,20 +65,22 @@ def register(pipeline: Pipeline, case, category: str | None, seed: int):
     return reg.category, pose
 
 
-def run(data: Path | None, queries: int, database: int, draws: int, seed: int) -> dict:
+def split_and_pipeline(data: Path | None, database: int, queries: int, seed: int):
+    """corsair eval's split of `data` and ours (symmetry + ICP) on a fresh index of its
+    database, each model's split and fields computed."""
     settings = Settings()
     splits = load(data, database, queries, seed)
     extractors = get_extractors(settings)
-    with tempfile.TemporaryDirectory(prefix="corsair-category-free-") as tmp:
-        index = fresh_or_cached_index(splits, extractors, settings, Path(tmp), cache=False)
+    index = fresh_index(splits, extractors, settings)
     pipeline, _ = pipelines(index, extractors, settings)
     warm_cad_splits(pipeline)
+    return splits, pipeline
+
+
+def run(data: Path | None, queries: int, database: int, draws: int, seed: int) -> dict:
+    splits, pipeline = split_and_pipeline(data, database, queries, seed)
     cad_points = {(s.category, x.shape_id): x.xyz for s in splits for x in s.database}
-    symmetries = {
-        (s.category, x.shape_id): (x.rotation_order, x.symmetry_centre)
-        for s in splits
-        for x in s.database + s.queries
-    }
+    symmetries = shape_symmetries(splits)
     rows: dict[tuple[str, str], dict] = {}
     for kind, case in cases_of(splits, seed, 5_000, 0.005, draws):
         row = rows.setdefault((kind, case.category), {"n": 0, "right_category": 0})
@@ -122,12 +129,7 @@ SCORES = {
 def database_loo(data: Path | None, database: int, seed: int) -> dict:
     """Per (kind, category), the % of database shapes whose category each of SCORES picks,
     the shape left out of its own category's search."""
-    settings = Settings()
-    splits = load(data, database, 1, seed)
-    extractors = get_extractors(settings)
-    with tempfile.TemporaryDirectory(prefix="corsair-category-loo-") as tmp:
-        index = fresh_or_cached_index(splits, extractors, settings, Path(tmp), cache=False)
-    pipeline, _ = pipelines(index, extractors, settings)
+    splits, pipeline = split_and_pipeline(data, database, 1, seed)
     ids = {s.category: [x.shape_id for x in s.database] for s in splits}
     right: dict[tuple[str, str], dict[str, int]] = {}
     for c_no, split in enumerate(splits):

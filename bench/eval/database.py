@@ -58,10 +58,15 @@ def cached_index(splits, extractors: Extractors, settings: Settings, folder: Pat
 def fresh_or_cached_index(
     splits, extractors: Extractors, settings: Settings, out: Path, cache: bool
 ) -> CadIndex:
-    """A fresh index in a temporary folder (read into memory, so the folder goes at once), or
-    with cache the one in out/index when it matches."""
+    """A fresh index (fresh_index), or with cache the one in out/index when it matches."""
     if cache:
         return cached_index(splits, extractors, settings, out / "index")
+    return fresh_index(splits, extractors, settings)
+
+
+def fresh_index(splits, extractors: Extractors, settings: Settings) -> CadIndex:
+    """The index of the splits' databases, built in a temporary folder (read into memory, so
+    the folder goes at once)."""
     with tempfile.TemporaryDirectory(prefix="corsair-eval-") as tmp:
         return build_index(splits, extractors, settings, Path(tmp))
 
@@ -82,3 +87,13 @@ def warm_cad_splits(pipeline: Pipeline) -> None:
     includes a one-off per-model cost."""
     for cad, g in pipeline.indexed_models():
         pipeline.engine.prepare(cad, g)
+
+
+def shape_symmetries(splits) -> dict:
+    """(category, shape_id) -> (rotation_order, symmetry_centre) of every shape, the queries'
+    too (metrics.either_symmetry takes both sides')."""
+    return {
+        (s.category, x.shape_id): (x.rotation_order, x.symmetry_centre)
+        for s in splits
+        for x in s.database + s.queries
+    }

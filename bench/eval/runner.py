@@ -14,7 +14,13 @@ from tqdm import tqdm
 from bench.eval import metrics, report
 from bench.eval.d2 import D2_LABEL, D2Retrieval
 from bench.eval.data import CategorySplit, symmetry_summary
-from bench.eval.database import fresh_or_cached_index, load, pipelines, warm_cad_splits
+from bench.eval.database import (
+    fresh_or_cached_index,
+    load,
+    pipelines,
+    shape_symmetries,
+    warm_cad_splits,
+)
 from bench.eval.methods import METHODS, build_methods, features_label
 from bench.eval.tables import (
     D2,
@@ -97,11 +103,7 @@ def run(
     log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
     d2 = D2Retrieval.build(splits)
     retrievals = retrieve_all(with_sym, d2, splits, cases, cds)
-    symmetries = {  # every shape's, the queries' too (metrics.either_symmetry)
-        (s.category, x.shape_id): (x.rotation_order, x.symmetry_centre)
-        for s in splits
-        for x in s.database + s.queries
-    }
+    symmetries = shape_symmetries(splits)
     # The ICP reach in data units, per category: the truth's fit gets the answers' polish.
     icp_reach = {
         s.category: settings.refine.icp_distance_voxels

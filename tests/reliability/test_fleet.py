@@ -4,12 +4,10 @@ without retries see only 2xx and 503 with Retry-After. `corsair drill` (bench/dr
 runs the same drills longer (`make drill`); docs/reliability.md has its figures. No timing is
 asserted: the machine may be shared."""
 
-import shutil
-
 import pytest
 
 from bench.drill.fleet import fleet_drill, raw_fleet_drill
-from bench.drill.server import MAX_CONCURRENT, MAX_QUEUED, start_server
+from bench.drill.server import MAX_CONCURRENT, MAX_QUEUED
 
 pytestmark = pytest.mark.slow
 CLIENTS, REQUESTS = 16, 3
@@ -18,15 +16,6 @@ RAW_SECONDS = 3.0
 # loaded by other jobs does not turn a slow run into a failure: the test is about every request
 # being served, not how fast.
 DEADLINE_S = 120.0
-
-
-@pytest.fixture(scope="module")
-def server(small_index, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fleet")
-    index_dir = shutil.copytree(small_index, tmp / "index")
-    server = start_server(index_dir, tmp / "serve.log")
-    yield server
-    server.stop()
 
 
 def test_sdk_clients_lose_no_request_to_overload(server):

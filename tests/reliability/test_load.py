@@ -2,12 +2,9 @@
 a closed-loop run of small requests for memory. `corsair drill` (bench/drill/) runs the same drills
 longer (`make drill`); docs/reliability.md has its figures."""
 
-import shutil
-
 import pytest
 
 from bench.drill.load import load_drill, p99_bound, soak_drill
-from bench.drill.server import start_server
 
 pytestmark = pytest.mark.slow
 LOAD_SECONDS = 3.0
@@ -15,15 +12,6 @@ SOAK_REQUESTS, SOAK_WARMUP = 250, 80
 # RSS may settle a little after the warm-up (allocator arenas, caches): a leak of even a few
 # KiB per request would pass this over 170 requests only if it were under ~48 KiB each.
 RSS_TOLERANCE_KB = 8 * 1024
-
-
-@pytest.fixture(scope="module")
-def server(small_index, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("load")
-    index_dir = shutil.copytree(small_index, tmp / "index")
-    server = start_server(index_dir, tmp / "serve.log")
-    yield server
-    server.stop()
 
 
 def test_twice_the_capacity_is_served_or_refused_with_retry_after(server):

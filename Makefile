@@ -6,10 +6,16 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
 DEMO_INDEX := .cache/demo-index
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libegl1 libgomp1
+VIEWER := service/api/static/index.html
+VIEWER_SRC := viewer/package-lock.json viewer/build.mjs viewer/index.html viewer/tsconfig.json \
+	$(wildcard viewer/src/*.ts viewer/src/*/*.ts viewer/src/*.css)
+# As root with apt: install a Debian package when its command is missing.
+apt_install = if ! command -v $(1) >/dev/null && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(2); fi
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: setup run test lint bench eval drill demo-index clean
+.PHONY: setup run test lint bench eval drill demo-index viewer browser clean
 
 setup: $(STAMP)
 
@@ -30,10 +36,22 @@ $(DEMO_INDEX)/manifest.json: $(STAMP) $(wildcard model/shapes/*.py model/demo.py
 
 demo-index: $(DEMO_INDEX)/manifest.json
 
-run: $(DEMO_INDEX)/manifest.json
+# The web viewer (viewer/): three.js and the page's TypeScript, type-checked and bundled into
+# service/api/static/, which the service serves at /viewer/. Node.js and npm only build it.
+$(VIEWER): $(VIEWER_SRC)
+	@$(call apt_install,npm,nodejs npm)
+	cd viewer && npm ci --no-audit --no-fund && npm run check && npm run build
+
+viewer: $(VIEWER)
+
+# The browser the viewer's tests drive (tests/viewer/): Debian's Chromium, through Playwright.
+browser:
+	@$(call apt_install,chromium,chromium)
+
+run: $(DEMO_INDEX)/manifest.json $(VIEWER)
 	$(BIN)/corsair serve --index $(DEMO_INDEX) --host $(HOST) --port $(PORT)
 
-test: $(STAMP)
+test: $(STAMP) $(VIEWER) browser
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
@@ -51,4 +69,4 @@ drill: $(STAMP)
 	$(BIN)/corsair drill --requests 2000 --out docs/reliability.json --doc docs/reliability.md
 
 clean:
-	rm -rf $(VENV) .cache
+	rm -rf $(VENV) .cache viewer/node_modules service/api/static

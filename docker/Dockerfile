@@ -3,6 +3,15 @@
 # Build from the repository root:  docker build -f docker/Dockerfile -t corsair .
 # (docker/compose.yaml does this; docker/Dockerfile.dockerignore keeps .venv and .cache out.)
 
+# --- viewer: the web page (viewer/), type-checked and bundled; Node stays in this stage ---------
+FROM node:20-bookworm-slim AS viewer
+WORKDIR /src/viewer
+COPY viewer/package.json viewer/package-lock.json ./
+RUN npm ci --no-audit --no-fund
+COPY viewer ./
+# Writes ../service/api/static/ (index.html, app.js, style.css), the service's package data.
+RUN npm run check && npm run build
+
 # --- build: wheels of the project and of every runtime dependency ----------------------------
 FROM python:3.11-slim-bookworm AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
@@ -14,6 +23,7 @@ RUN mkdir service index model \
     && pip wheel --wheel-dir /wheels . \
     && rm /wheels/corsair-*.whl
 COPY service service
+COPY --from=viewer /src/service/api/static service/api/static
 COPY index index
 # model/ includes model/artifacts/, the shipped per-category encoders (<category>.onnx and its
 # manifest): the wheel carries them as package data (pyproject.toml), and the service serves
@@ -33,6 +43,8 @@ RUN apt-get update \
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
     pip install --no-cache-dir --no-index --find-links=/wheels corsair \
     && python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
+# The viewer's page reached the image (service/api/routes/viewer.py serves it at /viewer/).
+RUN python -c "import service.api.routes.viewer as v; assert (v.STATIC_DIR / 'index.html').is_file(), v.STATIC_DIR"
 # Every encoder of the build context reached the image, where the service looks for them.
 RUN --mount=type=bind,from=build,source=/src/model,target=/tmp/model \
     python -c "from pathlib import Path; from service.settings import shipped_models as m; \

@@ -66,3 +66,9 @@ class Conflict(CorsairError):
     categories and no category given)."""
 
     code = "conflict"
+
+
+class ViewerNotBuilt(CorsairError):
+    """The web viewer's assets were not built into this installation."""
+
+    code = "viewer_not_built"

@@ -9,6 +9,8 @@ in this process are serialised by a lock; index/store.py flocks against other pr
 import re
 from dataclasses import dataclass
 
+import numpy as np
+
 from index import store
 from index.store import CadIndex, CadModel, CategoryIndex
 from service.errors import (
@@ -61,6 +63,13 @@ class CadLibrary:
 
     def get(self, cad_id: str, category: str | None = None) -> CadModel:
         return self._find(self.pipeline.index, cad_id, category).get(cad_id)
+
+    def points(self, cad_id: str, category: str | None = None) -> tuple[CadModel, np.ndarray]:
+        """The model and its stored points in query units (the index keeps them divided by
+        the category's scale): its own frame, what a registration's R, p pose."""
+        cat = self._find(self.pipeline.index, cad_id, category)
+        model = cat.get(cad_id)
+        return model, model.xyz * np.float32(cat.scale)
 
     def add(
         self,

@@ -90,7 +90,11 @@ def test_every_copied_path_exists_and_is_in_the_build_context():
             continue
         for path in sources:
             assert (ROOT / path).exists(), f"Dockerfile copies missing {path}"
-            assert f"!{path}" in ignore or f"!{path}/" in ignore, f"{path} is not in the context"
+            # The path, or a folder above it, is let in.
+            parts = path.rstrip("/").split("/")
+            let_in = {"!" + "/".join(parts[:i]) + end for i in range(1, len(parts) + 1)
+                      for end in ("", "/")}  # fmt: skip
+            assert let_in & set(ignore), f"{path} is not in the context"
 
 
 def test_the_runtime_stage_has_no_torch_and_no_compilers():

@@ -28,8 +28,10 @@ NGINX = shutil.which("nginx") or next(
 )
 pytestmark = [
     pytest.mark.slow,
+    # Under CI=true a missing nginx fails the tests instead (.ci/run installs it).
     pytest.mark.skipif(
-        NGINX is None, reason="nginx is not installed (apt-get install nginx; .ci/run does)"
+        NGINX is None and os.environ.get("CI") != "true",
+        reason="nginx is not installed (apt-get install nginx; .ci/run does)",
     ),
 ]
 RELOAD_INTERVAL_S = 0.5

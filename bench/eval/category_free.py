@@ -36,9 +36,9 @@ from bench.eval.database import (
 from bench.eval.methods import Pose
 from bench.eval.runner import chamfer_matrices
 from bench.eval.tables import FULL, PARTIAL, RRE_DEG, TOP1, make_cases, score
-from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
 from service.factories import get_extractors
 from service.pipeline import Pipeline
+from service.pointcloud.views import diagonal, partial_view, posed, random_pose, subsample
 from service.settings import Settings
 
 

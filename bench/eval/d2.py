@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.eval.views import diagonal
+from service.pointcloud.views import diagonal
 
 D2_PAIRS = 20_000  # random point pairs per cloud
 D2_BINS = 64

@@ -23,10 +23,10 @@ from bench.eval import metrics
 from bench.eval.d2 import D2Retrieval
 from bench.eval.data import default_data
 from bench.eval.database import build_index, load, warm_cad_splits
-from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
 from service.factories import get_engine, get_extractors
 from service.geometry.rigid import UP
 from service.pipeline import Pipeline
+from service.pointcloud.views import diagonal, partial_view, posed, random_pose, subsample
 from service.settings import Settings
 
 KINDS = ("full shape, random pose", "partial noisy view, random pose")

@@ -15,7 +15,7 @@ import numpy as np
 
 from bench.eval import metrics
 from bench.eval.data import CategorySplit
-from bench.eval.views import diagonal, partial_view, posed, random_pose, subsample
+from service.pointcloud.views import diagonal, partial_view, posed, random_pose, subsample
 
 RRE_DEG = (5.0, 15.0, 45.0)
 RTE = {"I": (0.03, 0.05, 0.10), "II": (0.05, 0.10, 0.15)}  # the paper's, data units

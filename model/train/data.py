@@ -116,7 +116,7 @@ class View:
 
 def visible(xyz: np.ndarray, camera: np.ndarray) -> np.ndarray:
     """Indices of the points seen from camera: Open3D's hidden-point removal (Katz et al. 2007)
-    with the radius of bench/eval/views.py (100 x the diameter)."""
+    with the radius of service/pointcloud/views.py (100 x the diameter)."""
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))

@@ -24,6 +24,7 @@ STATUS = {
     errors.Unauthorized: 401,
     errors.Forbidden: 403,
     errors.Conflict: 409,
+    errors.ViewerNotBuilt: 404,
 }
 
 

@@ -10,7 +10,7 @@ from fastapi import FastAPI
 from service import __version__
 from service.api import errors, middleware
 from service.api.body import install_openapi
-from service.api.routes import docs, health, models, ops, register, retrieve
+from service.api.routes import docs, health, models, ops, points, register, retrieve, viewer
 from service.malloc import keep_freed_memory
 from service.pipeline import Pipeline
 from service.reload import IndexWatcher
@@ -47,7 +47,8 @@ def create_app(settings: Settings | None = None, pipeline: Pipeline | None = Non
     app.state.settings = app_settings  # what the key checks and the middleware read
     errors.install(app)
     middleware.install(app, app_settings)
-    for module in (health, retrieve, register, models, ops, docs):
+    for module in (health, retrieve, register, models, points, ops, docs):
         app.include_router(module.router)
+    viewer.install(app)
     install_openapi(app)
     return app

@@ -65,7 +65,8 @@ def decode_points(
 
 def encode_points(xyz: np.ndarray, dtype: str = "float32") -> dict:
     """The base64 wire form of xyz (N, 3), as a JSON-ready dict: what a caller sends (tests,
-    benchmarks); the service itself never re-encodes a cloud."""
+    benchmarks), and the clouds the service hands back (routes/points.py, GET
+    /models/{cad_id}/points); a request's own cloud is never re-encoded."""
     arr = np.ascontiguousarray(xyz, dtype=_DTYPES[dtype])
     return {
         "dtype": dtype,

@@ -126,6 +126,9 @@ class Alternative(BaseModel):
     retrieval_distance: float | None = Field(description="its global-descriptor distance")
     status: Literal["ok", "failed"] = Field(description="whether RANSAC found a pose")
     scd: float | None = Field(description="SCD of its best pose, query units")
+    R: list[list[float]] | None = Field(None, description="its pose's rotation; null when failed")
+    p: list[float] | None = Field(None, description="its pose's translation; null when failed")
+    T: list[list[float]] | None = Field(None, description="4 x 4 [[R, p], [0, 1]]; null: failed")
 
 
 class OtherPose(BaseModel):

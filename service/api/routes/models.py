@@ -9,7 +9,8 @@ from index.store import CadModel
 from service.api.body import openapi_body, parse_body
 from service.api.deps import LibraryDep, require_read_key, require_write_key
 from service.api.model_schemas import ModelInfo, ModelList, ModelUpload, ModelWritten
-from service.api.points import decode_points
+from service.api.point_schemas import ModelPoints
+from service.api.points import EncodedPoints, decode_points, encode_points
 from service.api.schemas import ErrorBody
 
 router = APIRouter(tags=["models"])
@@ -58,6 +59,30 @@ def list_models(
 def get_model(cad_id: str, library: LibraryDep, category: CategoryQuery = None) -> ModelInfo:
     """One model; 409 when the cad_id is in several categories and no category is given."""
     return _info(library.get(cad_id, category))
+
+
+@router.get(
+    "/models/{cad_id}/points",
+    response_model=ModelPoints,
+    dependencies=READ,
+    responses=_errors(401, 403, 404, 409),
+)
+def get_model_points(
+    cad_id: str,
+    library: LibraryDep,
+    category: CategoryQuery = None,
+    max_points: Annotated[int, Query(ge=1, le=100_000, description="at most this many")] = 2048,
+) -> ModelPoints:
+    """A model's stored points (every k-th, to at most max_points), in its own frame and query
+    units: pose them by a registration's R, p to draw the model over the query."""
+    model, xyz = library.points(cad_id, category)
+    step = -(-len(xyz) // max_points)  # ceil: the fewest points dropped
+    return ModelPoints(
+        cad_id=model.cad_id,
+        category=model.category,
+        n_points=len(xyz),
+        points=EncodedPoints(**encode_points(xyz[::step])),
+    )
 
 
 @router.post(

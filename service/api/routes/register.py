@@ -30,15 +30,24 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _pose(found: bool, rotation, translation) -> dict:
+    """R, p and T of a pose, or nulls: a failed registration carries no pose, never an identity."""
+    if not found:
+        return {"R": None, "p": None, "T": None}
+    T = to_matrix(rotation, translation)
+    return {"R": rotation.tolist(), "p": translation.tolist(), "T": T.tolist()}
+
+
 def to_response(out: Registration) -> RegisterResponse:
     r = out.best.result
-    pose = r.found  # a failed registration carries no pose at all, never an identity
+    pose = r.found
     others = [
         Alternative(
             cad_id=a.cad_id,
             retrieval_distance=a.retrieval_distance,
             status="ok" if a.result.found else "failed",
             scd=_finite(a.result.scd),
+            **_pose(a.result.found, a.result.rotation, a.result.translation),
         )
         for a in out.others
     ]
@@ -48,9 +57,7 @@ def to_response(out: Registration) -> RegisterResponse:
         cad_id=out.best.cad_id,
         status=out.status,  # type: ignore[arg-type]
         reason=out.reason,
-        R=r.rotation.tolist() if pose else None,
-        p=r.translation.tolist() if pose else None,
-        T=to_matrix(r.rotation, r.translation).tolist() if pose else None,
+        **_pose(pose, r.rotation, r.translation),
         scd=_finite(r.scd),
         scd_before_refine=_finite(r.scd_before_refine),
         refined=r.refined,

@@ -250,3 +250,47 @@ def test_the_index_on_disk_is_what_the_api_lists_and_survives_a_restart(client, 
         assert restarted.post("/retrieve", json=query).json()["results"][0]["cad_id"] == (
             "demo-table-0002"
         )
+
+
+def _wire_array(wire: dict) -> np.ndarray:
+    import base64
+
+    return np.frombuffer(base64.b64decode(wire["data"]), "<f4").reshape(wire["shape"])
+
+
+def test_a_models_points_are_its_stored_points_in_query_units(client):
+    # A new category of metre-sized models: stored divided by its scale, handed back in metres.
+    cloud = 3.0 * _cloud("chair", 104)
+    assert _upload(client, "big", "bigchair", cloud.tolist()).status_code == 201
+    r = client.get("/models/big/points", params={"max_points": 100_000})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    xyz = _wire_array(body["points"])
+    assert (body["cad_id"], body["category"]) == ("big", "bigchair")
+    assert body["n_points"] == len(xyz) == client.get("/models/big").json()["n_points"]
+    extent = xyz.max(0) - xyz.min(0)
+    np.testing.assert_allclose(extent, cloud.max(0) - cloud.min(0), rtol=0.05)
+    # Fewer asked: every k-th of the same points, no more than asked.
+    few = client.get("/models/big/points", params={"max_points": 100}).json()
+    sub = _wire_array(few["points"])
+    assert len(sub) <= 100 and few["n_points"] == len(xyz)
+    np.testing.assert_array_equal(sub, xyz[:: -(-len(xyz) // 100)])
+
+
+def test_a_models_points_answer_the_errors_of_the_model(client):
+    _error(client.get("/models/nope/points"), 404, "unknown_model", "'nope'")
+    _error(client.get("/models/demo-chair-0001/points", params={"max_points": 0}), 422,
+           "invalid_request", "max_points")  # fmt: skip
+    assert _upload(client, "demo-chair-0001", "sofa").status_code == 201
+    _error(client.get("/models/demo-chair-0001/points"), 409, "conflict", "several categories")
+    r = client.get("/models/demo-chair-0001/points", params={"category": "sofa"})
+    assert r.json()["category"] == "sofa"
+
+
+def test_a_models_points_need_the_key_where_the_models_do(index_dir):
+    with _client(index_dir, api_key=KEY, protect="models") as c:
+        _error(c.get("/models/demo-chair-0001/points"), 401, "unauthorized", "X-API-Key")
+        ok = c.get("/models/demo-chair-0001/points", headers={"X-API-Key": KEY})
+        assert ok.status_code == 200
+    with _client(index_dir, api_key=KEY) as c:  # writes only: reads stay open
+        assert c.get("/models/demo-chair-0001/points").status_code == 200

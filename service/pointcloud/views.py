@@ -1,4 +1,5 @@
-"""Query clouds: a random rigid pose, and partial noisy views by hidden-point removal.
+"""Query clouds as a sensor sees them: a random rigid pose, and partial noisy views by hidden-point
+removal (the evaluation's queries, and the demo scans of GET /demo/scan).
 
 Pose convention as everywhere: ``query ≈ R @ canonical + p``. All randomness comes from the
 caller's numpy Generator, so a fixed seed gives the same queries on every run.

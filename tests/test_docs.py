@@ -7,11 +7,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+NOT_OURS = {".venv", ".cache", "node_modules"}  # installed or generated: other people's docs
 DOCS = sorted(
     [ROOT / "README.md", ROOT / "CHANGELOG.md", *(ROOT / "docs").glob("*.md")]
-    + [p for p in ROOT.glob("*/**/README.md") if ".venv" not in p.parts and ".cache" not in p.parts]
+    + [p for p in ROOT.glob("*/**/README.md") if not NOT_OURS & set(p.parts)]
 )
-TOP = ("service", "model", "index", "bench", "clients", "docker", "docs", "tests")
+TOP = ("service", "model", "index", "bench", "clients", "docker", "docs", "tests", "viewer")
 # `service/pipeline.py`, `bench/drill/`: a path from the repository root, in backticks.
 PATH = re.compile(r"`((?:" + "|".join(TOP) + r")/[\w./-]*)`")
 LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
@@ -44,10 +45,13 @@ def test_no_work_period_in_the_product():
     anywhere = re.compile(r"\bsessions?\b", re.I)
     in_code = re.compile(r"\bsession[- ]\d+|\b(this|last|next|earlier|previous) sessions?\b", re.I)
     found = []
-    for folder in ("service", "model", "index", "bench", "clients", "docker", "docs", "tests"):
+    suffixes = {".py", ".md", ".toml", ".yaml", ".conf", ".ts", ".html", ".css", ".mjs", ".json"}
+    for folder in TOP:
         for path in (ROOT / folder).rglob("*"):
-            if not path.is_file() or path.suffix not in {".py", ".md", ".toml", ".yaml", ".conf"}:
+            if not path.is_file() or path.suffix not in suffixes or NOT_OURS & set(path.parts):
                 continue
+            if "static" in path.parts or path.name == "package-lock.json":
+                continue  # the viewer's bundle and lock file hold three.js's text, not ours
             if path == Path(__file__).resolve():
                 continue  # the patterns themselves
             word = anywhere if path.suffix == ".md" else in_code

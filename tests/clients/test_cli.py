@@ -82,3 +82,27 @@ def test_without_a_category_the_chosen_one_is_printed(server, query):
     assert "runner-up table" in r.output  # the choice, on stderr
     r = _run(server, "retrieve", query, "--k", "1")
     assert r.exit_code == 0 and r.output.splitlines()[1].split()[:2] == ["1", "demo-chair-0003"]
+
+
+def test_scan_writes_a_cloud_that_registers_back_to_the_printed_pose(server, tmp_path):
+    out = tmp_path / "demo.npy"
+    r = _run(server, "scan", out, "--category", "chair", "--partial", "--seed", "3")
+    assert r.exit_code == 0, r.output
+    pose = json.loads(r.stdout)  # stdout is the pose alone; the hint goes to stderr
+    assert (pose["category"], pose["partial"], pose["seed"]) == ("chair", True, 3)
+    assert np.shape(pose["R"]) == (3, 3) and len(pose["p"]) == 3
+    xyz = np.load(out)
+    assert xyz.shape == (pose["n_points"], 3) and xyz.dtype == np.float32
+    assert f"corsair-client register {out} --category chair" in r.stderr
+    r = _run(server, "register", out, "--cad-id", pose["cad_id"], "--seed", "0", "--json")
+    R = np.array(json.loads(r.stdout)["R"])
+    cos = (np.trace(R.T @ np.array(pose["R"])) - 1) / 2
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 5
+
+
+def test_scan_refuses_other_files_and_reports_the_servers_errors(server, tmp_path):
+    r = _run(server, "scan", tmp_path / "demo.ply")
+    assert r.exit_code == 1 and "error: scan writes a .npy file" in r.output
+    r = _run(server, "scan", tmp_path / "demo.npy", "--category", "sofa")
+    assert r.exit_code == 1 and "error: 404 unknown_category:" in r.output
+    assert not (tmp_path / "demo.npy").exists()

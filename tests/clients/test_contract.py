@@ -89,6 +89,7 @@ def test_every_documented_answer_parses_into_an_sdk_model(openapi):
             if "$ref" in ref:
                 names.add(ref["$ref"].rsplit("/", 1)[-1])
     assert {"RegisterResponse", "ModelWritten", "ErrorBody", "Version"} <= names
+    assert {"ModelPoints", "DemoScan", "DecodedPoints"} <= names
     problems = []
     for name in sorted(names):
         model = getattr(corsair_client, name, None)
@@ -177,7 +178,11 @@ def _every_call(c, tmp_path, kind: str) -> None:
     c.add_model(chair, cad_id, "chair", symmetry_classes=2, source="contract test")
     c.add_model(tmp_path / "q.npy", cad_id, "chair", symmetry_classes=2, source="again")
     c.get_model(cad_id, category="chair")
+    c.get_model_points(cad_id, category="chair", max_points=100)
     c.delete_model(cad_id, category="chair")
+    c.demo_scan(category="chair", cad_id="demo-chair-0003", partial=True, seed=1, n_points=500)
+    c.decode_points(chair)
+    c.decode_points(tmp_path / "q.npy")
 
 
 def _recording(kind: str, sent: list[httpx.Request]) -> httpx.Client | httpx.AsyncClient:

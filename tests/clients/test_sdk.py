@@ -2,6 +2,7 @@
 async client (the `connect` fixture)."""
 
 import asyncio
+import base64
 import socket
 import subprocess
 import sys
@@ -11,16 +12,21 @@ import httpx
 import numpy as np
 import open3d as o3d
 import pytest
+from pydantic import ValidationError
 
 from corsair_client import (
+    Alternative,
     APIConnectionError,
     APITimeoutError,
     AsyncCorsairClient,
     BadRequestError,
     ConflictError,
     CorsairClient,
+    DecodedPoints,
+    DemoScan,
     ForbiddenError,
     Health,
+    ModelPoints,
     ModelWritten,
     NotFoundError,
     PayloadTooLargeError,
@@ -28,6 +34,7 @@ from corsair_client import (
     RegistrationStatus,
     RetrieveResponse,
     UnauthorizedError,
+    encode_points,
 )
 from model.shapes import generate
 from service.geometry.rigid import random_rotation
@@ -220,6 +227,16 @@ def test_writes_need_the_right_key(connect, server):
          "unknown_model", "nope"),
         (lambda c: c.retrieve(np.zeros((20_001, 3)), "chair"), PayloadTooLargeError, 413,
          "too_many_points", "20000"),  # the server's max_points is 20,000
+        (lambda c: c.get_model_points("nope"), NotFoundError, 404, "unknown_model", "nope"),
+        (lambda c: c.get_model_points("demo-chair-0001", max_points=0), BadRequestError, 422,
+         "invalid_request", "max_points"),
+        (lambda c: c.demo_scan(category="sofa"), NotFoundError, 404, "unknown_category", "sofa"),
+        (lambda c: c.demo_scan(category="chair", cad_id="nope"), NotFoundError, 404,
+         "unknown_model", "nope"),
+        (lambda c: c.decode_points(_query()[:5]), BadRequestError, 422,
+         "invalid_point_cloud", "32"),
+        (lambda c: c.decode_points(np.zeros((20_001, 3))), PayloadTooLargeError, 413,
+         "too_many_points", "20000"),
     ],
 )  # fmt: skip
 def test_error_answers_raise_typed_exceptions(connect, server, call, error, status, etype, match):
@@ -288,3 +305,91 @@ def test_a_cloud_without_a_category_gets_the_best_fitting_one(connect, server):
     hits = client.retrieve(_query("table", seed=2), k=1)
     assert hits.category == "table" and hits.category_choice == out.category_choice
     assert client.register(_query("chair"), "chair", seed=0).category_choice is None
+
+
+def _mean_nearest(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean distance from each point of a to its nearest point of b."""
+    return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1).min(1)).mean())
+
+
+@pytest.mark.parametrize("partial,seed", [(False, 1), (True, 3)])
+def test_a_demo_scan_registers_back_to_its_true_pose(connect, server, partial, seed):
+    c = connect(base_url=server.url)
+    scan = c.demo_scan(category="chair", partial=partial, seed=seed)
+    assert isinstance(scan, DemoScan) and (scan.category, scan.partial) == ("chair", partial)
+    assert scan.points.dtype == np.float32 and scan.points.shape[1] == 3 and scan.seed == seed
+    assert scan.R.shape == (3, 3) and scan.p.shape == (3,)
+    np.testing.assert_allclose(scan.T[:3], np.column_stack([scan.R, scan.p]))
+    out = c.register(scan.points, cad_id=scan.cad_id, seed=0)
+    assert out.found and out.cad_id == scan.cad_id
+    assert _angle_deg(out.R, scan.R) < 5
+    again = c.demo_scan(category="chair", partial=partial, seed=seed)
+    assert again.cad_id == scan.cad_id and np.array_equal(again.points, scan.points)
+
+
+def test_a_models_points_are_in_the_frame_a_pose_maps_to_the_query(connect, server):
+    c = connect(base_url=server.url)
+    cad = c.get_model_points("demo-chair-0003", category="chair")
+    assert isinstance(cad, ModelPoints) and cad.cad_id == "demo-chair-0003"
+    assert cad.category == "chair"
+    assert cad.n_points == c.get_model("demo-chair-0003").n_points
+    assert cad.points.shape == (min(cad.n_points, 2048), 3) and cad.points.dtype == np.float32
+    few = c.get_model_points("demo-chair-0003", max_points=100)
+    assert 50 < len(few.points) <= 100 and few.n_points == cad.n_points
+    scan = c.demo_scan(cad_id="demo-chair-0003", seed=2)
+    assert scan.category == "chair"  # the category that holds the cad_id
+    posed = cad.points @ scan.R.T + scan.p  # scan ≈ R @ cad + p
+    diagonal = np.linalg.norm(np.ptp(cad.points, axis=0))
+    assert _mean_nearest(scan.points, posed) < 0.02 * diagonal
+
+
+@pytest.mark.parametrize("form", ["array", "npy", "ply"])
+def test_decode_points_is_the_cloud_register_reads(connect, server, tmp_path, form):
+    c = connect(base_url=server.url)
+    xyz = _query().astype(np.float32)
+    out = c.decode_points(_as(form, xyz, tmp_path))
+    assert isinstance(out, DecodedPoints) and out.n_points == len(out.points) == len(xyz)
+    assert out.source == {"array": "json", "npy": "q.npy", "ply": "q.ply"}[form]
+    assert out.points.dtype == np.float32 and out.points.shape == (len(xyz), 3)
+    expected = np.load(tmp_path / "q.npy") if form == "npy" else xyz
+    np.testing.assert_array_equal(out.points, expected)
+
+
+def test_each_alternative_carries_its_pose_or_none_when_failed(connect, server):
+    out = connect(base_url=server.url).register(_query(), "chair", top_k=4, seed=0)
+    assert len(out.alternatives) == 3
+    for alt in out.alternatives:
+        if alt.status is RegistrationStatus.FAILED:
+            assert alt.R is None and alt.p is None and alt.T is None
+            continue
+        assert isinstance(alt.R, np.ndarray) and alt.R.shape == (3, 3) and alt.p.shape == (3,)
+        np.testing.assert_allclose(alt.T[:3], np.column_stack([alt.R, alt.p]))
+
+
+def test_alternatives_without_a_pose_parse_as_none():
+    """A failed alternative sends nulls; a server from before alternatives' poses, nothing."""
+    old = {"cad_id": "a", "retrieval_distance": 0.1, "status": "failed", "scd": None}
+    assert Alternative.model_validate(old).R is None
+    failed = Alternative.model_validate({**old, "R": None, "p": None, "T": None})
+    assert (failed.R, failed.p, failed.T) == (None, None, None)
+
+
+def test_the_wire_form_of_a_cloud_decodes_and_round_trips():
+    xyz = np.arange(12, dtype=np.float64).reshape(4, 3) / 7
+    body = {"n_points": 4, "source": "json", "points": encode_points(xyz)}
+    out = DecodedPoints.model_validate(body)
+    assert out.points.dtype == np.float32 and out.points.flags.writeable
+    np.testing.assert_array_equal(out.points, xyz.astype(np.float32))
+    again = DecodedPoints.model_validate_json(out.model_dump_json())
+    np.testing.assert_array_equal(again.points, out.points)
+    as64 = {"dtype": "float64", "shape": [4, 3], "data": base64.b64encode(xyz.tobytes()).decode()}
+    assert DecodedPoints.model_validate({**body, "points": as64}).points.dtype == np.float32
+    for bad, match in [
+        ({**as64, "dtype": "int8"}, "float32 or float64"),
+        ({**as64, "shape": [5, 3]}, "needs 15"),
+        ({**as64, "data": "not base64!"}, "does not decode"),
+        ({**as64, "shape": [6, 2]}, r"\(N, 3\)"),
+        (xyz.tolist(), "the base64 form"),
+    ]:
+        with pytest.raises(ValidationError, match=match):
+            DecodedPoints.model_validate({**body, "points": bad})

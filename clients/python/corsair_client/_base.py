@@ -135,6 +135,23 @@ def get_model(cad_id: str, category: str | None) -> Call:
     return Call("GET", _model_path(cad_id), m.ModelInfo, params=_given(category=category))
 
 
+def get_model_points(cad_id: str, category: str | None, max_points: int | None) -> Call:
+    params = _given(category=category, max_points=max_points)
+    return Call("GET", _model_path(cad_id) + "/points", m.ModelPoints, params=params)
+
+
+def demo_scan(
+    category: str | None, cad_id: str | None, partial: bool, seed: int, n_points: int | None
+) -> Call:
+    # httpx sends a bool as true / false, as FastAPI reads it.
+    params = _given(category=category, cad_id=cad_id, partial=partial, seed=seed, n_points=n_points)
+    return Call("GET", "/demo/scan", m.DemoScan, params=params)
+
+
+def decode_points(points: PointsLike) -> Call:
+    return _with_points("POST", "/points/decode", m.DecodedPoints, points, {})
+
+
 def add_model(
     points: PointsLike, cad_id: str, category: str, symmetry_classes: int | None, source: str | None
 ) -> Call:

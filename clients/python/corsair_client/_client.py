@@ -201,6 +201,49 @@ class CorsairClient(BaseClient):
         """Remove a model; the last model of a category takes the category with it."""
         self._send(calls.delete_model(cad_id, category), timeout, deadline)
 
+    def get_model_points(
+        self,
+        cad_id: str,
+        *,
+        category: str | None = None,
+        max_points: int | None = None,
+        timeout: Timeout | None = None,
+        deadline: float | None = None,
+    ) -> m.ModelPoints:
+        """A model's stored points (every k-th, at most max_points; the server's default 2048),
+        in its own frame and query units: `R @ points.T + p` draws it over a registered query."""
+        call = calls.get_model_points(cad_id, category, max_points)
+        return self._send(call, timeout, deadline)
+
+    def demo_scan(
+        self,
+        *,
+        category: str | None = None,
+        cad_id: str | None = None,
+        partial: bool = False,
+        seed: int = 0,
+        n_points: int | None = None,
+        timeout: Timeout | None = None,
+        deadline: float | None = None,
+    ) -> m.DemoScan:
+        """A catalog model (cad_id, else one drawn from `seed`, of `category`, else one drawn)
+        as a sensor would see it under a random pose, with that pose: `scan.points ≈ R @ cad + p`.
+        partial: only the side seen from a random viewpoint. n_points: at most this many
+        (the server's default 5000). One seed, one scan."""
+        call = calls.demo_scan(category, cad_id, partial, seed, n_points)
+        return self._send(call, timeout, deadline)
+
+    def decode_points(
+        self,
+        path_or_points: PointsLike,
+        *,
+        timeout: Timeout | None = None,
+        deadline: float | None = None,
+    ) -> m.DecodedPoints:
+        """The cloud exactly as register() and retrieve() read it, validated: a file (uploaded; a
+        mesh sampled as they sample it) or points as for retrieve(). Its errors are theirs."""
+        return self._send(calls.decode_points(path_or_points), timeout, deadline)
+
     def health(self, *, timeout: Timeout | None = None, deadline: float | None = None) -> m.Health:
         return self._send(calls.health(), timeout, deadline)
 

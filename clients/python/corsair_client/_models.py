@@ -2,7 +2,8 @@
 
 tests/clients/test_contract.py checks these against the live OpenAPI schema. Unknown fields
 are ignored, so a newer server with more fields still parses. Pose convention:
-``query ≈ R @ cad_point + p``; R (3, 3), p (3,), T (4, 4) are float64 numpy arrays.
+``query ≈ R @ cad_point + p``; R (3, 3), p (3,), T (4, 4) are float64 numpy arrays. Clouds the
+server hands back (`points`) are xyz (N, 3) float32 numpy arrays, base64 on the wire.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, PlainSerializer, PlainValidator, WithJsonSchema
+
+from corsair_client._points import decode_wire, encode_points
 
 
 def _array(value: Any) -> np.ndarray:
@@ -37,6 +40,24 @@ Matrix = Annotated[
     PlainValidator(_array),
     PlainSerializer(np.ndarray.tolist),
     WithJsonSchema(_array_schema(2)),
+]
+
+# The base64 wire form on the wire (and again in model_dump), an (N, 3) float32 array in Python.
+Cloud = Annotated[
+    np.ndarray,
+    PlainValidator(decode_wire),
+    PlainSerializer(encode_points),
+    WithJsonSchema(
+        {
+            "type": "object",
+            "properties": {
+                "dtype": {"type": "string", "enum": ["float32", "float64"]},
+                "shape": {"type": "array", "items": {"type": "integer"}},
+                "data": {"type": "string"},
+            },
+            "required": ["dtype", "shape", "data"],
+        }
+    ),
 ]
 
 
@@ -77,6 +98,10 @@ class Alternative(_Model):
     retrieval_distance: float | None
     status: RegistrationStatus  # ok or failed
     scd: float | None
+    # Its pose; None when failed, and from servers before alternatives carried one.
+    R: Matrix | None = None  # (3, 3)
+    p: Vector | None = None  # (3,), query units
+    T: Matrix | None = None  # (4, 4)
 
 
 class OtherPose(_Model):
@@ -140,6 +165,33 @@ class ModelList(_Model):
 class ModelWritten(ModelInfo):
     result: Literal["created", "replaced"]
     category_created: bool
+
+
+class ModelPoints(_Model):
+    cad_id: str
+    category: str
+    n_points: int  # stored for the model; `points` holds every k-th, at most max_points
+    points: Cloud  # (n, 3) float32, the model's own frame, query units: pose by R, p
+
+
+class DemoScan(_Model):
+    """A catalog model as a sensor would see it, under a random pose, with that pose: the truth
+    a registration should recover (``scan ≈ R @ cad_point + p``)."""
+
+    category: str
+    cad_id: str
+    partial: bool  # only the side visible from a random viewpoint
+    seed: int  # one seed, one scan
+    points: Cloud  # (N, 3) float32, query units
+    R: Matrix  # (3, 3)
+    p: Vector  # (3,)
+    T: Matrix  # (4, 4)
+
+
+class DecodedPoints(_Model):
+    n_points: int
+    source: str  # the uploaded file's name, or "json"
+    points: Cloud  # (N, 3) float32, exactly the cloud /register reads from that input
 
 
 class Health(_Model):

@@ -1,14 +1,16 @@
-"""The client's command line: `corsair-client retrieve|register|models ...` talks to a running
-server through the SDK. It needs this package alone (no service, torch or Open3D); where the
-service is installed too, the same commands are also `corsair retrieve|register|models`.
+"""The client's command line: `corsair-client retrieve|register|scan|models ...` talks to a
+running server through the SDK. It needs this package alone (no service, torch or Open3D); where
+the service is installed too, the same commands are also `corsair retrieve|register|scan|models`.
 
 Examples:
     corsair-client retrieve scan.ply --category chair --url http://robot-server:8000
     corsair-client register scan.ply --category chair --up 0,0,1 --seed 0
+    corsair-client scan demo.npy --category chair --partial --seed 3
     corsair-client models add my-chair.obj --cad-id my-chair --category chair
 """
 
 import functools
+import json
 from pathlib import Path
 from typing import Annotated
 
@@ -170,6 +172,49 @@ def register(
     _warn(out.warnings)
 
 
+@app.command()
+@_client_errors
+def scan(
+    out: Annotated[Path, typer.Argument(help="the .npy file to write the scan to")],
+    category: Annotated[
+        str | None, typer.Option(help="scan a model of this category (default: drawn)")
+    ] = None,
+    cad_id: Annotated[str | None, typer.Option(help="scan this model (default: drawn)")] = None,
+    partial: Annotated[
+        bool, typer.Option("--partial", help="only the side seen from a random viewpoint")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="one seed, one scan")] = 0,
+    n_points: Annotated[int | None, typer.Option(help="at most this many (default 5000)")] = None,
+    url: Url = DEFAULT_URL,
+    api_key: ApiKeyOption = None,
+) -> None:
+    """Write a demo scan to OUT: a catalog model of the server under a random pose, as a sensor
+    would see it. Prints the true pose as JSON (scan ≈ R @ cad_point + p), for register to
+    recover.
+
+    Example: corsair scan demo.npy --category chair --partial --seed 3
+    """
+    if out.suffix != ".npy":
+        raise ValueError(f"scan writes a .npy file; got {out}")  # np.save would append .npy
+    with _connect(url, api_key) as client:
+        got = client.demo_scan(
+            category=category, cad_id=cad_id, partial=partial, seed=seed, n_points=n_points
+        )
+    np.save(out, got.points)
+    pose = {
+        "cad_id": got.cad_id,
+        "category": got.category,
+        "partial": got.partial,
+        "seed": got.seed,
+        "n_points": len(got.points),
+        "R": got.R.tolist(),
+        "p": got.p.tolist(),
+    }
+    typer.echo(json.dumps(pose, indent=2))
+    # stderr, so that stdout stays one JSON document
+    typer.echo(f"try: corsair-client register {out} --category {got.category}", err=True)
+
+
 @models_app.command("list")
 @_client_errors
 def models_list(
@@ -235,6 +280,7 @@ def register_commands(app: typer.Typer, index_app: typer.Typer) -> None:
     """Add the client's commands to `corsair` (its entry point in this package's pyproject)."""
     app.command()(retrieve)
     app.command()(register)
+    app.command()(scan)
     app.add_typer(models_app, name="models")
 
 

@@ -18,8 +18,16 @@ from service.api.metrics import Metrics
 from service.settings import LimitSettings
 
 # The CPU-heavy operations, by method and path: limits.max_concurrent of them run at once.
+# Decoding a file samples meshes and a partial demo scan removes hidden points: heavy too.
 HEAVY = frozenset(
-    {("POST", "/retrieve"), ("POST", "/register"), ("POST", "/register/batch"), ("POST", "/models")}
+    {
+        ("POST", "/retrieve"),
+        ("POST", "/register"),
+        ("POST", "/register/batch"),
+        ("POST", "/models"),
+        ("POST", "/points/decode"),
+        ("GET", "/demo/scan"),
+    }
 )
 # How many of the latest heavy requests' service times the Retry-After estimate takes the
 # median of: enough to ride out one slow outlier, few enough to follow a change of load.

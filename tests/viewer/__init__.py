@@ -1,0 +1,1 @@
+"""Browser tests of the web viewer (viewer/), served by a real `corsair serve`."""

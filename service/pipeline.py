@@ -33,6 +33,7 @@ from service.retrieval.categories import (
 )
 from service.retrieval.rerank import RerankParams, ShapeReranker
 from service.retrieval.search import Hit, Retriever, model_features, retrieval_margin
+from service.scaling import FIXED, ScaleEstimation, scale_prior
 from service.settings import Settings
 from service.timing import Stopwatch
 from service.units import hits_to_caller, result_to_caller, to_canonical
@@ -84,7 +85,7 @@ def unit_up(up) -> np.ndarray:
 TIMED_OUT = "the time budget ran out: RANSAC or the verification stopped early (results may vary)"
 
 
-class Pipeline:
+class Pipeline(ScaleEstimation):
     def __init__(
         self,
         index: CadIndex,
@@ -157,13 +158,24 @@ class Pipeline:
         k: int | None = None,
         candidates: list[str] | None = None,
         up=None,
+        scale: str = FIXED,
+        scale_range=None,
     ) -> Retrieval:
         """The k best models for `points`; `up`: the gravity-up direction in the query frame,
         which the re-ranking then uses (upright poses only). category None: search every
-        category and answer from the one that fits best (CategoryChoice)."""
+        category and answer from the one that fits best (CategoryChoice). scale "estimate":
+        each model's size in the query is searched within scale_range (Hit.scale)."""
         watch = Stopwatch()
         up = None if up is None else unit_up(up)
         k = k or self.settings.retrieval.default_k
+        prior = scale_prior(scale, scale_range)
+        if prior is not None:
+            cat, hits, choice = self._retrieve_scaled(
+                points, category, k, candidates, up, prior, watch
+            )
+            return Retrieval(
+                cat.category, hits_to_caller(hits, cat.scale), (), watch.done(), choice
+            )
         if category is None:
             no_category_needs_reranking(candidates, self.retriever.reranker.enabled)
             n = max(k, NEIGHBOURS)  # the first k do not depend on how many follow
@@ -218,9 +230,13 @@ class Pipeline:
         refine: bool | None = None,
         up=None,
         time_budget_ms: float | None = None,
+        scale: str = FIXED,
+        scale_range=None,
     ) -> Registration:
         """Retrieve (unless cad_id is given) and register; the best of top_k by SCD wins.
-        category None: the category of cad_id, else the best-fitting one (CategoryChoice)."""
+        category None: the category of cad_id, else the best-fitting one (CategoryChoice).
+        scale "estimate": the model's size s in the query is estimated too, within
+        scale_range ([lo, hi], default [0.5, 2]; service/scaling.py)."""
         watch, index = Stopwatch(), self.index  # one index snapshot for the whole request
         if category is None and cad_id is not None:
             category = category_of(cad_id, index)
@@ -235,6 +251,12 @@ class Pipeline:
                 f"symmetry_classes must be between 1 and 8; got {symmetry_classes}"
             )
         options = self._options(seed, refine, up, time_budget_ms)
+        prior = scale_prior(scale, scale_range)
+        if prior is not None:
+            return self._register_scaled(
+                points, category, cad_id, top_k, candidates, symmetry_classes, options, prior,
+                index, watch,
+            )  # fmt: skip
         # Encode the query (Sec. IV-A): local features F^X and global feature g^X, in the
         # category's canonical units. Retrieve the top_k models in global-feature space (Sec.
         # IV-B, Eq. 9), re-ranked by aligned Chamfer distance, unless the caller named one.
@@ -281,7 +303,9 @@ class Pipeline:
         m = cat.get(cad_id)
         return model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes
 
-    def _answer(self, cat, query, tried, results, margin, watch, choice) -> Registration:
+    def _answer(
+        self, cat, query, tried, results, margin, watch, choice, size=1.0, warning=""
+    ) -> Registration:
         attempts = [
             Attempt(cad, distance, result)
             for (cad, distance), result in zip(tried, results, strict=True)
@@ -289,8 +313,10 @@ class Pipeline:
         attempts.sort(key=lambda a: a.result.scd)  # failures (scd = inf) last, stable
         voxel = self.extractor_for(cat.category).voxel_size
         status, reason = assess(attempts[0].result, self.settings, voxel)
-        attempts = [replace(a, result=result_to_caller(a.result, cat.scale)) for a in attempts]
-        warnings = [extent_warning(query.xyz, cat)]
+        attempts = [
+            replace(a, result=result_to_caller(a.result, cat.scale, size)) for a in attempts
+        ]
+        warnings = [extent_warning(query.xyz, cat), warning]
         if any(a.result.timed_out for a in attempts):
             warnings.append(TIMED_OUT)
         best, others = attempts[0], tuple(attempts[1:])

@@ -22,16 +22,22 @@ def hits_to_caller(hits: tuple[Hit, ...], scale: float) -> tuple[Hit, ...]:
     return tuple(h if h.chamfer is None else replace(h, chamfer=h.chamfer * scale) for h in hits)
 
 
-def result_to_caller(result: RegistrationResult, scale: float) -> RegistrationResult:
+def result_to_caller(
+    result: RegistrationResult, scale: float, size: float = 1.0
+) -> RegistrationResult:
     """A canonical-unit result with its lengths (p, SCDs) in the caller's units; R is unitless.
-    The per-set candidates stay canonical: they are diagnostics."""
+    size: what the query was divided by on top of the category's scale before registering
+    ("scale": "estimate"; 1 otherwise), so the model's size s in the query is size times the
+    result's own. The per-set candidates stay canonical: they are diagnostics."""
+    length = scale * size  # exactly `scale` for size 1: a rigid answer is unchanged to the bit
     return replace(
         result,
-        translation=result.translation * scale,
-        scd=result.scd * scale,
-        scd_before_refine=result.scd_before_refine * scale,
+        translation=result.translation * length,
+        scd=result.scd * length,
+        scd_before_refine=result.scd_before_refine * length,
+        scale=result.scale * size,
         other_poses=tuple(
-            replace(h, translation=h.translation * scale, scd=h.scd * scale)
+            replace(h, translation=h.translation * length, scd=h.scd * length, scale=h.scale * size)
             for h in result.other_poses
         ),
     )

@@ -25,6 +25,24 @@ def up_field(description: str):
     )
 
 
+def scale_field(what: str):
+    return Field(
+        "fixed",
+        description='"fixed": the model at its catalog size (rigid, s = 1); "estimate": the '
+        f"model's size in the query is estimated too, within scale_range ({what})",
+    )
+
+
+SCALE_RANGE = Field(
+    None,
+    min_length=2,
+    max_length=2,
+    description='with scale "estimate": [lo, hi], the prior on s relative to the catalog model '
+    "(0 < lo <= hi <= 16 lo); default [0.5, 2]",
+    examples=[[0.5, 2.0]],
+)
+
+
 CATEGORY = Field(
     None,
     description="CAD category to search; omitted: every category is searched and the one whose "
@@ -68,6 +86,8 @@ class RetrieveRequest(BaseModel):
         "gravity-up direction in the query frame: the re-ranking aligns the models upright "
         "(their +y along `up`) only"
     )
+    scale: Literal["fixed", "estimate"] = scale_field("each hit's `scale`")
+    scale_range: list[float] | None = SCALE_RANGE
 
 
 class RetrieveHit(BaseModel):
@@ -77,6 +97,9 @@ class RetrieveHit(BaseModel):
         None,
         description="aligned Chamfer distance to the query (query units), by which the "
         "descriptor's shortlist was re-ranked; null when re-ranking is off",
+    )
+    scale: float | None = Field(
+        None, description='with scale "estimate": the model\'s size s in the query; else null'
     )
 
 
@@ -119,6 +142,11 @@ class RegisterRequest(BaseModel):
     time_budget_ms: float | None = Field(
         None, gt=0, description="stop RANSAC early past this (capped by the server's limit)"
     )
+    scale: Literal["fixed", "estimate"] = scale_field("the answer's `s`")
+    scale_range: list[float] | None = SCALE_RANGE
+
+
+SCALE_S = Field(1.0, description="its s (query ≈ s * R @ cad + p); 1 with scale fixed")
 
 
 class Alternative(BaseModel):
@@ -128,13 +156,15 @@ class Alternative(BaseModel):
     scd: float | None = Field(description="SCD of its best pose, query units")
     R: list[list[float]] | None = Field(None, description="its pose's rotation; null when failed")
     p: list[float] | None = Field(None, description="its pose's translation; null when failed")
-    T: list[list[float]] | None = Field(None, description="4 x 4 [[R, p], [0, 1]]; null: failed")
+    T: list[list[float]] | None = Field(None, description="4 x 4 [[s R, p], [0, 1]]; null: failed")
+    s: float = SCALE_S
 
 
 class OtherPose(BaseModel):
     R: list[list[float]] = Field(description="3 x 3 rotation (query ≈ R @ cad + p)")
     p: list[float] = Field(description="translation, query units")
-    T: list[list[float]] = Field(description="4 x 4 [[R, p], [0, 1]]")
+    T: list[list[float]] = Field(description="4 x 4 [[s R, p], [0, 1]]")
+    s: float = SCALE_S
     scd: float = Field(description="its SCD, query units (not ICP-polished)")
 
 
@@ -149,10 +179,17 @@ class RegisterResponse(BaseModel):
     reason: str = Field(description="why the status is not ok; empty when ok")
     R: list[list[float]] | None = Field(
         description="3 x 3 rotation of the CAD model into the query frame "
-        "(query ≈ R @ cad + p); null when failed"
+        "(query ≈ R @ cad + p; with scale estimate, query ≈ s * R @ cad + p); null when failed"
     )
     p: list[float] | None = Field(description="translation, query units; null when failed")
-    T: list[list[float]] | None = Field(description="4 x 4 [[R, p], [0, 1]]; null when failed")
+    T: list[list[float]] | None = Field(
+        description="4 x 4 [[s R, p], [0, 1]]: query ≈ T @ [cad, 1]; null when failed"
+    )
+    s: float = Field(
+        1.0,
+        description="the CAD model's size in the query: query ≈ s * R @ cad + p (R stays a "
+        'rotation); exactly 1 with scale "fixed"',
+    )
     scd: float | None = Field(
         description="single-direction Chamfer distance: mean distance from each query point "
         "to its nearest posed CAD point, query units"

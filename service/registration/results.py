@@ -31,11 +31,13 @@ class PoseHypothesis:
     rotation: np.ndarray
     translation: np.ndarray
     scd: float  # as RegistrationResult.scd; not ICP-polished
+    scale: float = 1.0  # as RegistrationResult.scale
 
 
 @dataclass(frozen=True)
 class RegistrationResult:
-    """``query ≈ rotation @ cad + translation``; `found` is False when no set gave a pose."""
+    """``query ≈ scale * rotation @ cad + translation``; `found` is False when no set gave a
+    pose."""
 
     found: bool
     reason: str
@@ -55,6 +57,9 @@ class RegistrationResult:
     # from each other: between different instances the right pose is often the runner-up, and
     # a caller that can tell them apart (gravity, other views of the object) can pick it.
     other_poses: tuple[PoseHypothesis, ...] = ()
+    # s of ``query ≈ s * rotation @ cad + translation``: 1 for a rigid registration (the
+    # default, "scale": "fixed"); with "estimate", the model's size in the query.
+    scale: float = 1.0
 
     @property
     def inlier_ratio(self) -> float:

@@ -34,6 +34,7 @@ from service.features.base import Features
 from service.geometry.distance import DistanceField, NearestPoint
 from service.geometry.rigid import principal_axes_poses, principal_frame, yaw_poses
 from service.model_cache import ModelCache
+from service.retrieval.scale_search import best_scale
 
 QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per request, so coarse
 # At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the
@@ -104,27 +105,58 @@ class ShapeReranker:
         fields = [self._field_of(m) for m in models]
         if not fields:
             return np.arange(0), np.zeros(0)
-        # The query's field and frame, once for all models; the step and truncation follow the
-        # models' fields (the engine's), so the two terms are on one scale.
-        cell, truncate = fields[0].cell, fields[0].truncate
-        volume = np.prod(np.ptp(query.xyz, axis=0) + 2 * truncate)
-        cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
-        query_field = DistanceField(query.xyz, NearestPoint(query.xyz), cell, truncate)
-        frame = principal_frame(query.xyz)
-        query_sub = spread_subsample(query.xyz, self.params.points)
+        query_field, frame, query_sub = self._query_side(query, fields[0])
 
         def chamfer_to(model: Features, field: DistanceField) -> float:
-            cad_frame, cad_sub = self._model(model)
-            if up is None:
-                poses = principal_axes_poses(query.xyz, model.xyz, frame, cad_frame)
-            else:
-                poses = yaw_poses(query.xyz, model.xyz, up, UP_YAWS)
+            cad_sub, poses = self._poses(query, model, frame, up)
             return aligned_chamfer(query_sub, query_field, cad_sub, field, *poses)
 
         chamfer = np.array([chamfer_to(m, f) for m, f in zip(models, fields, strict=True)])
+        return self._fused(chamfer, distances), chamfer
+
+    def rerank_scaled(
+        self, query: Features, models: Sequence[Features], distances, scales, up=None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """rerank with each model's size in the query searched too (scale_search.py): the
+        order, each model's aligned Chamfer distance at its best scale (query units) and that
+        scale s (``query ≈ s R model + p``), for the scales (T,) a geometric grid."""
+        fields = [self._field_of(m) for m in models]
+        if not fields:
+            return np.arange(0), np.zeros(0), np.zeros(0)
+        query_field, frame, query_sub = self._query_side(query, fields[0])
+        chamfer, best = np.zeros(len(models)), np.ones(len(models))
+        for i, (model, field) in enumerate(zip(models, fields, strict=True)):
+            cad_sub, poses = self._poses(query, model, frame, up)
+            rot, trans = poses
+            best[i], chamfer[i] = best_scale(
+                query_sub, query_field, cad_sub, field, rot, trans, frame[0], scales,
+                backward_poses=BACKWARD_POSES,
+            )  # fmt: skip
+        return self._fused(chamfer, distances), chamfer, best
+
+    def _query_side(self, query: Features, model_field: DistanceField):
+        """The query's field, principal frame and subsample, once for all models; the field's
+        step and truncation follow the models' fields (the engine's), so the two terms are on
+        one scale."""
+        cell, truncate = model_field.cell, model_field.truncate
+        volume = np.prod(np.ptp(query.xyz, axis=0) + 2 * truncate)
+        cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
+        query_field = DistanceField(query.xyz, NearestPoint(query.xyz), cell, truncate)
+        query_sub = spread_subsample(query.xyz, self.params.points)
+        return query_field, principal_frame(query.xyz), query_sub
+
+    def _poses(self, query: Features, model: Features, frame, up):
+        """The model's subsample and its alignment poses to the query (R (H, 3, 3), p (H, 3))."""
+        cad_frame, cad_sub = self._model(model)
+        if up is None:
+            return cad_sub, principal_axes_poses(query.xyz, model.xyz, frame, cad_frame)
+        return cad_sub, yaw_poses(query.xyz, model.xyz, up, UP_YAWS)
+
+    def _fused(self, chamfer: np.ndarray, distances) -> np.ndarray:
+        """The order, best first, of the Chamfer distances fused with the descriptor's."""
         weight = self.params.descriptor_weight
         score = _over_median(chamfer) + weight * _over_median(np.asarray(distances, np.float64))
-        return np.argsort(score, kind="stable"), chamfer
+        return np.argsort(score, kind="stable")
 
     def _model(self, model: Features):
         """The model's principal frame and subsample, computed once (keyed like the engine's

@@ -20,6 +20,7 @@ class Hit:
     cad_id: str
     distance: float  # L2 distance between global descriptors
     chamfer: float | None = None  # aligned Chamfer distance of the re-ranking (rerank.py)
+    scale: float | None = None  # the model's size in the query, when the re-ranking searched it
 
 
 def model_features(m: CadModel) -> Features:
@@ -40,10 +41,12 @@ class Retriever:
         candidates: list[str] | None = None,
         watch: Stopwatch | None = None,
         up: np.ndarray | None = None,
+        scales: np.ndarray | None = None,
     ) -> tuple[Hit, ...]:
         """The k best models: the nearest by global feature (Eq. 9), within `candidates` when
         given, then re-ranked by aligned Chamfer distance (rerank.py) when that is on, with
-        upright poses when `up` (a unit vector) is given. Laps "retrieve" and "rerank"."""
+        upright poses when `up` (a unit vector) is given, and each model's size searched over
+        `scales` when given (scale_search.py; Hit.scale). Laps "retrieve" and "rerank"."""
         max_k = self.settings.max_k
         if not 1 <= k <= max_k:
             raise InvalidRequest(f"k must be between 1 and {max_k}; got {k}")
@@ -61,10 +64,18 @@ class Retriever:
         watch.lap("retrieve")
         if not rerank:
             return tuple(hits)
-        models = [cat.get(h.cad_id) for h in hits]
-        order, chamfer = self.reranker.rerank(
-            feats, [model_features(m) for m in models], [h.distance for h in hits], up
-        )
+        models = [model_features(cat.get(h.cad_id)) for h in hits]
+        distances = [h.distance for h in hits]
+        if scales is not None:
+            order, chamfer, sizes = self.reranker.rerank_scaled(
+                feats, models, distances, scales, up
+            )
+            watch.lap("rerank")
+            return tuple(
+                replace(hits[i], chamfer=float(chamfer[i]), scale=float(sizes[i]))
+                for i in order[:k]
+            )
+        order, chamfer = self.reranker.rerank(feats, models, distances, up)
         watch.lap("rerank")
         return tuple(replace(hits[i], chamfer=float(chamfer[i])) for i in order[:k])
 
@@ -77,6 +88,7 @@ class Retriever:
         watch: Stopwatch,
         up: np.ndarray | None,
         at_least: int = 2,
+        scales: np.ndarray | None = None,
     ) -> tuple[Hit, ...]:
         """The models /register tries (top_k of them, the settings' default when None), and
         the runners-up behind them (at least `at_least` hits when the category has as many
@@ -87,7 +99,7 @@ class Retriever:
             raise InvalidRequest(
                 f"top_k must be between 1 and {self.settings.max_top_k}; got {top_k}"
             )
-        return self.search(cat, query, max(top_k, at_least), candidates, watch, up)
+        return self.search(cat, query, max(top_k, at_least), candidates, watch, up, scales)
 
     def _pool(self, cat: CategoryIndex, candidates: list[str]) -> list[str]:
         limit = self.settings.max_candidates

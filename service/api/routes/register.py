@@ -30,12 +30,13 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _pose(found: bool, rotation, translation) -> dict:
-    """R, p and T of a pose, or nulls: a failed registration carries no pose, never an identity."""
+def _pose(found: bool, rotation, translation, s: float = 1.0) -> dict:
+    """R, p, T and s of a pose (T = [[s R, p], [0, 1]]), or nulls: a failed registration
+    carries no pose, never an identity."""
     if not found:
-        return {"R": None, "p": None, "T": None}
-    T = to_matrix(rotation, translation)
-    return {"R": rotation.tolist(), "p": translation.tolist(), "T": T.tolist()}
+        return {"R": None, "p": None, "T": None, "s": s}
+    T = to_matrix(rotation if s == 1.0 else s * rotation, translation)
+    return {"R": rotation.tolist(), "p": translation.tolist(), "T": T.tolist(), "s": s}
 
 
 def to_response(out: Registration) -> RegisterResponse:
@@ -47,7 +48,7 @@ def to_response(out: Registration) -> RegisterResponse:
             retrieval_distance=a.retrieval_distance,
             status="ok" if a.result.found else "failed",
             scd=_finite(a.result.scd),
-            **_pose(a.result.found, a.result.rotation, a.result.translation),
+            **_pose(a.result.found, a.result.rotation, a.result.translation, a.result.scale),
         )
         for a in out.others
     ]
@@ -57,7 +58,7 @@ def to_response(out: Registration) -> RegisterResponse:
         cad_id=out.best.cad_id,
         status=out.status,  # type: ignore[arg-type]
         reason=out.reason,
-        **_pose(pose, r.rotation, r.translation),
+        **_pose(pose, r.rotation, r.translation, r.scale),
         scd=_finite(r.scd),
         scd_before_refine=_finite(r.scd_before_refine),
         refined=r.refined,
@@ -70,12 +71,7 @@ def to_response(out: Registration) -> RegisterResponse:
         inlier_ratio=r.inlier_ratio,
         alternatives=others,
         other_poses=[
-            OtherPose(
-                R=h.rotation.tolist(),
-                p=h.translation.tolist(),
-                T=to_matrix(h.rotation, h.translation).tolist(),
-                scd=h.scd,
-            )
+            OtherPose(**_pose(True, h.rotation, h.translation, h.scale), scd=h.scd)
             for h in (r.other_poses if pose else ())
         ],
         warnings=list(out.warnings),
@@ -96,6 +92,8 @@ def _run(pipeline: Pipeline, body: RegisterRequest, route: str = "/register") ->
         refine=body.refine,
         up=body.up,
         time_budget_ms=body.time_budget_ms,
+        scale=body.scale,
+        scale_range=body.scale_range,
     )
     annotate(points=len(points), timing_ms=out.timing_ms, outcome=out.status)
     observe_stages(route, out.timing_ms)

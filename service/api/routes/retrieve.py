@@ -33,15 +33,17 @@ async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
     body = await parse_body(request, RetrieveRequest, max_points)
     points = decode_points(body.points, max_points)
     out = await run_in_threadpool(
-        pipeline.retrieve, points, body.category, body.k, body.candidates, body.up
-    )
+        pipeline.retrieve, points, body.category, body.k, body.candidates, body.up,
+        body.scale, body.scale_range,
+    )  # fmt: skip
     annotate(points=len(points), timing_ms=out.timing_ms, outcome="ok")
     observe_stages("/retrieve", out.timing_ms)
     return RetrieveResponse(
         category=out.category,
         category_choice=choice_of(out.category_choice),
         results=[
-            RetrieveHit(cad_id=h.cad_id, distance=h.distance, chamfer=h.chamfer) for h in out.hits
+            RetrieveHit(cad_id=h.cad_id, distance=h.distance, chamfer=h.chamfer, scale=h.scale)
+            for h in out.hits
         ],
         warnings=list(out.warnings),
         timing_ms=out.timing_ms,

@@ -3,7 +3,8 @@
 GET /demo/scan answers one, so a person trying the service (the viewer's "demo scan") has a
 query whose true pose is known: the scan is the model's stored points in query units (its
 category's scale), optionally only the part visible from a random viewpoint, with sensor noise,
-posed by a random rigid transform. ``scan ≈ rotation @ cad + translation`` is the truth a
+posed by a random rigid transform and optionally resized by `scale` (a robot's metric scan of a
+normalised CAD model). ``scan ≈ scale * rotation @ cad + translation`` is the truth a
 registration should recover. Everything is drawn from `seed`: one seed, one scan.
 """
 
@@ -25,8 +26,9 @@ class Scan:
     partial: bool
     seed: int
     xyz: np.ndarray  # (N, 3) float32, query units
-    rotation: np.ndarray  # the truth: xyz ≈ rotation @ cad + translation
+    rotation: np.ndarray  # the truth: xyz ≈ scale * rotation @ cad + translation
     translation: np.ndarray
+    scale: float = 1.0
 
 
 def demo_scan(
@@ -38,11 +40,14 @@ def demo_scan(
     seed: int = 0,
     n_points: int = 5000,
     noise: float = NOISE,
+    scale: float = 1.0,
 ) -> Scan:
     """A scan of `cad_id` (default: one drawn from `seed`) of `category` (default: the one that
     holds cad_id, else one drawn from `seed`): at most `n_points` of its stored points."""
     if n_points < 1:
         raise InvalidRequest(f"n_points must be >= 1; got {n_points}")
+    if not 0.1 <= scale <= 10:
+        raise InvalidRequest(f"scale must be between 0.1 and 10; got {scale}")
     if not 0 <= noise <= 0.1:
         raise InvalidRequest(f"noise must be between 0 and 0.1 diagonals; got {noise}")
     rng = np.random.default_rng(seed)
@@ -61,9 +66,9 @@ def demo_scan(
     else:
         seen = subsample(cad, n_points, rng)
         seen = seen + rng.normal(scale=noise * diagonal(cad), size=seen.shape)
-    rotation, translation = random_pose(rng, diagonal(cad))
-    return Scan(cat_name, cad_id, partial, seed, posed(seen, rotation, translation),
-                rotation, translation)  # fmt: skip
+    rotation, translation = random_pose(rng, scale * diagonal(cad))
+    return Scan(cat_name, cad_id, partial, seed, posed(scale * seen, rotation, translation),
+                rotation, translation, scale)  # fmt: skip
 
 
 def _category_of(index: CadIndex, cad_id: str | None, rng: np.random.Generator) -> str:

@@ -25,6 +25,7 @@ from pydantic import BaseModel, InstanceOf, ValidationError, create_model
 from service.errors import InvalidRequest
 from service.pointcloud.readers import read_point_cloud_bytes
 from service.pointcloud.validation import ValidatedPoints
+from service.settings import LimitSettings
 
 Body = TypeVar("Body", bound=BaseModel)
 FILE_FIELD = "file"
@@ -140,11 +141,12 @@ def _validate(model: type[Body], data: dict) -> Body:
         raise RequestValidationError(exc.errors()) from None
 
 
-async def parse_body(request: Request, model: type[Body], max_points: int) -> Body:
-    """The request's body as `model`, from JSON or from a multipart upload."""
+async def parse_body(request: Request, model: type[Body], limits: LimitSettings) -> Body:
+    """The request's body as `model`, from JSON or from a multipart upload (whose cloud is
+    held to the point limits as it is read)."""
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("multipart/form-data"):
-        return await _parse_multipart(request, model, max_points)
+        return await _parse_multipart(request, model, limits)
     if content_type and not content_type.startswith("application/json"):
         raise InvalidRequest(
             f"unsupported content type {content_type!r}; send application/json or "
@@ -178,7 +180,7 @@ def _parse_json(raw: bytes, model: type[Body]) -> Body:
     return _validate(model, data)
 
 
-async def _parse_multipart(request: Request, model: type[Body], max_points: int) -> Body:
+async def _parse_multipart(request: Request, model: type[Body], limits: LimitSettings) -> Body:
     form = await request.form()
     upload = form.get(FILE_FIELD)
     if upload is None or isinstance(upload, str):
@@ -189,7 +191,10 @@ async def _parse_multipart(request: Request, model: type[Body], max_points: int)
     decoded = _decode_form_fields(fields)  # first: a field's JSON is cheaper than the file
     suffix = PurePath(upload.filename or "").suffix
     # Read and validated here, by as_points, which names the file in its errors.
-    xyz = read_point_cloud_bytes(await upload.read(), suffix, max_points=max_points)
+    xyz = read_point_cloud_bytes(
+        await upload.read(), suffix, upload.filename,
+        min_points=limits.min_points, max_points=limits.max_points,
+    )  # fmt: skip
     points = ValidatedPoints(xyz)
     return _validate(_with_file_points(model), {**decoded, "points": points})
 

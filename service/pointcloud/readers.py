@@ -11,7 +11,7 @@ import io
 import re
 import tempfile
 import warnings
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 import numpy as np
@@ -24,6 +24,7 @@ from service.pointcloud.validation import as_points
 SUPPORTED_SUFFIXES = (".npy", ".ply", ".pcd", ".xyz", ".pts", ".obj", ".off", ".stl")
 _COMMENT = re.compile(r"(#|//).*")
 _SEPARATORS = re.compile(r"[,\s]+")
+_UNSAFE = re.compile(r"[^\w.-]")
 
 
 def read_point_cloud(
@@ -56,11 +57,17 @@ def read_point_cloud(
     )
 
 
-def read_point_cloud_bytes(data: bytes, suffix: str, **kw: Any) -> np.ndarray:
-    """`read_point_cloud` for an upload: `data` is the file's content, `suffix` e.g. ".ply"."""
-    suffix = _normalize_suffix(suffix, "upload")
+def read_point_cloud_bytes(
+    data: bytes, suffix: str, name: str | None = None, **kw: Any
+) -> np.ndarray:
+    """`read_point_cloud` for an upload: `data` is the file's content, `suffix` e.g. ".ply";
+    `name`, the uploaded file's name, is what errors call it (default "upload")."""
+    suffix = _normalize_suffix(suffix, name or "upload")
     with tempfile.TemporaryDirectory(prefix="corsair-upload-") as tmp:
-        path = Path(tmp) / f"upload{suffix}"  # the name errors will show, not the temp path
+        # The name errors will show, not the temp path: the upload's own, made safe as a file
+        # name in the private folder (no separators, no leading dot, bounded).
+        stem = _UNSAFE.sub("_", PurePath(name or "upload").stem)[:100].lstrip(".") or "upload"
+        path = Path(tmp) / f"{stem}{suffix}"
         path.write_bytes(data)
         return read_point_cloud(path, **kw)
 

@@ -301,7 +301,7 @@ BAD_FILES = [  # (id, file name, content, type, what the message must say)
     ("npy-n-x-2", "scan.npy", npy(CLOUD[:, :2]), "invalid_point_cloud", "must be an (N, 3) array"),
     ("npy-nan", "scan.npy", npy(np.r_[CLOUD, [[np.nan, 0, 0]]]), "invalid_point_cloud",
      "NaN or infinite values (first at row 500)"),
-    ("empty-file", "scan.npy", b"", UNREADABLE, "upload.npy is empty"),
+    ("empty-file", "scan.npy", b"", UNREADABLE, "scan.npy is empty"),
     ("unsupported-suffix", "scan.txt", b"1 2 3\n", UNREADABLE, "unsupported file type '.txt'"),
 ]  # fmt: skip
 

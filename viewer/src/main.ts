@@ -112,8 +112,8 @@ function cadPoints(category: string, cadId: string): Promise<Float32Array> {
   return found;
 }
 
-async function posed(category: string, cadId: string, R: Matrix3, p: Vector3) {
-  return applyPose(await cadPoints(category, cadId), R, p);
+async function posed(category: string, cadId: string, R: Matrix3, p: Vector3, s = 1) {
+  return applyPose(await cadPoints(category, cadId), R, p, s);
 }
 
 async function loadHealth(): Promise<void> {
@@ -132,8 +132,10 @@ async function loadFile(file: File): Promise<void> {
 
 async function demoScan(): Promise<void> {
   const o = tryPanel.options();
-  const scan = await api.demoScan({ category: o.category, partial: o.partial, seed: o.seed });
-  const how = `${scan.category}${scan.partial ? ", partial view" : ""}, seed ${scan.seed}`;
+  const query = { category: o.category, partial: o.partial, seed: o.seed, scale: o.scanSize };
+  const scan = await api.demoScan(query);
+  const size = scan.s === 1 ? "" : `, ${scan.s}x its size`;
+  const how = `${scan.category}${scan.partial ? ", partial view" : ""}${size}, seed ${scan.seed}`;
   setQuery({ xyz: decodePoints(scan.points), source: `demo scan of ${scan.cad_id} (${how})`, scan });
 }
 
@@ -165,13 +167,14 @@ async function register(): Promise<void> {
     seed: o.seed,
     refine: o.refine,
     up: o.up,
+    scale: o.scale === "estimate" ? "estimate" : undefined,
   });
   answer = state.lastRegister = a;
   previewed = null;
   scene.clear((key) => key !== "query");
   scene.setVisible("query", true);
   answerPanel.show(a, truthError(a, q.scan)); // before the CAD points: shown even if they fail
-  if (a.R && a.p) scene.set("cad", await posed(a.category, a.cad_id, a.R, a.p), COLORS.cad);
+  if (a.R && a.p) scene.set("cad", await posed(a.category, a.cad_id, a.R, a.p, a.s), COLORS.cad);
   showLayers();
   scene.resetView();
 }
@@ -179,7 +182,8 @@ async function register(): Promise<void> {
 async function retrieve(): Promise<void> {
   const q = needQuery();
   const o = tryPanel.options();
-  const body = { points: encodePoints(q.xyz), category: o.category, k: o.topK, up: o.up };
+  const scale = o.scale === "estimate" ? ("estimate" as const) : undefined;
+  const body = { points: encodePoints(q.xyz), category: o.category, k: o.topK, up: o.up, scale };
   retrieval.show(await api.retrieve(body));
 }
 
@@ -199,6 +203,7 @@ function truthError(a: RegisterAnswer, scan: DemoScan | null): TruthError | null
     rotationDeg: rotationErrorDeg(a.R, scan.R),
     translation: distance(a.p, scan.p),
     scanCadId: a.cad_id === scan.cad_id ? null : scan.cad_id,
+    scale: (a.s ?? 1) === 1 && scan.s === 1 ? null : Math.abs((a.s ?? 1) / scan.s - 1),
   };
 }
 
@@ -215,7 +220,7 @@ function showLayers(): void {
   }
   const scan = query?.scan;
   if (scan) {
-    const load = () => posed(scan.category, scan.cad_id, scan.R, scan.p);
+    const load = () => posed(scan.category, scan.cad_id, scan.R, scan.p, scan.s);
     const row = { key: "truth", testid: "layer-truth", label: scan.cad_id, color: COLORS.truth };
     rows.push({ ...row, note: "true pose", load });
   }
@@ -238,7 +243,7 @@ function alternativeRows(a: RegisterAnswer): LayerRow[] {
       const note = alt.status === "failed" ? "failed: no pose" : "no pose in the answer";
       return { ...row, disabled: true, note };
     }
-    const load = () => posed(a.category, alt.cad_id, R, p);
+    const load = () => posed(a.category, alt.cad_id, R, p, alt.s ?? 1);
     return { ...row, load, note: `SCD ${fixed(alt.scd, 5)}` };
   });
 }
@@ -250,7 +255,7 @@ function otherPoseRows(a: RegisterAnswer): LayerRow[] {
     label: `pose ${i + 2}`,
     color: POSE_COLORS[i % POSE_COLORS.length],
     note: `SCD ${pose.scd.toFixed(5)}`,
-    load: () => posed(a.category, a.cad_id, pose.R, pose.p),
+    load: () => posed(a.category, a.cad_id, pose.R, pose.p, pose.s),
   }));
 }
 

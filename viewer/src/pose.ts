@@ -1,11 +1,11 @@
-// Poses as the service answers them: query ≈ R @ cad + p, R 3 x 3 (rows), p 3, T 4 x 4.
+// Poses as the service answers them: query ≈ s * R @ cad + p, R 3 x 3 (rows), p 3, T 4 x 4.
 import type { Matrix3, Matrix4, Vector3 } from "./types";
 
-/** cad points (N * 3) moved into the query frame: R @ x + p for each point x. */
-export function applyPose(xyz: Float32Array, R: Matrix3, p: Vector3): Float32Array {
+/** cad points (N * 3) moved into the query frame: s * R @ x + p for each point x. */
+export function applyPose(xyz: Float32Array, R: Matrix3, p: Vector3, s = 1): Float32Array {
   const out = new Float32Array(xyz.length);
   for (let i = 0; i < xyz.length; i += 3) {
-    const x = xyz[i], y = xyz[i + 1], z = xyz[i + 2];
+    const x = s * xyz[i], y = s * xyz[i + 1], z = s * xyz[i + 2];
     for (let r = 0; r < 3; r++) out[i + r] = R[r][0] * x + R[r][1] * y + R[r][2] * z + p[r];
   }
   return out;

@@ -1,9 +1,9 @@
 // The service's JSON bodies, as the page reads them (service/api/schemas.py is the reference).
-// Pose convention everywhere: query ≈ R @ cad + p.
+// Pose convention everywhere: query ≈ s * R @ cad + p (s = 1 unless "scale": "estimate").
 
 export type Matrix3 = number[][]; // 3 x 3, rows
 export type Vector3 = number[]; // 3
-export type Matrix4 = number[][]; // 4 x 4 [[R, p], [0, 1]]
+export type Matrix4 = number[][]; // 4 x 4 [[s R, p], [0, 1]]
 
 /** A cloud on the wire: the raw little-endian bytes of an N x 3 array, base64. */
 export interface WirePoints {
@@ -32,6 +32,7 @@ export interface DemoScan {
   partial: boolean;
   seed: number;
   points: WirePoints;
+  s: number;
   R: Matrix3;
   p: Vector3;
   T: Matrix4;
@@ -55,12 +56,14 @@ export interface Alternative {
   retrieval_distance: number | null;
   status: "ok" | "failed";
   scd: number | null;
+  s?: number | null;
   R?: Matrix3 | null;
   p?: Vector3 | null;
   T?: Matrix4 | null;
 }
 
 export interface OtherPose {
+  s?: number;
   R: Matrix3;
   p: Vector3;
   T: Matrix4;
@@ -75,6 +78,7 @@ export interface RegisterAnswer {
   cad_id: string;
   status: Status;
   reason: string;
+  s?: number;
   R: Matrix3 | null;
   p: Vector3 | null;
   T: Matrix4 | null;
@@ -101,6 +105,7 @@ export interface RegisterBody {
   seed?: number;
   refine: boolean;
   up?: Vector3;
+  scale?: "estimate";
 }
 
 export interface RetrieveHit {
@@ -122,6 +127,7 @@ export interface RetrieveBody {
   category?: string;
   k?: number;
   up?: Vector3;
+  scale?: "estimate";
 }
 
 export interface ModelInfo {

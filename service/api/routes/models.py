@@ -97,9 +97,9 @@ def get_model_points(
 async def add_model(request: Request, response: Response, library: LibraryDep) -> ModelWritten:
     """Add a model (201), or replace the model of that cad_id (200): JSON, or a multipart upload
     with the mesh or point cloud as the part `file` and the other fields as form fields."""
-    max_points = library.pipeline.settings.limits.max_points
-    body = await parse_body(request, ModelUpload, max_points)
-    points = decode_points(body.points, max_points)
+    limits = library.pipeline.settings.limits
+    body = await parse_body(request, ModelUpload, limits)
+    points = decode_points(body.points, limits.max_points)
     out = await run_in_threadpool(
         library.add, body.cad_id, body.category, points, body.symmetry_classes, body.source
     )

@@ -32,7 +32,7 @@ async def decode(request: Request, pipeline: PipelineDep) -> DecodedPoints:
     """The cloud of a file (multipart, part `file`) or a JSON body, read and validated exactly
     as /register reads it; a 422 or 413 here is the one /register would answer."""
     limits = pipeline.settings.limits
-    body = await parse_body(request, DecodeRequest, limits.max_points)
+    body = await parse_body(request, DecodeRequest, limits)
     points = decode_points(body.points, limits.max_points)
     xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
     source = "json"
@@ -56,12 +56,15 @@ async def scan(
     partial: Annotated[bool, Query(description="only the side seen from a viewpoint")] = False,
     seed: Annotated[int, Query(ge=0, description="one seed, one scan")] = 0,
     n_points: Annotated[int, Query(ge=1, le=100_000, description="at most this many")] = 5000,
+    scale: Annotated[
+        float, Query(ge=0.1, le=10, description='resize the scan: try "scale": "estimate"')
+    ] = 1.0,
 ) -> DemoScan:
     """A catalog model as a sensor would see it, under a random pose, with that pose (the
-    truth a registration should recover: scan ≈ R @ cad + p)."""
+    truth a registration should recover: scan ≈ s * R @ cad + p, s = `scale`)."""
     out = await run_in_threadpool(
         demo_scan, pipeline.index, category=category, cad_id=cad_id, partial=partial,
-        seed=seed, n_points=n_points,
+        seed=seed, n_points=n_points, scale=scale,
     )  # fmt: skip
     return DemoScan(
         category=out.category,
@@ -69,7 +72,8 @@ async def scan(
         partial=out.partial,
         seed=out.seed,
         points=EncodedPoints(**encode_points(out.xyz)),
+        s=out.scale,
         R=out.rotation.tolist(),
         p=out.translation.tolist(),
-        T=to_matrix(out.rotation, out.translation).tolist(),
+        T=to_matrix(out.scale * out.rotation, out.translation).tolist(),
     )

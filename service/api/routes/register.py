@@ -112,7 +112,7 @@ async def register(request: Request, pipeline: PipelineDep) -> RegisterResponse:
     Body: JSON (points as lists or base64) or multipart with the cloud as the `file` part.
     A registration that finds no pose is still a 200, with status `failed` and a reason.
     """
-    body = await parse_body(request, RegisterRequest, pipeline.settings.limits.max_points)
+    body = await parse_body(request, RegisterRequest, pipeline.settings.limits)
     return await run_in_threadpool(_run, pipeline, body)
 
 

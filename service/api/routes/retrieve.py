@@ -29,9 +29,9 @@ async def retrieve(request: Request, pipeline: PipelineDep) -> RetrieveResponse:
 
     Body: JSON (points as lists or base64) or multipart with the cloud as the `file` part.
     """
-    max_points = pipeline.settings.limits.max_points
-    body = await parse_body(request, RetrieveRequest, max_points)
-    points = decode_points(body.points, max_points)
+    limits = pipeline.settings.limits
+    body = await parse_body(request, RetrieveRequest, limits)
+    points = decode_points(body.points, limits.max_points)
     out = await run_in_threadpool(
         pipeline.retrieve, points, body.category, body.k, body.candidates, body.up,
         body.scale, body.scale_range,

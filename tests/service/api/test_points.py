@@ -82,7 +82,13 @@ def test_decoding_json_validates_like_register(client):
 @pytest.mark.parametrize(
     "name,data,status,code,match",
     [
-        ("few.xyz", b"1 2 3\n4 5 6\n", 422, "invalid_point_cloud", "has 2 points; at least"),
+        (
+            "few.xyz",
+            b"1 2 3\n4 5 6\n",
+            422,
+            "invalid_point_cloud",
+            "few.xyz has 2 points; at least 32",
+        ),
         ("junk.xyz", b"this is not a cloud\n", 422, "unreadable_file", "'this' is not a number"),
         ("cloud.docx", b"PK", 422, "unreadable_file", "unsupported file type '.docx'"),
     ],
@@ -172,3 +178,15 @@ def test_alternatives_carry_their_poses(client):
         query = _array(scan["points"])
         scd = np.linalg.norm(query[:, None] - cad[None], axis=2).min(1).mean()
         assert scd == pytest.approx(alt["scd"], rel=0.05)
+
+
+def test_a_resized_demo_scan_is_the_model_scaled_by_its_true_s(client):
+    plain = client.get("/demo/scan", params={"category": "chair", "seed": 6}).json()
+    big = client.get("/demo/scan", params={"category": "chair", "seed": 6, "scale": 1.5}).json()
+    assert plain["s"] == 1.0 and big["s"] == 1.5 and big["cad_id"] == plain["cad_id"]
+    assert big["R"] == plain["R"]
+    R, p = np.array(big["R"]), np.array(big["p"])
+    np.testing.assert_allclose(np.array(big["T"])[:3, :3], 1.5 * R, atol=1e-12)
+    back = (_array(big["points"]) - p) @ R / 1.5  # the model's frame and size
+    np.testing.assert_allclose(back, (_array(plain["points"]) - plain["p"]) @ R, atol=1e-5)
+    _error(client.get("/demo/scan", params={"scale": 0}), 422, "invalid_request", "scale")

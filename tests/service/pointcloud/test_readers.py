@@ -1,6 +1,7 @@
 """service.pointcloud.readers: every file format, by suffix, and clear errors for broken
 files (the PLY/PCD header checks of headers.py among them)."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -244,3 +245,18 @@ def test_import_does_not_load_open3d():
         "sys.exit('open3d' in sys.modules)"
     )
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
+
+
+@pytest.mark.parametrize(
+    "name,shown",
+    [
+        ("scan.ply", "scan.ply"),
+        ("../../etc/passwd.ply", "passwd.ply"),
+        ("my scan (1).ply", "my_scan__1_.ply"),
+        (".hidden.ply", "hidden.ply"),
+        ("", "upload.ply"),
+    ],
+)
+def test_an_upload_is_named_by_its_own_file_name_made_safe(name, shown):
+    with pytest.raises(PointCloudReadError, match=re.escape(f"{shown} is empty")):
+        read_point_cloud_bytes(b"", ".ply", name or None)

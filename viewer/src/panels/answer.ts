@@ -12,6 +12,8 @@ export interface TruthError {
   translation: number;
   /** The scan's model, when the answer registered another one; else null. */
   scanCadId: string | null;
+  /** |s / true s - 1| when either is not 1; else null. */
+  scale: number | null;
 }
 
 export class AnswerPanel {
@@ -46,6 +48,9 @@ export class AnswerPanel {
     const from = [matching || "unconstrained matching"];
     if (a.refined) from.push(`ICP polish (SCD ${fixed(a.scd_before_refine, 5)} before)`);
     text("pose-notes", from.join(", "));
+    const scaled = a.s !== undefined && a.s !== 1;
+    byTestId("s-label").hidden = byTestId("s").hidden = !scaled;
+    text("s", scaled ? `${fixed(a.s ?? 1, 4)} (query ≈ s · R · cad + p)` : "");
     this.showTruth(truth);
     const warnings = a.warnings.map((w) => h("li", { text: w }));
     if (!warnings.length) warnings.push(h("li", { class: "none", text: "none" }));
@@ -66,7 +71,12 @@ export class AnswerPanel {
     const other = truth.scanCadId ? ` (the scan is of ${truth.scanCadId})` : "";
     const rotation = h("span", { "data-testid": "gt-rotation", text: truth.rotationDeg.toFixed(2) });
     const shift = h("span", { "data-testid": "gt-translation", text: truth.translation.toFixed(4) });
-    byTestId("gt-error").replaceChildren("rotation ", rotation, "°, translation ", shift, other);
+    const parts: (Node | string)[] = ["rotation ", rotation, "°, translation ", shift];
+    if (truth.scale !== null) {
+      const scale = h("span", { "data-testid": "gt-scale", text: (100 * truth.scale).toFixed(1) });
+      parts.push(", scale ", scale, "%");
+    }
+    byTestId("gt-error").replaceChildren(...parts, other);
   }
 
   /** One bar per stage, its length a share of the total. */

@@ -8,6 +8,8 @@ export interface Options {
   refine: boolean;
   up?: number[];
   partial: boolean;
+  scale: "fixed" | "estimate";
+  scanSize: number; // the demo scan's size, times its model's
 }
 
 export interface TryHandlers {
@@ -26,6 +28,8 @@ export class TryPanel {
   private readonly refine = byTestId<HTMLInputElement>("refine");
   private readonly partial = byTestId<HTMLInputElement>("partial");
   private readonly up = byTestId<HTMLSelectElement>("up");
+  private readonly scale = byTestId<HTMLSelectElement>("scale");
+  private readonly scanSize = byTestId<HTMLInputElement>("scan-size");
   private readonly upCustom = byTestId("up-custom");
 
   constructor(on: TryHandlers) {
@@ -65,7 +69,11 @@ export class TryPanel {
       if (!up.every(Number.isFinite)) throw new Error("up: enter three numbers");
     }
     const category = this.category.value || undefined;
-    return { category, topK, seed, refine: this.refine.checked, up, partial: this.partial.checked };
+    const scale = this.scale.value === "estimate" ? "estimate" : "fixed";
+    const scanSize = this.scanSize.valueAsNumber;
+    if (!(scanSize >= 0.1 && scanSize <= 10)) throw new Error("scan size must be between 0.1 and 10");
+    const partial = this.partial.checked;
+    return { category, topK, seed, refine: this.refine.checked, up, partial, scale, scanSize };
   }
 
   /** Fill the category select from GET /health, keeping the choice when it still exists. */

@@ -51,6 +51,38 @@ def test_register_prints_the_pose(server, query):
     assert bad.exit_code == 1 and "--up takes x,y,z" in bad.output
 
 
+def test_register_and_retrieve_estimate_the_scale(server, tmp_path):
+    path = tmp_path / "big.npy"
+    np.save(path, generate("chair", 3).sample(3000, seed=11) * 1.4 + [0.3, 0.0, -0.2])
+    args = ["--category", "chair", "--cad-id", "demo-chair-0003", "--seed", "0"]
+    r = _run(server, "register", path, *args, "--scale", "estimate")
+    assert r.exit_code == 0, r.output
+    (line,) = [row for row in r.output.splitlines() if row.startswith("s ")]
+    assert abs(float(line.split()[1]) / 1.4 - 1) < 0.1
+    r = _run(
+        server, "register", path, *args, "--scale", "estimate", "--scale-range", 1, 2, "--json"
+    )
+    body = json.loads(r.stdout)
+    assert 1 <= body["s"] <= 2 and all("s" in h for h in body["other_poses"])
+    np.testing.assert_allclose(np.array(body["T"])[:3, :3], body["s"] * np.array(body["R"]))
+    plain = _run(server, "register", path, *args)
+    assert "s        1.0000" in plain.output  # fixed: the catalog size
+    r = _run(server, "retrieve", path, "--category", "chair", "--k", "2", "--scale", "estimate")
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    assert lines[0].split() == ["rank", "cad_id", "distance", "chamfer", "scale"]
+    assert all(0.5 <= float(row.split()[4]) <= 2 for row in lines[1:3])
+    hits = json.loads(_run(server, "retrieve", path, "--category", "chair", "--json").stdout)
+    assert {h["scale"] for h in hits["results"]} == {None}
+
+
+def test_a_bad_scale_option_is_one_line_or_a_usage_error(server, query):
+    r = _run(server, "register", query, "--category", "chair", "--scale-range", 0.5, 2)
+    assert r.exit_code == 1 and "error: 422 invalid_request: scale_range is the prior" in r.output
+    r = _run(server, "retrieve", query, "--category", "chair", "--scale", "metric")
+    assert r.exit_code == 2 and "--scale" in r.output  # refused before any request
+
+
 def test_models_add_list_delete(server, tmp_path):
     path = tmp_path / "mine.npy"
     np.save(path, generate("chair", 60).sample(3000))

@@ -4,7 +4,8 @@
   documented field with a type that accepts the documented one (nested models included);
 - every request the SDK sends (each method, every option, JSON and multipart) goes to a
   documented operation, with documented query parameters and body fields of documented types;
-- the SDK calls every documented operation but /metrics (Prometheus text, not for the SDK).
+- the SDK calls every documented operation but /metrics (Prometheus text, not for the SDK);
+- the scale option travels in every form that takes it, and only when given.
 """
 
 import email.parser
@@ -165,13 +166,14 @@ def _every_call(c, tmp_path, kind: str) -> None:
         candidates=pool,
         time_budget_ms=2000,
     )
+    scaled = dict(scale="estimate", scale_range=(0.5, 2.0))
     c.health(), c.ready(), c.version()
-    c.retrieve(chair, "chair", k=2, candidates=pool)
-    c.retrieve(tmp_path / "q.npy", "chair", k=2, candidates=pool)
-    c.register(chair, "chair", **options)
-    c.register(tmp_path / "q.npy", "chair", cad_id="demo-chair-0003", **options)
+    c.retrieve(chair, "chair", k=2, candidates=pool, up=up, **scaled)
+    c.retrieve(tmp_path / "q.npy", "chair", k=2, candidates=pool, up=up, **scaled)
+    c.register(chair, "chair", **options, **scaled)
+    c.register(tmp_path / "q.npy", "chair", cad_id="demo-chair-0003", **options, **scaled)
     c.register_batch(
-        [{"points": chair, "category": "chair", "cad_id": "demo-chair-0003", **options}]
+        [{"points": chair, "category": "chair", "cad_id": "demo-chair-0003", **options, **scaled}]
     )
     c.list_models("chair", offset=1, limit=5)
     cad_id = f"contract-{kind}"
@@ -180,7 +182,9 @@ def _every_call(c, tmp_path, kind: str) -> None:
     c.get_model(cad_id, category="chair")
     c.get_model_points(cad_id, category="chair", max_points=100)
     c.delete_model(cad_id, category="chair")
-    c.demo_scan(category="chair", cad_id="demo-chair-0003", partial=True, seed=1, n_points=500)
+    c.demo_scan(
+        category="chair", cad_id="demo-chair-0003", partial=True, seed=1, n_points=500, scale=1.4
+    )
     c.decode_points(chair)
     c.decode_points(tmp_path / "q.npy")
 
@@ -239,3 +243,55 @@ def test_every_request_the_sdk_sends_is_documented(openapi, server, kind, connec
     documented = {(m, p) for m, p, _ in _operations(openapi)}
     problems += [f"{m} {p}: documented, never called by the SDK" for m, p in documented - called]
     assert not problems, "\n".join(problems)
+
+
+def _sent_fields(request: httpx.Request) -> dict:
+    """The fields of a request's body, decoded as the server decodes them: a batch's first
+    object, a multipart form's fields (JSON lists decoded), else the JSON body."""
+    if request.headers["content-type"].startswith("multipart/form-data"):
+        form = _form_fields(request)
+        return {k: json.loads(v) if v.startswith("[") else v for k, v in form.items()}
+    body = json.loads(request.content)
+    return body["objects"][0] if "objects" in body else body
+
+
+def test_the_scale_option_is_sent_in_every_form_and_only_when_given(
+    server, kind, connect, tmp_path
+):
+    sent: list[httpx.Request] = []
+    c = connect(base_url=server.url, http_client=_recording(kind, sent))
+    chair = generate("chair", 3).sample(2000, seed=7)
+    np.save(tmp_path / "q.npy", chair)
+    cad = dict(cad_id="demo-chair-0003", seed=0)
+    c.register(chair, "chair", **cad)
+    c.retrieve(chair, "chair", k=1)
+    plain = [r for r in sent if r.url.path != "/version"]
+    assert len(plain) == 2
+    assert all({"scale", "scale_range"}.isdisjoint(_sent_fields(r)) for r in plain)
+    sent.clear()
+    scaled = dict(scale="estimate", scale_range=np.array([0.8, 1.25]))  # a numpy range too
+    for points in (chair, tmp_path / "q.npy"):
+        c.register(points, "chair", **cad, **scaled)
+        c.retrieve(points, "chair", k=1, **scaled)
+    c.register_batch([{"points": chair, "category": "chair", **cad, **scaled}])
+    assert len(sent) == 5
+    for request in sent:
+        fields = _sent_fields(request)
+        assert (fields["scale"], fields["scale_range"]) == ("estimate", [0.8, 1.25]), request
+
+
+def test_the_scale_fields_of_the_answers_are_documented_as_the_sdk_reads_them(openapi):
+    """s is a number on every pose (never null: a failed alternative has one too) and a hit's
+    scale is a number or null; the SDK's defaults (1, None) parse servers that send neither."""
+    defs = openapi["components"]["schemas"]
+    for name in ("RegisterResponse", "OtherPose", "Alternative"):
+        assert defs[name]["properties"]["s"]["type"] == "number", name
+        assert getattr(corsair_client, name).model_fields["s"].default == 1.0
+    hit = defs["RetrieveHit"]["properties"]["scale"]
+    assert {v.get("type") for v in hit["anyOf"]} == {"number", "null"}
+    assert corsair_client.RetrieveHit.model_fields["scale"].default is None
+    for name in ("RegisterRequest", "RetrieveRequest"):
+        props = defs[name]["properties"]
+        assert (
+            props["scale"]["enum"] == ["fixed", "estimate"] and props["scale"]["default"] == "fixed"
+        )

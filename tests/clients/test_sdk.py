@@ -32,6 +32,7 @@ from corsair_client import (
     PayloadTooLargeError,
     RegisterResponse,
     RegistrationStatus,
+    RetrieveHit,
     RetrieveResponse,
     UnauthorizedError,
     encode_points,
@@ -132,11 +133,13 @@ def test_other_poses_parse_as_numpy_and_are_optional():
         "alternatives": [], "warnings": [], "timing_ms": {},
     }  # fmt: skip
     assert RegisterResponse.model_validate(body).other_poses == []
+    assert RegisterResponse.model_validate(body).s == 1.0  # from before the scale option too
     rot = np.eye(3)[[1, 0, 2]] * [[1], [1], [-1]]  # a proper rotation
     other = {"R": rot.tolist(), "p": [1.0, 2.0, 3.0], "T": np.eye(4).tolist(), "scd": 0.5}
     (parsed,) = RegisterResponse.model_validate({**body, "other_poses": [other]}).other_poses
     assert isinstance(parsed.R, np.ndarray) and np.array_equal(parsed.R, rot)
     assert parsed.p.tolist() == [1.0, 2.0, 3.0] and parsed.T.shape == (4, 4) and parsed.scd == 0.5
+    assert parsed.s == 1.0
 
 
 def test_register_options_travel_in_a_file_upload(connect, server, tmp_path):
@@ -237,6 +240,16 @@ def test_writes_need_the_right_key(connect, server):
          "invalid_point_cloud", "32"),
         (lambda c: c.decode_points(np.zeros((20_001, 3))), PayloadTooLargeError, 413,
          "too_many_points", "20000"),
+        (lambda c: c.register(_query(), "chair", scale_range=(0.5, 2)), BadRequestError, 422,
+         "invalid_request", 'scale_range is the prior of scale="estimate"; give both or neither'),
+        (lambda c: c.register(_query(), "chair", scale="estimate", scale_range=(2, 1)),
+         BadRequestError, 422, "invalid_request", "scale_range must be [lo, hi] with 0 < lo <= hi"),
+        (lambda c: c.retrieve(_query(), "chair", scale="estimate", scale_range=(0.1, 5)),
+         BadRequestError, 422, "invalid_request", "scale_range spans at most a factor 16"),
+        (lambda c: c.retrieve(_query(), "chair", scale="metric"), BadRequestError, 422,
+         "invalid_request", "scale: Input should be 'fixed' or 'estimate'"),
+        (lambda c: c.demo_scan(category="chair", scale=20), BadRequestError, 422,
+         "invalid_request", "scale"),
     ],
 )  # fmt: skip
 def test_error_answers_raise_typed_exceptions(connect, server, call, error, status, etype, match):
@@ -325,6 +338,65 @@ def test_a_demo_scan_registers_back_to_its_true_pose(connect, server, partial, s
     assert _angle_deg(out.R, scan.R) < 5
     again = c.demo_scan(category="chair", partial=partial, seed=seed)
     assert again.cad_id == scan.cad_id and np.array_equal(again.points, scan.points)
+
+
+SCALE = 1.4
+
+
+@pytest.mark.parametrize("resize", ["here", "server"])
+def test_a_resized_scan_registers_with_its_scale(connect, server, resize):
+    """Resized here (the points times SCALE: about the origin, so the true p scales too) or by
+    the server (/demo/scan's scale: the model before it is posed, p unchanged)."""
+    c = connect(base_url=server.url)
+    if resize == "here":
+        scan = c.demo_scan(category="chair", seed=1)
+        points, true_p = scan.points * SCALE, scan.p * SCALE
+    else:
+        scan = c.demo_scan(category="chair", seed=1, scale=SCALE)
+        assert scan.s == SCALE
+        np.testing.assert_allclose(scan.T[:3], np.column_stack([SCALE * scan.R, scan.p]))
+        points, true_p = scan.points, scan.p
+    out = c.register(points, scale="estimate", cad_id=scan.cad_id, seed=0)
+    assert out.found and out.cad_id == scan.cad_id
+    assert abs(out.s / SCALE - 1) < 0.1 and _angle_deg(out.R, scan.R) < 10
+    np.testing.assert_allclose(out.R.T @ out.R, np.eye(3), atol=1e-9)  # R stays a rotation
+    np.testing.assert_allclose(out.T[:3, :3], out.s * out.R)
+    np.testing.assert_allclose(out.T[:3, 3], out.p)
+    diagonal = np.linalg.norm(np.ptp(points, axis=0))
+    assert np.linalg.norm(out.p - true_p) < 0.05 * diagonal
+    for other in out.other_poses:
+        assert 0.5 <= other.s <= 2 and np.allclose(other.T[:3, :3], other.s * other.R)
+
+
+def test_the_default_scale_is_fixed_and_changes_nothing(connect, server):
+    c = connect(base_url=server.url)
+    scan = c.demo_scan(category="chair", seed=1)
+    plain = c.register(scan.points, seed=0, top_k=2)
+    fixed = c.register(scan.points, seed=0, top_k=2, scale="fixed")
+    assert plain.s == 1.0 and np.array_equal(plain.T[:3, :3], plain.R)
+    assert [a.s for a in plain.alternatives] == [1.0] and {h.s for h in plain.other_poses} <= {1}
+    assert plain.model_dump(exclude={"timing_ms"}) == fixed.model_dump(exclude={"timing_ms"})
+    hits = c.retrieve(scan.points, "chair", k=2).results
+    assert [h.scale for h in hits] == [None, None]
+    assert hits == c.retrieve(scan.points, "chair", k=2, scale="fixed").results
+
+
+def test_retrieve_estimates_each_hits_scale(connect, server):
+    c = connect(base_url=server.url)
+    scan = c.demo_scan(category="chair", seed=1)
+    out = c.retrieve(scan.points * SCALE, "chair", k=3, scale="estimate", scale_range=(1, 2))
+    assert all(1 <= h.scale <= 2 for h in out.results)
+    (own,) = [h for h in out.results if h.cad_id == scan.cad_id]
+    assert abs(own.scale / SCALE - 1) < 0.1
+
+
+def test_answers_without_scale_fields_parse_as_unscaled():
+    """A server from before the scale option sends no s and no hit scale."""
+    hit = RetrieveHit.model_validate({"cad_id": "a", "distance": 0.1})
+    assert hit.scale is None
+    alt = {"cad_id": "a", "retrieval_distance": 0.1, "status": "failed", "scd": None}
+    assert Alternative.model_validate(alt).s == 1.0
+    assert Alternative.model_validate({**alt, "s": 1.3}).s == 1.3
 
 
 def test_a_models_points_are_in_the_frame_a_pose_maps_to_the_query(connect, server):

@@ -10,7 +10,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from time import monotonic
-from typing import Any
+from typing import Any, Literal
 from urllib.parse import quote
 
 import httpx
@@ -23,16 +23,19 @@ from corsair_client._retry import DEFAULT_DEADLINE, retry_delay, should_retry
 
 log = logging.getLogger("corsair_client")
 
-VERSION = "0.2.0"
+VERSION = "0.3.0"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
 WAITED_HEADER = "X-Corsair-Waited"  # on a retry: seconds since the call's first try
 # A registration runs up to the server's time budget (5 s by default) per object, so reads
 # may take a while; a dead host should fail fast.
 DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
 Timeout = float | httpx.Timeout
+# "fixed": the CAD model at its catalog size (s = 1); "estimate": its size s is estimated too.
+Scale = Literal["fixed", "estimate"]
 # The keyword options of register(), which are also the keys of a register_batch() object.
 REGISTER_OPTIONS = (
-    "cad_id", "top_k", "seed", "up", "symmetry_classes", "refine", "candidates", "time_budget_ms"
+    "cad_id", "top_k", "seed", "up", "symmetry_classes", "refine", "candidates", "time_budget_ms",
+    "scale", "scale_range",
 )  # fmt: skip
 
 
@@ -78,13 +81,19 @@ def _with_points(
     return Call(method, path, model, json=body, limited=True, counts=counts)
 
 
+def _floats(values: Sequence[float] | None) -> list[float] | None:
+    """A list of floats for the wire, from any sequence of numbers (a numpy vector too)."""
+    return None if values is None else [float(v) for v in values]
+
+
 def _register_fields(category: str | None, options: Mapping[str, Any]) -> dict[str, Any]:
     unknown = set(options) - set(REGISTER_OPTIONS)
     if unknown:
         raise TypeError(f"unknown register options {sorted(unknown)}; known: {REGISTER_OPTIONS}")
     fields = _given(category=category, **options)
-    if "up" in fields:
-        fields["up"] = [float(v) for v in fields["up"]]  # a numpy vector too
+    for name in ("up", "scale_range"):
+        if name in fields:
+            fields[name] = _floats(fields[name])
     if "candidates" in fields:
         fields["candidates"] = list(fields["candidates"])
     return fields
@@ -100,10 +109,12 @@ def retrieve(
     k: int | None,
     candidates: Sequence[str] | None,
     up: Sequence[float] | None = None,
+    scale: Scale | None = None,
+    scale_range: Sequence[float] | None = None,
 ) -> Call:
     pool = None if candidates is None else list(candidates)
-    gravity = None if up is None else [float(v) for v in up]  # a numpy vector too
-    fields = _given(category=category, k=k, candidates=pool, up=gravity)
+    fields = _given(category=category, k=k, candidates=pool, up=_floats(up))
+    fields.update(_given(scale=scale, scale_range=_floats(scale_range)))
     return _with_points("POST", "/retrieve", m.RetrieveResponse, points, fields)
 
 
@@ -141,10 +152,16 @@ def get_model_points(cad_id: str, category: str | None, max_points: int | None) 
 
 
 def demo_scan(
-    category: str | None, cad_id: str | None, partial: bool, seed: int, n_points: int | None
+    category: str | None,
+    cad_id: str | None,
+    partial: bool,
+    seed: int,
+    n_points: int | None,
+    scale: float | None = None,
 ) -> Call:
     # httpx sends a bool as true / false, as FastAPI reads it.
     params = _given(category=category, cad_id=cad_id, partial=partial, seed=seed, n_points=n_points)
+    params.update(_given(scale=scale))
     return Call("GET", "/demo/scan", m.DemoScan, params=params)
 
 

@@ -10,7 +10,14 @@ import httpx
 
 from corsair_client import _base as calls
 from corsair_client import _models as m
-from corsair_client._base import DEFAULT_TIMEOUT, BaseClient, Call, Timeout, refuse_over_limits
+from corsair_client._base import (
+    DEFAULT_TIMEOUT,
+    BaseClient,
+    Call,
+    Scale,
+    Timeout,
+    refuse_over_limits,
+)
 from corsair_client._errors import transport_error
 from corsair_client._points import PointsLike
 from corsair_client._retry import DEFAULT_DEADLINE, DEFAULT_MAX_RETRIES
@@ -100,6 +107,8 @@ class CorsairClient(BaseClient):
         k: int | None = None,
         candidates: Sequence[str] | None = None,
         up: Sequence[float] | None = None,
+        scale: Scale | None = None,
+        scale_range: tuple[float, float] | None = None,
         timeout: Timeout | None = None,
         deadline: float | None = None,
     ) -> m.RetrieveResponse:
@@ -109,8 +118,12 @@ class CorsairClient(BaseClient):
 
         points: an (N, 3) array (sent as base64 float32), nested lists, an Open3D point cloud,
         or a file path (uploaded). candidates: restrict the search to these cad_ids. up: the
-        gravity-up direction in the query frame (the re-ranking then aligns models upright)."""
-        return self._send(calls.retrieve(points, category, k, candidates, up), timeout, deadline)
+        gravity-up direction in the query frame (the re-ranking then aligns models upright).
+        scale="estimate": each hit's size in the query is searched too, within scale_range
+        (lo, hi), relative to the catalog model (server default (0.5, 2)); `scale` of each hit
+        says it, None with scale fixed (the server's default)."""
+        call = calls.retrieve(points, category, k, candidates, up, scale, scale_range)
+        return self._send(call, timeout, deadline)
 
     def register(
         self,
@@ -125,6 +138,8 @@ class CorsairClient(BaseClient):
         refine: bool | None = None,
         candidates: Sequence[str] | None = None,
         time_budget_ms: float | None = None,
+        scale: Scale | None = None,
+        scale_range: tuple[float, float] | None = None,
         timeout: Timeout | None = None,
         deadline: float | None = None,
     ) -> m.RegisterResponse:
@@ -132,10 +147,17 @@ class CorsairClient(BaseClient):
         frame, `query ≈ R @ cad_point + p`. None leaves an option to the server's default;
         no category: cad_id's, else the best-fitting one (`category_choice`).
 
+        scale="estimate": the model's size s in the query is estimated too, within scale_range
+        (lo, hi), relative to the catalog model (server default (0.5, 2)); the answer is then
+        `query ≈ s * R @ cad_point + p` with R still a rotation, T = [[s R, p], [0, 1]], and
+        `s` on the answer, its other_poses and alternatives. Fixed (the server's default): s = 1.
+        scale_range without scale="estimate" is a BadRequestError (422).
+
         A registration that finds no pose is no exception: status FAILED, R/p/T None."""
         options = dict(
             cad_id=cad_id, top_k=top_k, seed=seed, up=up, symmetry_classes=symmetry_classes,
-            refine=refine, candidates=candidates, time_budget_ms=time_budget_ms,
+            refine=refine, candidates=candidates, time_budget_ms=time_budget_ms, scale=scale,
+            scale_range=scale_range,
         )  # fmt: skip
         return self._send(calls.register(points, category, options), timeout, deadline)
 
@@ -211,7 +233,8 @@ class CorsairClient(BaseClient):
         deadline: float | None = None,
     ) -> m.ModelPoints:
         """A model's stored points (every k-th, at most max_points; the server's default 2048),
-        in its own frame and query units: `R @ points.T + p` draws it over a registered query."""
+        in its own frame and query units: `s * R @ points.T + p` (`T[:3, :3] @ points.T + p`)
+        draws it over a registered query, s = 1 unless its scale was estimated."""
         call = calls.get_model_points(cad_id, category, max_points)
         return self._send(call, timeout, deadline)
 
@@ -223,14 +246,17 @@ class CorsairClient(BaseClient):
         partial: bool = False,
         seed: int = 0,
         n_points: int | None = None,
+        scale: float | None = None,
         timeout: Timeout | None = None,
         deadline: float | None = None,
     ) -> m.DemoScan:
         """A catalog model (cad_id, else one drawn from `seed`, of `category`, else one drawn)
-        as a sensor would see it under a random pose, with that pose: `scan.points ≈ R @ cad + p`.
-        partial: only the side seen from a random viewpoint. n_points: at most this many
-        (the server's default 5000). One seed, one scan."""
-        call = calls.demo_scan(category, cad_id, partial, seed, n_points)
+        as a sensor would see it under a random pose, with that pose:
+        `scan.points ≈ s * R @ cad + p`. partial: only the side seen from a random viewpoint.
+        n_points: at most this many (the server's default 5000). scale: the model resized by it
+        before it is posed (0.1 to 10; default 1), so s = scale: the truth that
+        register(..., scale="estimate") should recover. One seed, one scan."""
+        call = calls.demo_scan(category, cad_id, partial, seed, n_points, scale)
         return self._send(call, timeout, deadline)
 
     def decode_points(

@@ -2,8 +2,10 @@
 
 tests/clients/test_contract.py checks these against the live OpenAPI schema. Unknown fields
 are ignored, so a newer server with more fields still parses. Pose convention:
-``query ≈ R @ cad_point + p``; R (3, 3), p (3,), T (4, 4) are float64 numpy arrays. Clouds the
-server hands back (`points`) are xyz (N, 3) float32 numpy arrays, base64 on the wire.
+``query ≈ s * R @ cad_point + p``, with R a pure rotation and s the CAD model's size in the
+query (exactly 1 unless the request asked for ``scale="estimate"``), so ``T = [[s R, p], [0, 1]]``;
+R (3, 3), p (3,), T (4, 4) are float64 numpy arrays. Clouds the server hands back (`points`) are
+xyz (N, 3) float32 numpy arrays, base64 on the wire.
 """
 
 from __future__ import annotations
@@ -75,6 +77,9 @@ class RetrieveHit(_Model):
     cad_id: str
     distance: float  # L2 distance between global shape descriptors
     chamfer: float | None = None  # aligned Chamfer distance of the re-ranking; None when off
+    # With scale="estimate": the model's size s in the query; None with scale fixed, and from
+    # servers before the scale option.
+    scale: float | None = None
 
 
 class CategoryChoice(_Model):
@@ -99,15 +104,19 @@ class Alternative(_Model):
     status: RegistrationStatus  # ok or failed
     scd: float | None
     # Its pose; None when failed, and from servers before alternatives carried one.
-    R: Matrix | None = None  # (3, 3)
+    R: Matrix | None = None  # (3, 3) rotation
     p: Vector | None = None  # (3,), query units
-    T: Matrix | None = None  # (4, 4)
+    T: Matrix | None = None  # (4, 4) [[s R, p], [0, 1]]
+    # Its size: query ≈ s * R @ cad + p. The server always sends a number (failed ones too);
+    # 1 with scale fixed and from servers before the scale option.
+    s: float = 1.0
 
 
 class OtherPose(_Model):
-    R: Matrix  # (3, 3)
+    R: Matrix  # (3, 3) rotation
     p: Vector  # (3,), query units
-    T: Matrix  # (4, 4)
+    T: Matrix  # (4, 4) [[s R, p], [0, 1]]
+    s: float = 1.0  # query ≈ s * R @ cad + p; 1 with scale fixed and from older servers
     scd: float  # not ICP-polished
 
 
@@ -117,9 +126,12 @@ class RegisterResponse(_Model):
     cad_id: str
     status: RegistrationStatus
     reason: str  # why the status is not ok; empty when ok
-    R: Matrix | None  # (3, 3) rotation of the CAD model into the query frame
+    R: Matrix | None  # (3, 3) rotation of the CAD model into the query frame, never scaled
     p: Vector | None  # (3,) translation, query units
-    T: Matrix | None  # (4, 4) [[R, p], [0, 1]]
+    T: Matrix | None  # (4, 4) [[s R, p], [0, 1]]: query ≈ T @ [cad, 1]
+    # The CAD model's size in the query, query ≈ s * R @ cad + p: exactly 1 with scale fixed
+    # (the default), and from servers before the scale option.
+    s: float = 1.0
     scd: float | None  # mean distance from each query point to the posed CAD model, query units
     scd_before_refine: float | None
     refined: bool
@@ -176,16 +188,18 @@ class ModelPoints(_Model):
 
 class DemoScan(_Model):
     """A catalog model as a sensor would see it, under a random pose, with that pose: the truth
-    a registration should recover (``scan ≈ R @ cad_point + p``)."""
+    a registration should recover (``scan ≈ s * R @ cad_point + p``; s = 1 unless the scan was
+    asked for resized)."""
 
     category: str
     cad_id: str
     partial: bool  # only the side visible from a random viewpoint
     seed: int  # one seed, one scan
     points: Cloud  # (N, 3) float32, query units
-    R: Matrix  # (3, 3)
+    s: float = 1.0  # the true size; 1 from servers before the scale option
+    R: Matrix  # (3, 3) rotation
     p: Vector  # (3,)
-    T: Matrix  # (4, 4)
+    T: Matrix  # (4, 4) [[s R, p], [0, 1]]
 
 
 class DecodedPoints(_Model):

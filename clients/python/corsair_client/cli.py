@@ -5,6 +5,7 @@ the service is installed too, the same commands are also `corsair retrieve|regis
 Examples:
     corsair-client retrieve scan.ply --category chair --url http://robot-server:8000
     corsair-client register scan.ply --category chair --up 0,0,1 --seed 0
+    corsair-client register scan.ply --category chair --scale estimate --scale-range 0.5 2
     corsair-client scan demo.npy --category chair --partial --seed 3
     corsair-client models add my-chair.obj --cad-id my-chair --category chair
 """
@@ -17,6 +18,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from corsair_client._base import Scale
 from corsair_client._client import CorsairClient
 from corsair_client._errors import CorsairError
 
@@ -35,6 +37,17 @@ ApiKeyOption = Annotated[
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="print the answer as JSON")]
 CloudFile = Annotated[Path, typer.Argument(help="point cloud or mesh (.npy .ply .pcd .xyz .obj)")]
+ScaleOption = Annotated[
+    Scale | None,
+    typer.Option(
+        help="fixed: the CAD model at its catalog size (s = 1, the server's default); "
+        "estimate: its size s in the query too"
+    ),
+]
+ScaleRange = Annotated[
+    tuple[float, float] | None,
+    typer.Option(metavar="LO HI", help="with --scale estimate: the prior on s (default 0.5 2)"),
+]
 DEFAULT_URL = "http://127.0.0.1:8000"
 CLI_DEADLINE_S = 10.0
 
@@ -90,6 +103,8 @@ def retrieve(
     ] = None,
     k: Annotated[int | None, typer.Option(help="how many models (server default 5)")] = None,
     up: Annotated[str | None, typer.Option(help="gravity-up in the query frame: x,y,z")] = None,
+    scale: ScaleOption = None,
+    scale_range: ScaleRange = None,
     url: Url = DEFAULT_URL,
     api_key: ApiKeyOption = None,
     as_json: AsJson = False,
@@ -99,7 +114,9 @@ def retrieve(
     Example: corsair retrieve scan.ply --category chair --url http://robot-server:8000
     """
     with _connect(url, api_key) as client:
-        out = client.retrieve(file, category, k=k, up=_parse_up(up))
+        out = client.retrieve(
+            file, category, k=k, up=_parse_up(up), scale=scale, scale_range=scale_range
+        )
     if as_json:
         typer.echo(out.model_dump_json(indent=2))
         return
@@ -107,7 +124,13 @@ def retrieve(
         [i, h.cad_id, f"{h.distance:.4f}", "-" if h.chamfer is None else f"{h.chamfer:.4f}"]
         for i, h in enumerate(out.results, 1)
     ]
-    _table(["rank", "cad_id", "distance", "chamfer"], rows)
+    headers = ["rank", "cad_id", "distance", "chamfer"]
+    # A scale column only when the server estimated sizes: the rigid table stays as it was.
+    if any(h.scale is not None for h in out.results):
+        headers.append("scale")
+        for row, h in zip(rows, out.results, strict=True):
+            row.append("-" if h.scale is None else f"{h.scale:.4f}")
+    _table(headers, rows)
     _chosen(out)
     _warn(out.warnings)
 
@@ -134,19 +157,22 @@ def register(
     top_k: Annotated[int | None, typer.Option(help="register the top_k retrieved models")] = None,
     seed: Annotated[int | None, typer.Option(help="RANSAC seed, for a repeatable pose")] = None,
     up: Annotated[str | None, typer.Option(help="gravity-up in the query frame: x,y,z")] = None,
+    scale: ScaleOption = None,
+    scale_range: ScaleRange = None,
     url: Url = DEFAULT_URL,
     api_key: ApiKeyOption = None,
     as_json: AsJson = False,
 ) -> None:
     """Retrieve and register the cloud in FILE on a server: the CAD model's pose in the
-    query frame, query ≈ R @ cad_point + p.
+    query frame, query ≈ s * R @ cad_point + p (s = 1 unless --scale estimate).
 
     Example: corsair register scan.ply --category chair --up 0,0,1 --seed 0
     """
     with _connect(url, api_key) as client:
         out = client.register(
-            file, category, cad_id=cad_id, top_k=top_k, seed=seed, up=_parse_up(up)
-        )
+            file, category, cad_id=cad_id, top_k=top_k, seed=seed, up=_parse_up(up),
+            scale=scale, scale_range=scale_range,
+        )  # fmt: skip
     if as_json:
         typer.echo(out.model_dump_json(indent=2))
         return
@@ -162,10 +188,10 @@ def register(
         ["inliers", f"{out.n_inliers} of {out.n_correspondences}"],
     ]
     if out.R is not None and out.p is not None:
-        rows += [["R", fmt(out.R)], ["p", fmt(out.p)]]
-    if out.other_poses:  # the next-best distinct poses; --json has their R and p
+        rows += [["R", fmt(out.R)], ["p", fmt(out.p)], ["s", f"{out.s:.4f}"]]
+    if out.other_poses:  # the next-best distinct poses; --json has their R, p and s
         scds = ", ".join(f"{h.scd:.5f}" for h in out.other_poses)
-        rows.append(["others", f"{len(out.other_poses)} more poses, scd {scds} (--json: R, p)"])
+        rows.append(["others", f"{len(out.other_poses)} more poses, scd {scds} (--json: R, p, s)"])
     for name, value in rows:
         typer.echo(f"{name:<8} {value}")
     _chosen(out)

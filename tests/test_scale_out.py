@@ -249,3 +249,17 @@ def test_a_killed_replica_loses_no_retried_request(topology):
         # The survivor keeps serving, alone.
         after = [client.post("/retrieve", json=RETRIEVE) for _ in range(6)]
     assert all(r.status_code == 200 and upstreams(r)[-1] == topology.b.address for r in after)
+
+
+def test_the_viewer_is_served_through_the_load_balancer(topology):
+    from service.api.routes.viewer import STATIC_DIR
+
+    if not (STATIC_DIR / "index.html").is_file() and os.environ.get("CI") != "true":
+        pytest.skip("the viewer is not built (make viewer)")
+    with httpx.Client(base_url=topology.lb.url, timeout=30) as client:
+        first = client.get("/", follow_redirects=False)
+        assert first.status_code == 307 and first.headers["location"] == "/viewer/"
+        page = client.get("/viewer/")
+        assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+        assert "connect-src 'self'" in page.headers["content-security-policy"]
+        assert client.get("/viewer/app.js").status_code == 200

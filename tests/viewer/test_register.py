@@ -88,6 +88,9 @@ def test_the_canvas_draws_the_query_and_the_registered_model(registered):
     hidden = viewer.pixels(query=query, cad=cad)
     assert hidden["query"] < counts["query"] / 20 and hidden["cad"] > PLENTY, hidden
     if os.environ.get("CORSAIR_SCREENSHOTS") == "1":
+        # Registered again, so that the timings shown are a warm service's, not the first
+        # request's (which loads the encoder and the compiled kernels).
+        viewer.click("register")
         viewer.by("layer-query").check()
         viewer.page.screenshot(path=str(ROOT / "docs" / "viewer.png"))
 

@@ -35,7 +35,7 @@ pytestmark = [
     ),
 ]
 RELOAD_INTERVAL_S = 0.5
-START_TIMEOUT_S = 60.0
+START_TIMEOUT_S = 120.0  # a replica on an empty numba cache compiles every kernel first
 # The client's retry policy, as an SDK's: connection errors and 502/503/504, with backoff.
 RETRY_STATUSES = {502, 503, 504}
 ATTEMPTS = 6

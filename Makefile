@@ -15,7 +15,7 @@ apt_install = if ! command -v $(1) >/dev/null && [ "$$(id -u)" = 0 ] && command 
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: setup run test lint bench eval drill demo-index viewer browser clean
+.PHONY: setup run test lint bench eval drill demo-index viewer test-parts clean
 
 setup: $(STAMP)
 
@@ -44,14 +44,17 @@ $(VIEWER): $(VIEWER_SRC)
 
 viewer: $(VIEWER)
 
-# The browser the viewer's tests drive (tests/viewer/): Debian's Chromium, through Playwright.
-browser:
+# The real parts the tests start, from Debian: Chromium (tests/viewer/ drives it through
+# Playwright) and PostgreSQL (the postgres_url fixture starts a throwaway server).
+test-parts:
 	@$(call apt_install,chromium,chromium)
+	@if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends postgresql; fi
 
 run: $(DEMO_INDEX)/manifest.json $(VIEWER)
 	$(BIN)/corsair serve --index $(DEMO_INDEX) --host $(HOST) --port $(PORT)
 
-test: $(STAMP) $(VIEWER) browser
+test: $(STAMP) $(VIEWER) test-parts
 	$(BIN)/pytest -q
 
 lint: $(STAMP)

@@ -1,0 +1,263 @@
+"""PostgresCatalog: the CAD catalog in a PostgreSQL database, read and written by many processes
+on many hosts. Writes are in writes.py; this file holds the connection pool and the reads."""
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+import psycopg
+from psycopg import errors as pg_errors
+from psycopg_pool import ConnectionPool
+
+from index.postgres import codec, writes
+from index.postgres.errors import ModelNotFound, UnknownCategory
+from index.postgres.listen import Change, ChangeListener
+from index.postgres.schema import migrate
+from index.postgres.writes import CategoryHeader, DeleteResult, UpsertResult
+from index.store import CadIndex, CadModel, CategoryData, CategoryIndex
+
+IDEMPOTENCY_TTL_S = 24 * 3600.0  # longer than any client's retries of one request
+# A write that PostgreSQL aborted to break a deadlock or a serialisation conflict is safe to run
+# again from the start; the locking order in writes.py makes both rare.
+_RETRIED = (pg_errors.DeadlockDetected, pg_errors.SerializationFailure)
+_ATTEMPTS = 3
+_MODEL_COLUMNS = (
+    "category, cad_id, source, symmetry_classes, xyz, xyz_shape, xyz_dtype,"
+    " local, local_shape, local_dtype, global_, global_shape, global_dtype"
+)
+_CATEGORY_COLUMNS = "name, symmetry_classes, extractor, scale"
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class CatalogSnapshot:
+    """Every category as of one moment: the changes up to `seq` and none after."""
+
+    seq: int
+    categories: dict[str, CategoryData]
+
+    def to_index(self) -> CadIndex:
+        return CadIndex({n: CategoryIndex(d) for n, d in sorted(self.categories.items())})
+
+
+@dataclass(frozen=True)
+class CategoryDescriptors:
+    """One category's retrieval part as of change `seq`: global_ (n, D) float32, row i is
+    model cad_ids[i] at versions[i]; the points and features stay in the database."""
+
+    category: str
+    symmetry_classes: int
+    extractor: dict
+    scale: float
+    cad_ids: tuple[str, ...]
+    versions: np.ndarray  # (n,) int64
+    global_: np.ndarray
+    seq: int
+
+
+def connect(url: str, *, max_connections: int = 4, timeout_s: float = 10.0) -> "PostgresCatalog":
+    """A catalog on the database at `url` (postgresql://...), its schema migrated."""
+    pool = ConnectionPool(
+        url,
+        min_size=1,
+        max_size=max_connections,
+        timeout=timeout_s,
+        check=ConnectionPool.check_connection,  # drop connections a server restart broke
+        open=True,
+    )
+    try:
+        with pool.connection() as conn:
+            migrate(conn)
+    except BaseException:
+        pool.close()  # else its worker threads outlive the failed connect
+        raise
+    return PostgresCatalog(pool, url)
+
+
+class PostgresCatalog:
+    """Reads and writes of the catalog; thread-safe (each call takes a pooled connection)."""
+
+    def __init__(self, pool: ConnectionPool, url: str):
+        self._pool = pool
+        self.url = url
+
+    def close(self) -> None:
+        self._pool.close()
+
+    def __enter__(self) -> "PostgresCatalog":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def upsert_model(
+        self,
+        model: CadModel,
+        *,
+        symmetry_classes: int,
+        extractor: dict,
+        scale: float = 1.0,
+        if_match: int | None = None,
+        idempotency_key: str | None = None,
+    ) -> UpsertResult:
+        """Add `model` to its category, or replace the model of that cad_id, in one transaction.
+
+        A missing category is created with `symmetry_classes`, `extractor` and `scale`; an
+        existing one keeps its own and must agree on extractor identity, feature sizes and scale
+        (else CategoryMismatch, a ValueError). `if_match`: the version the model must be at
+        (VersionMismatch if it is not, or is absent). `idempotency_key`: a replay of the same
+        request returns the first result and writes nothing; other content under the same key
+        is an IdempotencyConflict.
+        """
+        codec.check_model(model)
+        header = CategoryHeader(
+            symmetry_classes, extractor, scale, model.local.shape[1], model.global_.shape[0]
+        )
+        idempotency = None
+        if idempotency_key is not None:
+            request = codec.request_hash(
+                "upsert", model, symmetry_classes=symmetry_classes, extractor=extractor,
+                scale=scale, if_match=if_match,
+            )  # fmt: skip
+            idempotency = (idempotency_key, request, IDEMPOTENCY_TTL_S)
+        return self._write(lambda conn: writes.upsert(conn, model, header, if_match, idempotency))
+
+    def delete_model(self, category: str, cad_id: str, if_match: int | None = None) -> DeleteResult:
+        """Remove one model (ModelNotFound if absent; VersionMismatch if `if_match` is not its
+        version); removing a category's last model removes the category."""
+        return self._write(lambda conn: writes.delete(conn, category, cad_id, if_match))
+
+    def _write(self, body: Callable[[psycopg.Connection], T]) -> T:
+        """body(conn) in one transaction, committed when it returns; run again on _RETRIED."""
+        for _ in range(_ATTEMPTS - 1):
+            try:
+                with self._pool.connection() as conn, conn.transaction():
+                    return body(conn)
+            except _RETRIED:
+                pass
+        with self._pool.connection() as conn, conn.transaction():
+            return body(conn)
+
+    def load(self) -> CatalogSnapshot:
+        """Every category with every model, as index.store's records, from one snapshot."""
+        with self._pool.connection() as conn:
+            seq = _begin_snapshot(conn)
+            heads = {r[0]: r for r in conn.execute(f"SELECT {_CATEGORY_COLUMNS} FROM categories")}
+            by_category: dict[str, list[CadModel]] = {name: [] for name in heads}
+            # A server-side cursor streams the rows instead of holding every result at once.
+            with conn.cursor(name="corsair_load", binary=True) as cur:
+                cur.itersize = 256
+                cur.execute(f"SELECT {_MODEL_COLUMNS} FROM models ORDER BY category, cad_id")
+                for row in cur:
+                    by_category[row[0]].append(_model(row))
+        cats = {n: _category_data(heads[n], ms) for n, ms in sorted(by_category.items()) if ms}
+        return CatalogSnapshot(seq, cats)
+
+    def read_category(self, category: str) -> CategoryData:
+        """One category with every model; UnknownCategory (a KeyError) if there is none such."""
+        with self._pool.connection() as conn:
+            _begin_snapshot(conn)
+            head = _category_row(conn, category)
+            with conn.cursor(binary=True) as cur:
+                cur.execute(
+                    f"SELECT {_MODEL_COLUMNS} FROM models WHERE category = %s ORDER BY cad_id",
+                    (category,),
+                )
+                return _category_data(head, [_model(r) for r in cur])
+
+    def descriptors(self, category: str) -> CategoryDescriptors:
+        """The cad_ids, versions and global descriptors of one category, for a replica that
+        keeps only those in memory; UnknownCategory if there is none such."""
+        with self._pool.connection() as conn:
+            seq = _begin_snapshot(conn)
+            name, g, extractor, scale = _category_row(conn, category)
+            with conn.cursor(binary=True) as cur:
+                cur.execute(
+                    "SELECT cad_id, version, global_, global_shape, global_dtype FROM models"
+                    " WHERE category = %s ORDER BY cad_id",
+                    (category,),
+                )
+                rows = cur.fetchall()
+        ids = tuple(r[0] for r in rows)
+        versions = np.array([r[1] for r in rows], dtype=np.int64)
+        vectors = [codec.decode(r[2], r[3], r[4]) for r in rows]
+        dim = vectors[0].shape[0] if vectors else 0
+        matrix = np.stack(vectors) if vectors else np.zeros((0, dim), codec.DTYPE)
+        return CategoryDescriptors(name, g, extractor, scale, ids, versions, matrix, seq)
+
+    def model(self, category: str, cad_id: str) -> CadModel:
+        """One model with its arrays, fetched now; ModelNotFound if absent."""
+        with self._pool.connection() as conn, conn.cursor(binary=True) as cur:
+            cur.execute(
+                f"SELECT {_MODEL_COLUMNS} FROM models WHERE category = %s AND cad_id = %s",
+                (category, cad_id),
+            )
+            row = cur.fetchone()
+        if row is None:
+            raise ModelNotFound(f"cad_id {cad_id!r} is not in category {category!r}")
+        return _model(row)
+
+    def version(self, category: str, cad_id: str) -> int | None:
+        """The model's current version, None if absent."""
+        with self._pool.connection() as conn:
+            row = conn.execute(
+                "SELECT version FROM models WHERE category = %s AND cad_id = %s",
+                (category, cad_id),
+            ).fetchone()
+        return None if row is None else int(row[0])
+
+    def changes_since(self, seq: int, limit: int = 10_000) -> list[Change]:
+        """The changes after `seq`, oldest first, at most `limit` of them."""
+        with self._pool.connection() as conn:
+            rows = conn.execute(
+                "SELECT seq, category, cad_id, kind, version, at FROM changes"
+                " WHERE seq > %s ORDER BY seq LIMIT %s",
+                (seq, limit),
+            ).fetchall()
+        return [Change(*r) for r in rows]
+
+    def last_seq(self) -> int:
+        """The seq of the latest committed change; 0 when there is none."""
+        with self._pool.connection() as conn:
+            return _last_seq(conn)
+
+    def listen(self) -> ChangeListener:
+        """A listener on the change feed, LISTENing from now on (its own connection)."""
+        return ChangeListener(self.url)
+
+    def purge_idempotency(self) -> int:
+        """Forget idempotency keys past their expiry; returns how many."""
+        with self._pool.connection() as conn:
+            return conn.execute("DELETE FROM idempotency WHERE expires_at < now()").rowcount
+
+
+def _begin_snapshot(conn: psycopg.Connection) -> int:
+    """Start a read-only transaction on one snapshot; returns the last seq it sees."""
+    conn.execute("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ, READ ONLY")
+    return _last_seq(conn)
+
+
+def _last_seq(conn: psycopg.Connection) -> int:
+    row = conn.execute("SELECT coalesce(max(seq), 0) FROM changes").fetchone()
+    return int(row[0]) if row else 0
+
+
+def _category_row(conn: psycopg.Connection, category: str) -> tuple:
+    row = conn.execute(
+        f"SELECT {_CATEGORY_COLUMNS} FROM categories WHERE name = %s", (category,)
+    ).fetchone()
+    if row is None:
+        raise UnknownCategory(f"category {category!r} is not in the catalog")
+    return tuple(row)
+
+
+def _category_data(head: tuple, models: Iterable[CadModel]) -> CategoryData:
+    name, g, extractor, scale = head
+    return CategoryData(name, g, extractor, tuple(models), scale)
+
+
+def _model(row: tuple) -> CadModel:
+    category, cad_id, source, g = row[:4]
+    xyz, local, global_ = (codec.decode(*row[i : i + 3]) for i in (4, 7, 10))
+    return CadModel(cad_id, category, source, xyz, local, global_, g)

@@ -1,0 +1,47 @@
+"""What the PostgreSQL catalog raises, one class per answer the API gives.
+
+VersionMismatch is the 412 of an If-Match; IdempotencyConflict the 409 (or 422) of a reused
+Idempotency-Key; CategoryMismatch subclasses ValueError and ModelNotFound / UnknownCategory
+subclass KeyError, as index.store raises for the same cases, so callers written for the folder
+store map them the same way.
+"""
+
+
+class CatalogError(Exception):
+    """Base of the catalog's own errors."""
+
+
+class VersionMismatch(CatalogError):
+    """The model's current version is not the one the writer said it changes (If-Match)."""
+
+    def __init__(self, category: str, cad_id: str, expected: int, actual: int | None):
+        self.category, self.cad_id = category, cad_id
+        self.expected, self.actual = expected, actual
+        now = "is absent" if actual is None else f"is at version {actual}"
+        super().__init__(f"model {cad_id!r} of category {category!r} {now}, not version {expected}")
+
+
+class IdempotencyConflict(CatalogError):
+    """An idempotency key already used for a request with other content."""
+
+    def __init__(self, key: str):
+        self.key = key
+        super().__init__(f"idempotency key {key!r} was already used for a different request")
+
+
+class CategoryMismatch(CatalogError, ValueError):
+    """Models whose features or scale cannot be compared with those of their category."""
+
+
+class UnknownCategory(CatalogError, KeyError):
+    """No category of that name."""
+
+    def __str__(self) -> str:  # KeyError's own str() quotes the message
+        return str(self.args[0])
+
+
+class ModelNotFound(CatalogError, KeyError):
+    """No model of that cad_id in that category."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])

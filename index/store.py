@@ -11,28 +11,50 @@ Layout of an index folder (several categories live side by side)::
 
 Writes are atomic: a category is written to a fresh folder, then manifest.json is replaced with
 os.replace, and only then is the old folder removed. A reader sees the old or the new category,
-never a mix, and a crash mid-write leaves the old index intact. `upsert_models` and
-`delete_model` read, change and rewrite one category under the writers' lock, so writers in
+never a mix, and a crash mid-write leaves the old index intact; the folders are fsynced after
+each rename (index/durable.py), so a write that returned survives a power loss. `upsert_models`
+and `delete_model` read, change and rewrite one category under the writers' lock, so writers in
 several processes never lose each other's changes.
+
+Versions: the manifest counts its writes (`seq`); every model a write stores gets that write's
+seq as its `version`, kept in its category's meta.json. A version therefore grows with every
+write of a cad_id and is never reused, even after a delete and re-create (as in the PostgreSQL
+store). A record or manifest written before versions existed reads as version 1 (seq 1).
 """
 
+import dataclasses
 import fcntl
 import json
-import os
 import secrets
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import faiss
 import numpy as np
+
+from index.durable import fsync_dir, fsync_files
+from index.durable import write_json_atomic as _write_json_atomic
 
 FORMAT = 1
 MANIFEST = "manifest.json"
 # What must agree for two sets of features to be comparable (FeatureExtractor.describe() keys).
 EXTRACTOR_IDENTITY = ("name", "version", "voxel_size")
+# A write's precondition on the model it replaces or deletes (HTTP If-Match): "*" = it must
+# exist; a set = its current version must be one of these; None = no condition.
+IfMatch = Literal["*"] | frozenset[int] | None
+
+
+class VersionMismatch(Exception):
+    """The model's current version (None: absent) does not satisfy the write's if_match."""
+
+    def __init__(self, category: str, cad_id: str, current: int | None):
+        self.category, self.cad_id, self.current = category, cad_id, current
+        now = "does not exist" if current is None else f"is at version {current}"
+        super().__init__(f"model {cad_id!r} of category {category!r} {now}")
 
 
 @dataclass(frozen=True)
@@ -46,6 +68,7 @@ class CadModel:
     local: np.ndarray
     global_: np.ndarray
     symmetry_classes: int | None = None  # this model's own G; None: its category's
+    version: int = 1  # the seq of the write that stored it (set by the store's writes)
 
 
 @dataclass(frozen=True)
@@ -154,6 +177,7 @@ def _read_folder(folder: Path) -> tuple[CategoryData, faiss.Index]:
             local[offsets[i] : offsets[i + 1]],
             descriptors[i],
             r.get("symmetry_classes"),  # absent from indexes written before per-model G
+            r.get("version", 1),  # absent from indexes written before versions
         )
         for i, r in enumerate(meta["models"])
     )
@@ -175,15 +199,6 @@ def _locked(index_dir: Path) -> Iterator[None]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def _write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _write_category_folder(folder: Path, data: CategoryData) -> None:
     folder.mkdir(parents=True)
     records = [
@@ -192,6 +207,7 @@ def _write_category_folder(folder: Path, data: CategoryData) -> None:
             "source": m.source,
             "n_points": len(m.xyz),
             "symmetry_classes": m.symmetry_classes,
+            "version": m.version,
         }
         for m in data.models
     ]
@@ -206,9 +222,8 @@ def _write_category_folder(folder: Path, data: CategoryData) -> None:
     np.save(folder / "local.npy", np.concatenate([m.local for m in data.models]).astype(np.float32))
     faiss.write_index(CategoryIndex(data)._faiss, str(folder / "global.faiss"))
     (folder / "meta.json").write_text(json.dumps(meta, indent=2))
-    for path in folder.iterdir():  # make the data durable before the manifest points at it
-        with open(path, "rb") as f:
-            os.fsync(f.fileno())
+    fsync_files(folder)  # make the data durable before the manifest points at it
+    fsync_dir(folder.parent)  # and the folder's own entry
 
 
 def write_category(index_dir: Path | str, data: CategoryData) -> None:
@@ -218,7 +233,10 @@ def write_category(index_dir: Path | str, data: CategoryData) -> None:
     index_dir = Path(index_dir)
     index_dir.mkdir(parents=True, exist_ok=True)
     with _locked(index_dir):
-        _replace_category(index_dir, _manifest_or_new(index_dir), data)
+        manifest = _manifest_or_new(index_dir)
+        version = _next_seq(manifest)
+        models = tuple(dataclasses.replace(m, version=version) for m in data.models)
+        _replace_category(index_dir, manifest, dataclasses.replace(data, models=models))
 
 
 def upsert_models(
@@ -229,14 +247,16 @@ def upsert_models(
     symmetry_classes: int,
     extractor: dict,
     scale: float = 1.0,
+    if_match: IfMatch = None,
 ) -> tuple[CategoryData, tuple[str, ...]]:
     """Add `models` to `category`, replacing those of the same cad_id, atomically.
 
     A missing category (or index) is created with `symmetry_classes`, `extractor` and `scale`; an
     existing one keeps its own G and must have been built by the same extractor
     (EXTRACTOR_IDENTITY) with the same feature sizes, at the same scale, else ValueError.
-    Replaced models keep their place, new ones go last. Returns the category as written and the
-    cad_ids that were replaced.
+    Replaced models keep their place, new ones go last; every model written gets this write's
+    version. `if_match` is checked against each model's current version under the lock
+    (VersionMismatch). Returns the category as written and the cad_ids that were replaced.
     """
     if not models:
         raise ValueError(f"category {category!r}: no models to add")
@@ -259,7 +279,11 @@ def upsert_models(
                     f"category {category!r} is stored at scale {old.scale:g}; the models to add "
                     f"were encoded at {scale:g}"
                 )
-        new = {m.cad_id: m for m in models}
+        current = {m.cad_id: m.version for m in old.models}
+        for m in models:
+            _check_if_match(if_match, category, m.cad_id, current.get(m.cad_id))
+        version = _next_seq(manifest)
+        new = {m.cad_id: dataclasses.replace(m, version=version) for m in models}
         replaced = tuple(m.cad_id for m in old.models if m.cad_id in new)
         kept = [new.pop(m.cad_id, m) for m in old.models]
         models_out = (*kept, *new.values())
@@ -268,9 +292,12 @@ def upsert_models(
     return data, replaced
 
 
-def delete_model(index_dir: Path | str, category: str, cad_id: str) -> CategoryData | None:
-    """Remove one model, atomically; KeyError if absent. Removing the last model of a category
-    removes the category: returns the category as written, or None when it is gone."""
+def delete_model(
+    index_dir: Path | str, category: str, cad_id: str, if_match: IfMatch = None
+) -> CategoryData | None:
+    """Remove one model, atomically; KeyError if absent, VersionMismatch if its version does not
+    satisfy `if_match`. Removing the last model of a category removes the category: returns
+    the category as written, or None when it is gone."""
     index_dir = Path(index_dir)
     with _locked(index_dir):
         manifest = read_manifest(index_dir)
@@ -278,8 +305,11 @@ def delete_model(index_dir: Path | str, category: str, cad_id: str) -> CategoryD
         if entry is None:
             raise KeyError(f"category {category!r} is not in the index at {index_dir}")
         old = _read_folder(index_dir / entry["dir"])[0]
-        if cad_id not in {m.cad_id for m in old.models}:
+        current = {m.cad_id: m.version for m in old.models}
+        if cad_id not in current:
             raise KeyError(f"cad_id {cad_id!r} is not in category {category!r}")
+        _check_if_match(if_match, category, cad_id, current[cad_id])
+        _next_seq(manifest)
         models = tuple(m for m in old.models if m.cad_id != cad_id)
         if not models:
             del manifest["categories"][category]
@@ -306,10 +336,23 @@ def _check_same_features(old: CategoryData, models: tuple[CadModel, ...], extrac
             )
 
 
+def _check_if_match(if_match: IfMatch, category: str, cad_id: str, current: int | None) -> None:
+    if if_match is None:
+        return
+    if current is None or (if_match != "*" and current not in if_match):
+        raise VersionMismatch(category, cad_id, current)
+
+
 def _manifest_or_new(index_dir: Path) -> dict:
     if (index_dir / MANIFEST).exists():
         return read_manifest(index_dir)
-    return {"format": FORMAT, "categories": {}}
+    return {"format": FORMAT, "seq": 0, "categories": {}}
+
+
+def _next_seq(manifest: dict) -> int:
+    """Count one more write in `manifest` (committed with it); returns that write's seq."""
+    manifest["seq"] = manifest.get("seq", 1) + 1  # no seq: written before versions, all at 1
+    return manifest["seq"]
 
 
 def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> None:

@@ -68,6 +68,18 @@ class Conflict(CorsairError):
     code = "conflict"
 
 
+class PreconditionFailed(CorsairError):
+    """A write's If-Match does not name the model's current version (or the model is absent)."""
+
+    code = "precondition_failed"
+
+
+class IdempotencyKeyReused(CorsairError):
+    """An Idempotency-Key first used for a request with other content."""
+
+    code = "idempotency_key_reused"
+
+
 class ViewerNotBuilt(CorsairError):
     """The web viewer's assets were not built into this installation."""
 

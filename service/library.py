@@ -4,25 +4,34 @@ A write encodes the model, persists its category atomically (index/store.py: a c
 leaves the previous index loadable) and only then swaps the pipeline's in-memory index for a new
 one. A CategoryIndex is never changed in place, so requests in flight keep their snapshot. Writers
 in this process are serialised by a lock; index/store.py flocks against other processes.
+
+Every write stores a new version of its model (index/store.py); a write's If-Match
+(service/versions.py) is checked by the store against the model on disk, under its lock, so a
+write by another replica that this one has not loaded yet still fails the check.
 """
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from index import store
-from index.store import CadIndex, CadModel, CategoryIndex
+from index.idempotency import Answer, AnswerStore, KeyReused
+from index.store import CadIndex, CadModel, CategoryIndex, VersionMismatch
 from service.errors import (
     Conflict,
+    IdempotencyKeyReused,
     IndexMismatch,
     InvalidPointCloud,
     InvalidRequest,
+    PreconditionFailed,
     UnknownModel,
 )
 from service.features.base import FeatureExtractor, category_scale
 from service.pipeline import Pipeline
 from service.pointcloud.validation import as_points
+from service.versions import IfMatchTags, etag, versions
 
 # cad_ids and category names become file and folder names: no separators, no leading dot.
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
@@ -54,6 +63,13 @@ class CadLibrary:
         self.pipeline = pipeline
         # Shared with the reload watcher: a reload never swaps in an index older than a write.
         self._lock = pipeline.write_lock
+        settings = pipeline.settings
+        # Beside the categories, in a folder without a "." (index/store.py removes those).
+        self.answers = AnswerStore(
+            settings.index_dir / "idempotency",
+            ttl_s=settings.idempotency.ttl_s,
+            max_keys=settings.idempotency.max_keys,
+        )
 
     def models(self, category: str | None = None) -> list[CadModel]:
         """Every model (of `category`, when given), ordered by category then cad_id."""
@@ -78,11 +94,13 @@ class CadLibrary:
         points,
         symmetry_classes: int | None = None,
         source: str = "http-upload",
+        if_match: IfMatchTags | None = None,
     ) -> ModelWrite:
         """Encode `points` (array-like N x 3, the CAD model's own frame and units, or an
         upload's ValidatedPoints, which as_points only counts) and store it as `cad_id` of
         `category`, replacing a model of that id; a new category is created with
-        G = `symmetry_classes` if given, else the configured G of that category name."""
+        G = `symmetry_classes` if given, else the configured G of that category name.
+        PreconditionFailed when `if_match` does not name the model's current version."""
         check_name("cad_id", cad_id)
         check_name("category", category)
         if symmetry_classes is not None and not 1 <= symmetry_classes <= 8:
@@ -110,12 +128,16 @@ class CadLibrary:
                     symmetry_classes=g if symmetry_classes is None else symmetry_classes,
                     extractor=extractor.describe(),
                     scale=scale,
+                    if_match=versions(if_match, category, cad_id),
                 )
+            except VersionMismatch as exc:
+                raise _precondition_failed(exc) from None
             except ValueError as exc:  # the category on disk holds other features
                 raise IndexMismatch(str(exc)) from None
             category_created = category not in self.pipeline.index.categories
             self._swap(category, CategoryIndex(data))
-        return ModelWrite(model, not replaced, category_created)
+        written = next(m for m in data.models if m.cad_id == cad_id)  # with its version
+        return ModelWrite(written, not replaced, category_created)
 
     @staticmethod
     def _encode(
@@ -131,19 +153,37 @@ class CadLibrary:
         f = extractor.extract(xyz)
         return CadModel(cad_id, category, source, f.xyz, f.local, f.global_, symmetry_classes)
 
-    def delete(self, cad_id: str, category: str | None = None) -> str:
-        """Remove a model; returns its category, which is gone if that was its last model."""
+    def delete(
+        self, cad_id: str, category: str | None = None, if_match: IfMatchTags | None = None
+    ) -> str:
+        """Remove a model; returns its category, which is gone if that was its last model.
+        PreconditionFailed when `if_match` does not name the model's current version."""
         check_name("cad_id", cad_id)
         if category is not None:
             check_name("category", category)
         with self._lock:
             category = self._find(self.pipeline.index, cad_id, category).category
             try:
-                data = store.delete_model(self.pipeline.settings.index_dir, category, cad_id)
+                data = store.delete_model(
+                    self.pipeline.settings.index_dir,
+                    category,
+                    cad_id,
+                    if_match=versions(if_match, category, cad_id),
+                )
+            except VersionMismatch as exc:
+                raise _precondition_failed(exc) from None
             except KeyError:  # another process removed it first
                 raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}") from None
             self._swap(category, None if data is None else CategoryIndex(data))
         return category
+
+    def once(self, key: str, request: str, write: Callable[[], Answer]) -> tuple[Answer, bool]:
+        """`write()`'s answer, or the one remembered for `key` (and True: replayed) when it was
+        first used for the same `request` hash (index/idempotency.py)."""
+        try:
+            return self.answers.run(key, request, write)
+        except KeyReused as exc:
+            raise IdempotencyKeyReused(f"{exc}; send a fresh key for a new upload") from None
 
     def _find(self, index: CadIndex, cad_id: str, category: str | None) -> CategoryIndex:
         """The category holding cad_id: the one named, or the only one that has it."""
@@ -169,6 +209,16 @@ class CadLibrary:
         if cat is not None:
             cats[category] = cat
         self.pipeline.swap_index(CadIndex(dict(sorted(cats.items()))))
+
+
+def _precondition_failed(exc: VersionMismatch) -> PreconditionFailed:
+    where = f"model {exc.cad_id!r} of category {exc.category!r}"
+    if exc.current is None:
+        return PreconditionFailed(f"{where} does not exist; If-Match needs a current version")
+    tag = etag(exc.category, exc.cad_id, exc.current)
+    return PreconditionFailed(
+        f"{where} is at version {exc.current} (ETag {tag}), which If-Match does not name"
+    )
 
 
 def _order(m: CadModel) -> tuple[str, str]:

@@ -143,6 +143,14 @@ class LimitSettings(BaseModel):
     max_batch: PositiveInt = 16  # objects per POST /register/batch
 
 
+class IdempotencySettings(BaseModel):
+    """The answers of POST /models sent with an Idempotency-Key, remembered in the index folder
+    (index/idempotency.py): a replay within ttl_s gets the first answer and writes nothing."""
+
+    ttl_s: PositiveFloat = 24 * 3600.0  # seconds a key is remembered from its first use
+    max_keys: PositiveInt = 10_000  # beyond this, the oldest keys are forgotten first
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CORSAIR_", env_nested_delimiter="__")
 
@@ -159,6 +167,7 @@ class Settings(BaseSettings):
     verify: VerifySettings = VerifySettings()
     quality: QualitySettings = QualitySettings()
     limits: LimitSettings = LimitSettings()
+    idempotency: IdempotencySettings = IdempotencySettings()
     # CORSAIR_API_KEY: when set, writes (POST/DELETE /models) need the header X-API-Key.
     api_key: SecretStr | None = None
     # CORSAIR_PROTECT: what else needs the key. "writes": only POST/DELETE /models; "models":

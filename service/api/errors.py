@@ -24,6 +24,8 @@ STATUS = {
     errors.Unauthorized: 401,
     errors.Forbidden: 403,
     errors.Conflict: 409,
+    errors.PreconditionFailed: 412,
+    errors.IdempotencyKeyReused: 422,
     errors.ViewerNotBuilt: 404,
 }
 

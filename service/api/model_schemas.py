@@ -44,6 +44,10 @@ class ModelInfo(BaseModel):
     source: str = Field(description="where it came from: a file path, http-upload, generated:...")
     n_points: int = Field(description="points stored, after voxel downsampling")
     symmetry_classes: int | None = Field(description="the model's own G; null: its category's")
+    version: int = Field(
+        description="grows with every write of the model and is never reused; its ETag is "
+        '"<category>/<cad_id>/<version>", the value If-Match takes'
+    )
 
 
 class ModelList(BaseModel):

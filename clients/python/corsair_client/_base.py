@@ -7,8 +7,9 @@ from __future__ import annotations
 import json
 import logging
 import os
+import uuid
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from time import monotonic
 from typing import Any, Literal
 from urllib.parse import quote
@@ -26,6 +27,9 @@ log = logging.getLogger("corsair_client")
 VERSION = "0.3.0"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
 WAITED_HEADER = "X-Corsair-Waited"  # on a retry: seconds since the call's first try
+# add_model sends a fresh key per call, the same on each of its retries: a retry of an upload
+# that landed gets the first answer and writes nothing, so it never overwrites a newer upload.
+IDEMPOTENCY_HEADER = "Idempotency-Key"
 # A registration runs up to the server's time budget (5 s by default) per object, so reads
 # may take a while; a dead host should fail fast.
 DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
@@ -50,6 +54,7 @@ class Call:
     json: Any = None
     form: dict[str, str] | None = None  # with `file`: a multipart upload
     file: tuple[str, bytes] | None = None
+    headers: dict[str, str] | None = None  # the same on every try of the call
     # A body the server limits (CORSAIR_LIMITS__*): checked against GET /version's `limits`
     # before it is sent. `counts`: the points of each cloud it carries, where known (not of a
     # file the server reads); `objects`: a batch's length.
@@ -169,16 +174,30 @@ def decode_points(points: PointsLike) -> Call:
     return _with_points("POST", "/points/decode", m.DecodedPoints, points, {})
 
 
+def _if_match(if_match: str | None) -> dict[str, str]:
+    """An ETag as the server gives it (ModelInfo.etag, quoted) or "*" (the model must exist)."""
+    return {} if if_match is None else {"If-Match": if_match}
+
+
 def add_model(
-    points: PointsLike, cad_id: str, category: str, symmetry_classes: int | None, source: str | None
+    points: PointsLike,
+    cad_id: str,
+    category: str,
+    symmetry_classes: int | None,
+    source: str | None,
+    if_match: str | None = None,
+    idempotency_key: str | None = None,
 ) -> Call:
     fields = _given(cad_id=cad_id, category=category, symmetry_classes=symmetry_classes)
     fields.update(_given(source=source))
-    return _with_points("POST", "/models", m.ModelWritten, points, fields)
+    call = _with_points("POST", "/models", m.ModelWritten, points, fields)
+    key = idempotency_key if idempotency_key is not None else str(uuid.uuid4())
+    return replace(call, headers={IDEMPOTENCY_HEADER: key, **_if_match(if_match)})
 
 
-def delete_model(cad_id: str, category: str | None) -> Call:
-    return Call("DELETE", _model_path(cad_id), None, params=_given(category=category))
+def delete_model(cad_id: str, category: str | None, if_match: str | None = None) -> Call:
+    params = _given(category=category)
+    return Call("DELETE", _model_path(cad_id), None, params=params, headers=_if_match(if_match))
 
 
 def health() -> Call:
@@ -262,6 +281,7 @@ class BaseClient:
         headers = {"Accept": "application/json", "User-Agent": f"corsair-client/{VERSION}"}
         if self.api_key:
             headers["X-API-Key"] = self.api_key
+        headers.update(call.headers or {})
         return http.build_request(
             call.method,
             self.base_url + call.path,

@@ -203,13 +203,20 @@ class CorsairClient(BaseClient):
         *,
         symmetry_classes: int | None = None,
         source: str | None = None,
+        if_match: str | None = None,
+        idempotency_key: str | None = None,
         timeout: Timeout | None = None,
         deadline: float | None = None,
     ) -> m.ModelWritten:
         """Add a CAD model, or replace the model of that cad_id (`result` says which).
 
-        path_or_points: a mesh or point-cloud file (uploaded) or points as for retrieve()."""
-        call = calls.add_model(path_or_points, cad_id, category, symmetry_classes, source)
+        path_or_points: a mesh or point-cloud file (uploaded) or points as for retrieve().
+        if_match: write only over this ETag (`ModelInfo.etag`) or, "*", an existing model;
+        else PreconditionFailedError. idempotency_key: sent on every try (default: a fresh
+        uuid4 per call), so a retry of an upload that landed gets its answer, not a rewrite."""
+        call = calls.add_model(
+            path_or_points, cad_id, category, symmetry_classes, source, if_match, idempotency_key
+        )
         return self._send(call, timeout, deadline)
 
     def delete_model(
@@ -217,11 +224,13 @@ class CorsairClient(BaseClient):
         cad_id: str,
         *,
         category: str | None = None,
+        if_match: str | None = None,
         timeout: Timeout | None = None,
         deadline: float | None = None,
     ) -> None:
-        """Remove a model; the last model of a category takes the category with it."""
-        self._send(calls.delete_model(cad_id, category), timeout, deadline)
+        """Remove a model; the last model of a category takes the category with it.
+        if_match: as for add_model (PreconditionFailedError when the model has moved on)."""
+        self._send(calls.delete_model(cad_id, category, if_match), timeout, deadline)
 
     def get_model_points(
         self,

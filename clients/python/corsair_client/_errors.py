@@ -7,6 +7,7 @@ CorsairError
 │   ├── ForbiddenError        403
 │   ├── NotFoundError         404 (unknown_category, unknown_model, not_found)
 │   ├── ConflictError         409
+│   ├── PreconditionFailedError 412 (precondition_failed: If-Match names another version)
 │   ├── PayloadTooLargeError  413 (too_many_points, payload_too_large)
 │   ├── OverloadedError       429, 503 (overloaded, not_ready)
 │   └── ServerError           other 5xx
@@ -61,6 +62,11 @@ class ConflictError(APIStatusError):
     pass
 
 
+class PreconditionFailedError(APIStatusError):
+    """A write's if_match is not the model's current ETag (or the model is absent): someone
+    else wrote it since it was read. Read it again (get_model) and decide."""
+
+
 class PayloadTooLargeError(APIStatusError):
     pass
 
@@ -107,6 +113,7 @@ STATUS_ERRORS: dict[int, type[APIStatusError]] = {
     403: ForbiddenError,
     404: NotFoundError,
     409: ConflictError,
+    412: PreconditionFailedError,
     413: PayloadTooLargeError,
     422: BadRequestError,
     429: OverloadedError,

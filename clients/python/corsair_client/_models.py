@@ -165,6 +165,13 @@ class ModelInfo(_Model):
     source: str
     n_points: int  # stored points, after voxel downsampling
     symmetry_classes: int | None  # the model's own G; None: its category's
+    # Grows with every write of the model, never reused; None from servers before versions.
+    version: int | None = None
+
+    @property
+    def etag(self) -> str | None:
+        """The model's ETag, what if_match= takes: '"<category>/<cad_id>/<version>"'."""
+        return None if self.version is None else f'"{self.category}/{self.cad_id}/{self.version}"'
 
 
 class ModelList(_Model):

@@ -7,9 +7,11 @@ deadline: a backoff is cut short at it, and when the server's Retry-After asks f
 is left, no retry is made and the failure is raised at once.
 Each try keeps its own `timeout`, so a call ends at most one try's timeout after the deadline.
 
-Every endpoint is safe to retry. /retrieve and /register compute without side effects, and the
-two writes are idempotent by cad_id: POST /models puts that model (a repeat replaces it with the
-same points) and DELETE removes it (a repeat whose first try landed answers 404 unknown_model).
+Every endpoint is safe to retry. /retrieve and /register compute without side effects. POST
+/models carries an Idempotency-Key, the same on every try of one call: a retry of an upload that
+landed gets the first answer and writes nothing (so it never overwrites a newer upload of the
+same cad_id). DELETE removes the model (a repeat whose first try landed answers 404
+unknown_model).
 """
 
 from __future__ import annotations

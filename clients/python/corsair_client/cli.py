@@ -285,7 +285,8 @@ def models_add(
         typer.echo(out.model_dump_json(indent=2))
         return
     new = " (new category)" if out.category_created else ""
-    typer.echo(f"{out.result} {out.category}/{out.cad_id}: {out.n_points} points{new}")
+    version = "" if out.version is None else f", version {out.version}"
+    typer.echo(f"{out.result} {out.category}/{out.cad_id}: {out.n_points} points{version}{new}")
 
 
 @models_app.command("delete")

@@ -1,17 +1,25 @@
-"""The CAD library: list, read, upload and delete models (service/library.py does the work)."""
+"""The CAD library: list, read, upload and delete models (service/library.py does the work).
+
+Writes are conditional and idempotent on request: If-Match on POST and DELETE (412 when it does
+not name the model's current ETag, service/versions.py), Idempotency-Key on POST (a replay gets
+the first answer, byte for byte, and writes nothing; service/api/idempotency.py).
+"""
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
+from index.idempotency import Answer
 from index.store import CadModel
 from service.api.body import openapi_body, parse_body
 from service.api.deps import LibraryDep, require_read_key, require_write_key
+from service.api.idempotency import KEY_RULE, REPLAYED_HEADER, check_key, request_hash
 from service.api.model_schemas import ModelInfo, ModelList, ModelUpload, ModelWritten
 from service.api.point_schemas import ModelPoints
 from service.api.points import EncodedPoints, decode_points, encode_points
 from service.api.schemas import ErrorBody
+from service.versions import etag, parse_if_match
 
 router = APIRouter(tags=["models"])
 READ = [Depends(require_read_key)]
@@ -19,6 +27,33 @@ WRITE = [Depends(require_write_key)]
 CategoryQuery = Annotated[
     str | None, Query(description="the model's category; needed when the cad_id is in several")
 ]
+
+
+IfMatchHeader = Annotated[
+    str | None,
+    Header(
+        alias="If-Match",
+        description='write only if the model is at this ETag ("<category>/<cad_id>/<version>"; '
+        "a list of them: any one) or, with *, exists; else 412 precondition_failed",
+    ),
+]
+KeyHeader = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        description=f"{KEY_RULE}: a repeat with the same key and body gets the first answer "
+        "and writes nothing (for 24 h by default); with another body, 422 "
+        "idempotency_key_reused",
+    ),
+]
+
+
+def _header(description: str) -> dict:
+    return {"description": description, "schema": {"type": "string"}}
+
+
+ETAG = {"ETag": _header('the model\'s "<category>/<cad_id>/<version>"')}
+REPLAYED = {REPLAYED_HEADER: _header("true: the answer remembered for this Idempotency-Key")}
 
 
 def _errors(*codes: int) -> dict:
@@ -32,7 +67,12 @@ def _info(m: CadModel) -> ModelInfo:
         source=m.source,
         n_points=len(m.xyz),
         symmetry_classes=m.symmetry_classes,
+        version=m.version,
     )
+
+
+def _etag(m: CadModel) -> str:
+    return etag(m.category, m.cad_id, m.version)
 
 
 @router.get(
@@ -54,11 +94,16 @@ def list_models(
     "/models/{cad_id}",
     response_model=ModelInfo,
     dependencies=READ,
-    responses=_errors(401, 403, 404, 409),
+    responses={200: {"headers": ETAG}} | _errors(401, 403, 404, 409),
 )
-def get_model(cad_id: str, library: LibraryDep, category: CategoryQuery = None) -> ModelInfo:
-    """One model; 409 when the cad_id is in several categories and no category is given."""
-    return _info(library.get(cad_id, category))
+def get_model(
+    cad_id: str, response: Response, library: LibraryDep, category: CategoryQuery = None
+) -> ModelInfo:
+    """One model, with its ETag; 409 when the cad_id is in several categories and no category
+    is given."""
+    model = library.get(cad_id, category)
+    response.headers["ETag"] = _etag(model)
+    return _info(model)
 
 
 @router.get(
@@ -90,31 +135,65 @@ def get_model_points(
     status_code=201,
     response_model=ModelWritten,
     dependencies=WRITE,
-    responses={200: {"model": ModelWritten, "description": "replaced"}}
-    | _errors(401, 403, 413, 422),
+    responses={
+        201: {"description": "created", "headers": ETAG | REPLAYED},
+        200: {"model": ModelWritten, "description": "replaced", "headers": ETAG | REPLAYED},
+    }
+    | _errors(401, 403, 412, 413, 422),
     openapi_extra=openapi_body(ModelUpload),
 )
-async def add_model(request: Request, response: Response, library: LibraryDep) -> ModelWritten:
+async def add_model(
+    request: Request,
+    library: LibraryDep,
+    if_match: IfMatchHeader = None,
+    idempotency_key: KeyHeader = None,
+) -> Response:
     """Add a model (201), or replace the model of that cad_id (200): JSON, or a multipart upload
-    with the mesh or point cloud as the part `file` and the other fields as form fields."""
+    with the mesh or point cloud as the part `file` and the other fields as form fields. The
+    answer carries the new version and its ETag."""
     limits = library.pipeline.settings.limits
     body = await parse_body(request, ModelUpload, limits)
     points = decode_points(body.points, limits.max_points)
-    out = await run_in_threadpool(
-        library.add, body.cad_id, body.category, points, body.symmetry_classes, body.source
-    )
-    response.status_code = 201 if out.created else 200
-    return ModelWritten(
-        **_info(out.model).model_dump(),
-        result="created" if out.created else "replaced",
-        category_created=out.category_created,
-    )
+    tags = None if if_match is None else parse_if_match(if_match)
+
+    def write() -> Answer:
+        out = library.add(
+            body.cad_id, body.category, points, body.symmetry_classes, body.source, tags
+        )
+        written = ModelWritten(
+            **_info(out.model).model_dump(),
+            result="created" if out.created else "replaced",
+            category_created=out.category_created,
+        )
+        status = 201 if out.created else 200
+        return Answer(status, written.model_dump_json().encode(), {"ETag": _etag(out.model)})
+
+    if idempotency_key is None:
+        answer, replayed = await run_in_threadpool(write), False
+    else:
+        key = check_key(idempotency_key)
+        fields = body.model_dump(exclude={"points"}) | {"if_match": if_match}
+        digest = request_hash(fields, points)
+        answer, replayed = await run_in_threadpool(library.once, key, digest, write)
+    headers = answer.headers | ({REPLAYED_HEADER: "true"} if replayed else {})
+    return Response(answer.body, answer.status, headers=headers, media_type="application/json")
 
 
 @router.delete(
-    "/models/{cad_id}", status_code=204, dependencies=WRITE, responses=_errors(401, 403, 404, 409)
+    "/models/{cad_id}",
+    status_code=204,
+    dependencies=WRITE,
+    responses=_errors(401, 403, 404, 409, 412),
 )
-def delete_model(cad_id: str, library: LibraryDep, category: CategoryQuery = None) -> Response:
-    """Remove a model; removing the last model of a category removes the category."""
-    library.delete(cad_id, category)
+def delete_model(
+    cad_id: str,
+    library: LibraryDep,
+    category: CategoryQuery = None,
+    if_match: IfMatchHeader = None,
+) -> Response:
+    """Remove a model; removing the last model of a category removes the category. A model
+    that is absent is a 404, If-Match or not (RFC 9110 13.2.1: a request that fails without its
+    preconditions fails the same with them)."""
+    tags = None if if_match is None else parse_if_match(if_match)
+    library.delete(cad_id, category, tags)
     return Response(status_code=204)

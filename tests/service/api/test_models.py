@@ -140,6 +140,7 @@ def test_paging_covers_every_model_once_in_order(client):
         "source": first["source"],
         "n_points": first["n_points"],
         "symmetry_classes": None,
+        "version": 1,
     }
     tables = client.get("/models", params={"category": "table", "limit": 3}).json()
     assert tables["total"] == 8 and [m["category"] for m in tables["models"]] == ["table"] * 3
@@ -239,6 +240,7 @@ def test_the_index_on_disk_is_what_the_api_lists_and_survives_a_restart(client, 
             "source": cat.get(i).source,
             "n_points": len(cat.get(i).xyz),
             "symmetry_classes": cat.get(i).symmetry_classes,
+            "version": cat.get(i).version,
         }
         for name, cat in disk.items()
         for i in cat.cad_ids

@@ -72,11 +72,11 @@ ENV CORSAIR_INDEX_DIR=/data/index \
 
 USER corsair
 WORKDIR /home/corsair
-# The compiled kernels (numba: the registration engine's, the shared geometry's, the cell grid's, the scale search's, the encoder's inputs
+# The compiled kernels (numba: the registration engine's, the shared geometry's, the cell grid's, the re-ranking's and the scale search's, the encoder's inputs
 # and kernel maps), compiled once here into NUMBA_CACHE_DIR: containers load them at start-up
 # instead of compiling them (about 30 s). As the service user: numba uses a cache folder only
 # where it can write.
-RUN python -c "import service.geometry.kernels, service.registration.kernels.ransac, service.registration.kernels.matching, service.registration.kernels.icp, service.features.invariants, service.features.kernel_maps, service.retrieval.scale_search"
+RUN python -c "import service.geometry.kernels, service.registration.kernels.ransac, service.registration.kernels.matching, service.registration.kernels.icp, service.features.invariants, service.features.kernel_maps, service.retrieval.kernels, service.retrieval.scale_search"
 # The demo CAD catalog, built by the project's own command at image build time (~12 s).
 RUN corsair index demo --out /data/index
 

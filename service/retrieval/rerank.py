@@ -21,6 +21,9 @@ over the pool so that neither needs units:
 A partial view makes the model -> query term large for every model alike (the model's hidden
 side has no query point near it; truncation bounds it), and the descriptor term keeps its vote.
 Measured on leave-one-out over the eval database: docs/evaluation.md, "Re-ranking retrieval".
+
+`aligned_chamfer` scores one model; `ShapeReranker.rerank` scores the whole shortlist in one
+compiled call (aligned.py), with the same values to the bit.
 """
 
 from __future__ import annotations
@@ -31,13 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.features.base import Features
-from service.geometry.distance import DistanceField, NearestPoint
+from service.geometry.distance import DistanceField
 from service.geometry.rigid import principal_axes_poses, principal_frame, yaw_poses
 from service.model_cache import ModelCache
+from service.retrieval.aligned import QueryField, aligned_chamfers, shortlist_poses
 from service.retrieval.scale_search import best_scale
 
 QUERY_CELL = 2.0  # the query's field step, in model-field cells: built per request, so coarse
-# At most this many nodes in the query's field (about 20 ms to fill); a query far larger than the
+# At most this many nodes in the query's field (aligned.QueryField); a query far larger than the
 # category's models (wrong units) gets a coarser field instead of an unbounded one.
 QUERY_FIELD_NODES = 100_000
 BACKWARD_POSES = 6  # of the poses, those that get the model -> query term too
@@ -106,12 +110,12 @@ class ShapeReranker:
         if not fields:
             return np.arange(0), np.zeros(0)
         query_field, frame, query_sub = self._query_side(query, fields[0])
-
-        def chamfer_to(model: Features, field: DistanceField) -> float:
-            cad_sub, poses = self._poses(query, model, frame, up)
-            return aligned_chamfer(query_sub, query_field, cad_sub, field, *poses)
-
-        chamfer = np.array([chamfer_to(m, f) for m, f in zip(models, fields, strict=True)])
+        # aligned_chamfer of every model, in one compiled call (aligned.py; the same values).
+        cad_frames, cad_subs = zip(*(self._model(m) for m in models), strict=True)
+        rot, trans = shortlist_poses(query.xyz, frame, cad_frames, up, UP_YAWS)
+        chamfer = aligned_chamfers(
+            query_sub, query_field, cad_subs, fields, rot, trans, BACKWARD_POSES
+        )
         return self._fused(chamfer, distances), chamfer
 
     def rerank_scaled(
@@ -141,7 +145,7 @@ class ShapeReranker:
         cell, truncate = model_field.cell, model_field.truncate
         volume = np.prod(np.ptp(query.xyz, axis=0) + 2 * truncate)
         cell = max(QUERY_CELL * cell, float(np.cbrt(volume / QUERY_FIELD_NODES)))
-        query_field = DistanceField(query.xyz, NearestPoint(query.xyz), cell, truncate)
+        query_field = QueryField(query.xyz, cell, truncate)
         query_sub = spread_subsample(query.xyz, self.params.points)
         return query_field, principal_frame(query.xyz), query_sub
 

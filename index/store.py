@@ -27,6 +27,7 @@ import fcntl
 import json
 import secrets
 import shutil
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -84,8 +85,38 @@ class CategoryData:
     scale: float = 1.0
 
 
+class _Rows:
+    """The global descriptors of one category's snapshots, in one FAISS index that only grows:
+    row r (FAISS label r) is `cad_ids[r]`. A delta appends a row; a snapshot (CategoryIndex)
+    searches only the rows it holds (its `live` bitmap), so rows appended after it and rows it
+    dropped are invisible to it. Shared by the snapshots built from one another by deltas;
+    `lock` keeps an append from reallocating the index under a search."""
+
+    def __init__(self, faiss_index: faiss.Index, cad_ids: list[str]):
+        self.faiss = faiss_index
+        self.cad_ids = cad_ids  # append-only, like the index
+        self.lock = threading.Lock()
+
+    @classmethod
+    def of(cls, models) -> "_Rows":
+        flat = faiss.IndexFlatL2(len(models[0].global_))
+        flat.add(np.stack([m.global_ for m in models]).astype(np.float32))
+        return cls(flat, [m.cad_id for m in models])
+
+    def append(self, model: CadModel) -> int:
+        with self.lock:
+            row = self.faiss.ntotal
+            self.faiss.add(model.global_.reshape(1, -1).astype(np.float32))
+            self.cad_ids.append(model.cad_id)
+        return row
+
+
 class CategoryIndex:
-    """The models of one category and nearest-neighbour search over their global descriptors."""
+    """The models of one category and nearest-neighbour search over their global descriptors.
+
+    Never changed once built: `with_model` and `without` return a new snapshot that shares the
+    unchanged rows (a delta; _Rows), and a request that holds this one keeps seeing exactly its
+    models."""
 
     def __init__(self, data: CategoryData, faiss_index=None):
         if not data.models:
@@ -95,38 +126,123 @@ class CategoryIndex:
         self.extractor = data.extractor
         self.scale = data.scale
         self._models = {m.cad_id: m for m in data.models}
-        self._ids = [m.cad_id for m in data.models]
         if faiss_index is None:
-            faiss_index = faiss.IndexFlatL2(len(data.models[0].global_))
-            faiss_index.add(np.stack([m.global_ for m in data.models]).astype(np.float32))
-        self._faiss = faiss_index
+            self._rows = _Rows.of(data.models)
+        else:
+            self._rows = _Rows(faiss_index, [m.cad_id for m in data.models])
+        self._row = {m.cad_id: r for r, m in enumerate(data.models)}  # cad_id -> its row
+        self._live: np.ndarray | None = None  # None: rows 0..len-1, all of them live
 
     def __len__(self) -> int:
-        return len(self._ids)
+        return len(self._models)
 
     def __contains__(self, cad_id: str) -> bool:
         return cad_id in self._models
 
     @property
     def cad_ids(self) -> list[str]:
-        return list(self._ids)
+        return list(self._models)
+
+    @property
+    def data(self) -> CategoryData:
+        return CategoryData(
+            self.category, self.symmetry_classes, self.extractor,
+            tuple(self._models.values()), self.scale,
+        )  # fmt: skip
 
     def get(self, cad_id: str) -> CadModel:
         return self._models[cad_id]
 
     def search(self, descriptor: np.ndarray, k: int) -> list[tuple[str, float]]:
         """The k models nearest to descriptor (D,), as (cad_id, L2 distance), nearest first."""
-        k = min(k, len(self._ids))
-        sq_dist, idx = self._faiss.search(descriptor.reshape(1, -1).astype(np.float32), k)
+        k = min(k, len(self._models))
+        query = descriptor.reshape(1, -1).astype(np.float32)
+        with self._rows.lock:
+            if self._live is None and self._rows.faiss.ntotal == len(self._models):
+                sq_dist, idx = self._rows.faiss.search(query, k)
+            else:
+                live = self._bitmap()
+                sel = faiss.IDSelectorBitmap(len(live), faiss.swig_ptr(live))
+                params = faiss.SearchParameters()
+                params.sel = sel
+                sq_dist, idx = self._rows.faiss.search(query, k, params=params)
         pairs = zip(sq_dist[0], idx[0], strict=True)
-        return [(self._ids[i], float(np.sqrt(max(d, 0.0)))) for d, i in pairs]
+        ids = self._rows.cad_ids
+        return [(ids[i], float(np.sqrt(max(d, 0.0)))) for d, i in pairs if i >= 0]
+
+    def with_model(self, model: CadModel) -> "CategoryIndex":
+        """A new snapshot with `model` added, or replacing the model of its cad_id (which keeps
+        its place); this one is unchanged. O(1) in FAISS (one row appended) and a copy of the
+        model table; rebuilt from the live models when most rows are dead."""
+        if model.category != self.category:
+            raise ValueError(f"model {model.cad_id!r} is not of category {self.category!r}")
+        ref = next(iter(self._models.values()))
+        if (model.global_.shape, model.local.shape[1:]) != (ref.global_.shape, ref.local.shape[1:]):
+            raise ValueError(f"model {model.cad_id!r}: features of other sizes than the category's")
+        new = self._copy()
+        new._models[model.cad_id] = model
+        live = self._bitmap()
+        old = new._row.get(model.cad_id)
+        if old is not None:
+            _clear(live, old)
+        row = self._rows.append(model)
+        new._row[model.cad_id] = row
+        new._live = _set(live, row)
+        return new._compacted()
+
+    def without(self, cad_id: str) -> "CategoryIndex | None":
+        """A new snapshot without `cad_id` (KeyError if absent); None when it was the last."""
+        if cad_id not in self._models:
+            raise KeyError(f"cad_id {cad_id!r} is not in category {self.category!r}")
+        if len(self._models) == 1:
+            return None
+        new = self._copy()
+        del new._models[cad_id]
+        new._live = self._bitmap()
+        _clear(new._live, new._row.pop(cad_id))
+        return new._compacted()
+
+    def _copy(self) -> "CategoryIndex":
+        new = object.__new__(CategoryIndex)
+        new.__dict__.update(self.__dict__)
+        new._models, new._row = dict(self._models), dict(self._row)
+        return new
+
+    def _bitmap(self) -> np.ndarray:
+        """A copy of this snapshot's live rows, a little-endian bitmap (FAISS's
+        IDSelectorBitmap); None stands for rows 0 to len - 1."""
+        if self._live is not None:
+            return self._live.copy()
+        bits = np.zeros(-(-len(self._models) // 8) * 8, dtype=bool)
+        bits[: len(self._models)] = True
+        return np.packbits(bits, bitorder="little")
+
+    def _compacted(self) -> "CategoryIndex":
+        """Itself, or the same models on fresh rows once dead rows outnumber the live ones."""
+        if self._rows.faiss.ntotal <= 2 * len(self._models) + 64:
+            return self
+        return CategoryIndex(self.data)
+
+
+def _clear(bitmap: np.ndarray, row: int) -> None:
+    bitmap[row >> 3] &= np.uint8(~(1 << (row & 7)) & 0xFF)
+
+
+def _set(bitmap: np.ndarray, row: int) -> np.ndarray:
+    """bitmap with `row` set, grown to hold it."""
+    if (row >> 3) >= len(bitmap):
+        bitmap = np.concatenate([bitmap, np.zeros((row >> 3) + 1 - len(bitmap), np.uint8)])
+    bitmap[row >> 3] |= np.uint8(1 << (row & 7))
+    return bitmap
 
 
 class CadIndex:
-    """All categories of one index folder, loaded in memory."""
+    """All categories of one catalog, loaded in memory; `seq`: the catalog's last write that
+    it holds (0: unknown)."""
 
-    def __init__(self, categories: dict[str, CategoryIndex]):
+    def __init__(self, categories: dict[str, CategoryIndex], seq: int = 0):
         self.categories = categories
+        self.seq = seq
 
     @classmethod
     def load(cls, index_dir: Path | str) -> "CadIndex":
@@ -136,7 +252,7 @@ class CadIndex:
             name: CategoryIndex(*_read_folder(index_dir / entry["dir"]))
             for name, entry in sorted(manifest["categories"].items())
         }
-        return cls(cats)
+        return cls(cats, manifest.get("seq", 1))
 
 
 def read_category(index_dir: Path | str, category: str) -> CategoryData:
@@ -220,7 +336,7 @@ def _write_category_folder(folder: Path, data: CategoryData) -> None:
     }
     np.save(folder / "points.npy", np.concatenate([m.xyz for m in data.models]).astype(np.float32))
     np.save(folder / "local.npy", np.concatenate([m.local for m in data.models]).astype(np.float32))
-    faiss.write_index(CategoryIndex(data)._faiss, str(folder / "global.faiss"))
+    faiss.write_index(_Rows.of(data.models).faiss, str(folder / "global.faiss"))
     (folder / "meta.json").write_text(json.dumps(meta, indent=2))
     fsync_files(folder)  # make the data durable before the manifest points at it
     fsync_dir(folder.parent)  # and the folder's own entry

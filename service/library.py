@@ -1,13 +1,15 @@
 """The CAD library as a service: list, read, add or replace, and delete models, without the web.
 
-A write encodes the model, persists its category atomically (index/store.py: a crash mid-write
-leaves the previous index loadable) and only then swaps the pipeline's in-memory index for a new
-one. A CategoryIndex is never changed in place, so requests in flight keep their snapshot. Writers
-in this process are serialised by a lock; index/store.py flocks against other processes.
+A write encodes the model, persists it through the catalog store (index/stores.py: the index
+folder, or PostgreSQL) and only then swaps the pipeline's in-memory index for a new one: with the
+folder store, the category as written; with PostgreSQL, the old one with this model added or
+removed (a delta, service/reload.py Deltas). A CategoryIndex is never changed in place, so
+requests in flight keep their snapshot. Writers in this process are serialised by a lock; the
+store serialises them across processes (an flock, or PostgreSQL's advisory lock).
 
-Every write stores a new version of its model (index/store.py); a write's If-Match
-(service/versions.py) is checked by the store against the model on disk, under its lock, so a
-write by another replica that this one has not loaded yet still fails the check.
+Every write stores a new version of its model; a write's If-Match (service/versions.py) is
+checked by the store against the stored model, under its lock, so a write by another replica
+that this one has not loaded yet still fails the check.
 """
 
 import re
@@ -16,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from index import store
-from index.idempotency import Answer, AnswerStore, KeyReused
+from index.idempotency import Answer, KeyReused
 from index.store import CadIndex, CadModel, CategoryIndex, VersionMismatch
+from index.stores import CatalogStore, Deleted, Upserted, open_store
 from service.errors import (
     Conflict,
     IdempotencyKeyReused,
@@ -31,6 +33,7 @@ from service.errors import (
 from service.features.base import FeatureExtractor, category_scale
 from service.pipeline import Pipeline
 from service.pointcloud.validation import as_points
+from service.reload import Deltas
 from service.versions import IfMatchTags, etag, versions
 
 # cad_ids and category names become file and folder names: no separators, no leading dot.
@@ -57,19 +60,28 @@ class ModelWrite:
 
 
 class CadLibrary:
-    """Reads and writes the CAD models of `pipeline`'s index folder, `settings.index_dir`."""
+    """Reads and writes the CAD models of `pipeline`'s catalog through `store` (default: the
+    one `settings.catalog_location` names, opened here and closed by close())."""
 
-    def __init__(self, pipeline: Pipeline):
+    def __init__(
+        self, pipeline: Pipeline, store: CatalogStore | None = None, deltas: Deltas | None = None
+    ):
         self.pipeline = pipeline
         # Shared with the reload watcher: a reload never swaps in an index older than a write.
         self._lock = pipeline.write_lock
         settings = pipeline.settings
-        # Beside the categories, in a folder without a "." (index/store.py removes those).
-        self.answers = AnswerStore(
-            settings.index_dir / "idempotency",
+        self._owns_store = store is None
+        self.store = store or open_store(
+            settings.catalog_location,
             ttl_s=settings.idempotency.ttl_s,
             max_keys=settings.idempotency.max_keys,
         )
+        # Applies this library's writes and the change feed's (service/reload.py) alike.
+        self.deltas = deltas or Deltas(pipeline)
+
+    def close(self) -> None:
+        if self._owns_store:
+            self.store.close()
 
     def models(self, category: str | None = None) -> list[CadModel]:
         """Every model (of `category`, when given), ordered by category then cad_id."""
@@ -112,32 +124,51 @@ class CadLibrary:
         matching = self.pipeline.settings.matching
         g = matching.symmetry_classes.get(category, matching.default_symmetry_classes)
         with self._lock:
-            # An existing category keeps its scale; a new one takes this model's.
-            current = self.pipeline.index.categories.get(category)
-            try:
-                scale = current.scale if current is not None else category_scale([xyz])
-            except ValueError as exc:  # every point at one spot: no size to scale by
-                raise InvalidPointCloud(f"points: {exc}") from None
             extractor = self.pipeline.extractor_for(category)
-            model = self._encode(extractor, cad_id, category, xyz / scale, symmetry_classes, source)
-            try:
-                data, replaced = store.upsert_models(
-                    self.pipeline.settings.index_dir,
-                    category,
-                    (model,),
-                    symmetry_classes=g if symmetry_classes is None else symmetry_classes,
-                    extractor=extractor.describe(),
-                    scale=scale,
-                    if_match=versions(if_match, category, cad_id),
+            # An existing category keeps its scale; a new one takes this model's. A category
+            # this replica has not seen yet may exist in the store (another replica's): its
+            # stored scale, and when another replica created it just now, the write is
+            # encoded again at the scale that replica stored.
+            current = self.pipeline.index.categories.get(category)
+            scale = current.scale if current is not None else self._stored_scale(category)
+            for last_try in (current is not None, True):
+                if scale is None:
+                    try:
+                        scale = category_scale([xyz])
+                    except ValueError as exc:  # every point at one spot: no size to scale by
+                        raise InvalidPointCloud(f"points: {exc}") from None
+                model = self._encode(
+                    extractor, cad_id, category, xyz / scale, symmetry_classes, source
                 )
-            except VersionMismatch as exc:
-                raise _precondition_failed(exc) from None
-            except ValueError as exc:  # the category on disk holds other features
-                raise IndexMismatch(str(exc)) from None
-            category_created = category not in self.pipeline.index.categories
-            self._swap(category, CategoryIndex(data))
-        written = next(m for m in data.models if m.cad_id == cad_id)  # with its version
-        return ModelWrite(written, not replaced, category_created)
+                try:
+                    out = self.store.upsert(
+                        model,
+                        symmetry_classes=g if symmetry_classes is None else symmetry_classes,
+                        extractor=extractor.describe(),
+                        scale=scale,
+                        if_match=versions(if_match, category, cad_id),
+                    )
+                    break
+                except VersionMismatch as exc:
+                    raise _precondition_failed(exc) from None
+                except ValueError as exc:  # the stored category holds other features
+                    stored = None if last_try else self._stored_scale(category)
+                    if stored is None or np.isclose(stored, scale, rtol=1e-9):
+                        raise IndexMismatch(str(exc)) from None
+                    scale = stored
+            self._apply_upsert(out)
+        return ModelWrite(out.model, out.created, out.category_created)
+
+    def _stored_scale(self, category: str) -> float | None:
+        header = self.store.category_header(category)
+        return None if header is None else float(header[2])
+
+    def _apply_upsert(self, out: Upserted) -> None:
+        if out.category is not None:  # the folder store: the whole category as written
+            self._swap(out.category.category, CategoryIndex(out.category))
+        else:  # a delta; a category new to this replica takes its stored G and scale
+            category = out.model.category
+            self.deltas.upserted(out.model, out.seq, lambda: self.store.category_header(category))
 
     @staticmethod
     def _encode(
@@ -164,24 +195,27 @@ class CadLibrary:
         with self._lock:
             category = self._find(self.pipeline.index, cad_id, category).category
             try:
-                data = store.delete_model(
-                    self.pipeline.settings.index_dir,
-                    category,
-                    cad_id,
-                    if_match=versions(if_match, category, cad_id),
+                out = self.store.delete(
+                    category, cad_id, if_match=versions(if_match, category, cad_id)
                 )
             except VersionMismatch as exc:
                 raise _precondition_failed(exc) from None
             except KeyError:  # another process removed it first
                 raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}") from None
-            self._swap(category, None if data is None else CategoryIndex(data))
+            self._apply_delete(out)
         return category
+
+    def _apply_delete(self, out: Deleted) -> None:
+        if self.store.feed == "poll":  # the folder store: the category as written, or none
+            self._swap(out.category, None if out.data is None else CategoryIndex(out.data))
+        else:
+            self.deltas.deleted(out.category, out.cad_id, out.seq)
 
     def once(self, key: str, request: str, write: Callable[[], Answer]) -> tuple[Answer, bool]:
         """`write()`'s answer, or the one remembered for `key` (and True: replayed) when it was
         first used for the same `request` hash (index/idempotency.py)."""
         try:
-            return self.answers.run(key, request, write)
+            return self.store.once(key, request, write)
         except KeyReused as exc:
             raise IdempotencyKeyReused(f"{exc}; send a fresh key for a new upload") from None
 
@@ -205,10 +239,7 @@ class CadLibrary:
 
     def _swap(self, category: str, cat: CategoryIndex | None) -> None:
         """Serve a new CadIndex with `category` replaced (or removed, when cat is None)."""
-        cats = {k: v for k, v in self.pipeline.index.categories.items() if k != category}
-        if cat is not None:
-            cats[category] = cat
-        self.pipeline.swap_index(CadIndex(dict(sorted(cats.items()))))
+        self.deltas.swap(category, cat)
 
 
 def _precondition_failed(exc: VersionMismatch) -> PreconditionFailed:

@@ -11,6 +11,7 @@ from functools import partial
 import numpy as np
 
 from index.store import CadIndex, CategoryIndex
+from index.stores import load_catalog
 from service.errors import (
     IndexMismatch,
     InvalidRequest,
@@ -113,7 +114,7 @@ class Pipeline(ScaleEstimation):
 
     @classmethod
     def from_settings(cls, settings: Settings) -> "Pipeline":
-        index = CadIndex.load(settings.index_dir)
+        index = load_catalog(settings.catalog_location)
         return cls(index, get_extractors(settings), get_engine(settings), settings)
 
     def swap_index(self, index: CadIndex) -> None:

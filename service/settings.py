@@ -151,6 +151,15 @@ class IdempotencySettings(BaseModel):
     max_keys: PositiveInt = 10_000  # beyond this, the oldest keys are forgotten first
 
 
+class CatalogSettings(BaseModel):
+    """Where the CAD catalog is stored (index/stores.py). `url`: a postgresql:// URL (the
+    catalog in PostgreSQL, shared by replicas on any host), or a folder path; unset: the index
+    folder `index_dir`. Keep a password out of the URL (`corsair config` prints it): libpq reads
+    PGPASSWORD or ~/.pgpass."""
+
+    url: str | None = None
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CORSAIR_", env_nested_delimiter="__")
 
@@ -168,6 +177,7 @@ class Settings(BaseSettings):
     quality: QualitySettings = QualitySettings()
     limits: LimitSettings = LimitSettings()
     idempotency: IdempotencySettings = IdempotencySettings()
+    catalog: CatalogSettings = CatalogSettings()  # CORSAIR_CATALOG__URL
     # CORSAIR_API_KEY: when set, writes (POST/DELETE /models) need the header X-API-Key.
     api_key: SecretStr | None = None
     # CORSAIR_PROTECT: what else needs the key. "writes": only POST/DELETE /models; "models":
@@ -214,6 +224,12 @@ class Settings(BaseSettings):
                 "no CORSAIR_API_KEY is set"
             )
         return self
+
+    @property
+    def catalog_location(self) -> str:
+        """The catalog's store: CORSAIR_CATALOG__URL (a postgresql:// URL or a folder), else
+        index_dir."""
+        return self.catalog.url or str(self.index_dir)
 
     def key_required(self, scope: Literal["writes", "models", "all", "metrics"]) -> bool:
         """Whether the endpoints of `scope` need X-API-Key: "writes" (POST/DELETE /models),

@@ -1,6 +1,7 @@
 """The CAD catalog in PostgreSQL, the system of record when the catalog outgrows one machine.
 
-Not yet used by the service. `connect(url)` gives a PostgresCatalog: writes of one model at a
+The service serves it through index/stores.py's PostgresStore when CORSAIR_CATALOG__URL is a
+postgresql:// URL. `connect(url)` gives a PostgresCatalog: writes of one model at a
 time (O(1) in the catalog size, versioned, with If-Match and idempotency keys), reads as
 index.store's records (`load`, `read_category`), or the descriptors alone with arrays fetched on
 demand (`descriptors`, `model`), and a change feed (`changes_since`, `listen`: NOTIFY on CHANNEL).

@@ -15,7 +15,7 @@ from index.postgres.errors import ModelNotFound, UnknownCategory
 from index.postgres.listen import Change, ChangeListener
 from index.postgres.schema import migrate
 from index.postgres.writes import CategoryHeader, DeleteResult, UpsertResult
-from index.store import CadIndex, CadModel, CategoryData, CategoryIndex
+from index.store import CadIndex, CadModel, CategoryData, CategoryIndex, IfMatch
 
 IDEMPOTENCY_TTL_S = 24 * 3600.0  # longer than any client's retries of one request
 # A write that PostgreSQL aborted to break a deadlock or a serialisation conflict is safe to run
@@ -24,7 +24,7 @@ _RETRIED = (pg_errors.DeadlockDetected, pg_errors.SerializationFailure)
 _ATTEMPTS = 3
 _MODEL_COLUMNS = (
     "category, cad_id, source, symmetry_classes, xyz, xyz_shape, xyz_dtype,"
-    " local, local_shape, local_dtype, global_, global_shape, global_dtype"
+    " local, local_shape, local_dtype, global_, global_shape, global_dtype, version"
 )
 _CATEGORY_COLUMNS = "name, symmetry_classes, extractor, scale"
 T = TypeVar("T")
@@ -38,7 +38,8 @@ class CatalogSnapshot:
     categories: dict[str, CategoryData]
 
     def to_index(self) -> CadIndex:
-        return CadIndex({n: CategoryIndex(d) for n, d in sorted(self.categories.items())})
+        cats = {n: CategoryIndex(d) for n, d in sorted(self.categories.items())}
+        return CadIndex(cats, self.seq)
 
 
 @dataclass(frozen=True)
@@ -98,17 +99,17 @@ class PostgresCatalog:
         symmetry_classes: int,
         extractor: dict,
         scale: float = 1.0,
-        if_match: int | None = None,
+        if_match: IfMatch | int = None,
         idempotency_key: str | None = None,
     ) -> UpsertResult:
         """Add `model` to its category, or replace the model of that cad_id, in one transaction.
 
         A missing category is created with `symmetry_classes`, `extractor` and `scale`; an
         existing one keeps its own and must agree on extractor identity, feature sizes and scale
-        (else CategoryMismatch, a ValueError). `if_match`: the version the model must be at
-        (VersionMismatch if it is not, or is absent). `idempotency_key`: a replay of the same
-        request returns the first result and writes nothing; other content under the same key
-        is an IdempotencyConflict.
+        (else CategoryMismatch, a ValueError). `if_match`: the version the model must be at, a
+        set of versions, or "*" (it must exist): VersionMismatch if it is not, or is absent.
+        `idempotency_key`: a replay of the same request returns the first result and writes
+        nothing; other content under the same key is an IdempotencyConflict.
         """
         codec.check_model(model)
         header = CategoryHeader(
@@ -123,7 +124,9 @@ class PostgresCatalog:
             idempotency = (idempotency_key, request, IDEMPOTENCY_TTL_S)
         return self._write(lambda conn: writes.upsert(conn, model, header, if_match, idempotency))
 
-    def delete_model(self, category: str, cad_id: str, if_match: int | None = None) -> DeleteResult:
+    def delete_model(
+        self, category: str, cad_id: str, if_match: IfMatch | int = None
+    ) -> DeleteResult:
         """Remove one model (ModelNotFound if absent; VersionMismatch if `if_match` is not its
         version); removing a category's last model removes the category."""
         return self._write(lambda conn: writes.delete(conn, category, cad_id, if_match))
@@ -198,6 +201,31 @@ class PostgresCatalog:
             raise ModelNotFound(f"cad_id {cad_id!r} is not in category {category!r}")
         return _model(row)
 
+    def model_and_category(self, category: str, cad_id: str) -> tuple[CadModel, tuple] | None:
+        """One model with its arrays and its category's (symmetry_classes, extractor, scale),
+        from one snapshot, as they are now; None if the model is absent."""
+        with self._pool.connection() as conn:
+            _begin_snapshot(conn)
+            with conn.cursor(binary=True) as cur:
+                cur.execute(
+                    f"SELECT {_MODEL_COLUMNS} FROM models WHERE category = %s AND cad_id = %s",
+                    (category, cad_id),
+                )
+                row = cur.fetchone()
+            if row is None:
+                return None
+            _, g, extractor, scale = _category_row(conn, category)
+        return _model(row), (g, extractor, scale)
+
+    def category_header(self, category: str) -> tuple | None:
+        """(symmetry_classes, extractor, scale) of `category`; None if there is none such."""
+        with self._pool.connection() as conn:
+            row = conn.execute(
+                "SELECT symmetry_classes, extractor, scale FROM categories WHERE name = %s",
+                (category,),
+            ).fetchone()
+        return None if row is None else tuple(row)
+
     def version(self, category: str, cad_id: str) -> int | None:
         """The model's current version, None if absent."""
         with self._pool.connection() as conn:
@@ -260,4 +288,4 @@ def _category_data(head: tuple, models: Iterable[CadModel]) -> CategoryData:
 def _model(row: tuple) -> CadModel:
     category, cad_id, source, g = row[:4]
     xyz, local, global_ = (codec.decode(*row[i : i + 3]) for i in (4, 7, 10))
-    return CadModel(cad_id, category, source, xyz, local, global_, g)
+    return CadModel(cad_id, category, source, xyz, local, global_, g, int(row[13]))

@@ -6,19 +6,23 @@ subclass KeyError, as index.store raises for the same cases, so callers written 
 store map them the same way.
 """
 
+from index import store
+
 
 class CatalogError(Exception):
     """Base of the catalog's own errors."""
 
 
-class VersionMismatch(CatalogError):
-    """The model's current version is not the one the writer said it changes (If-Match)."""
+class VersionMismatch(CatalogError, store.VersionMismatch):
+    """The model's current version is not the one the writer said it changes (If-Match).
+    An index.store.VersionMismatch, whose `current` is `actual` here."""
 
-    def __init__(self, category: str, cad_id: str, expected: int, actual: int | None):
+    def __init__(self, category: str, cad_id: str, expected: object, actual: int | None):
         self.category, self.cad_id = category, cad_id
-        self.expected, self.actual = expected, actual
+        self.expected, self.actual, self.current = expected, actual, actual
         now = "is absent" if actual is None else f"is at version {actual}"
-        super().__init__(f"model {cad_id!r} of category {category!r} {now}, not version {expected}")
+        wanted = f"version {expected}" if isinstance(expected, int) else f"If-Match {expected!r}"
+        Exception.__init__(self, f"model {cad_id!r} of category {category!r} {now}, not {wanted}")
 
 
 class IdempotencyConflict(CatalogError):

@@ -28,7 +28,7 @@ from index.postgres.errors import (
     VersionMismatch,
 )
 from index.postgres.listen import Change, notify
-from index.store import EXTRACTOR_IDENTITY, CadModel
+from index.store import EXTRACTOR_IDENTITY, CadModel, IfMatch
 
 WRITE_LOCK = 0x636F_7273_0002
 
@@ -63,7 +63,7 @@ def upsert(
     conn: psycopg.Connection,
     model: CadModel,
     header: CategoryHeader,
-    if_match: int | None,
+    if_match: IfMatch | int,
     idempotency: tuple[str, str, float] | None,  # (key, request hash, time to live in s)
 ) -> UpsertResult:
     """Add or replace `model`; the caller commits."""
@@ -74,8 +74,7 @@ def upsert(
     category_created = _hold_category(conn, model.category, header)
     conn.execute("SELECT pg_advisory_xact_lock(%s)", (WRITE_LOCK,))
     current = _version(conn, model.category, model.cad_id)
-    if if_match is not None and current != if_match:
-        raise VersionMismatch(model.category, model.cad_id, if_match, current)
+    _check_if_match(if_match, model.category, model.cad_id, current)
     change = _record(conn, model.category, model.cad_id, "upsert", None)
     _write_model(conn, model, change.seq)
     notify(conn, change)
@@ -89,7 +88,7 @@ def upsert(
 
 
 def delete(
-    conn: psycopg.Connection, category: str, cad_id: str, if_match: int | None
+    conn: psycopg.Connection, category: str, cad_id: str, if_match: IfMatch | int
 ) -> DeleteResult:
     """Remove one model, and its category with its last model; the caller commits."""
     held = conn.execute(
@@ -101,8 +100,7 @@ def delete(
     current = _version(conn, category, cad_id)
     if current is None:
         raise ModelNotFound(f"cad_id {cad_id!r} is not in category {category!r}")
-    if if_match is not None and current != if_match:
-        raise VersionMismatch(category, cad_id, if_match, current)
+    _check_if_match(if_match, category, cad_id, current)
     conn.execute("DELETE FROM models WHERE category = %s AND cad_id = %s", (category, cad_id))
     change = _record(conn, category, cad_id, "delete", current)
     left = conn.execute("SELECT 1 FROM models WHERE category = %s LIMIT 1", (category,)).fetchone()
@@ -110,6 +108,19 @@ def delete(
         conn.execute("DELETE FROM categories WHERE name = %s", (category,))
     notify(conn, change)
     return DeleteResult(current, left is None, change.seq)
+
+
+def _check_if_match(if_match: IfMatch | int, category: str, cad_id: str, current: int | None):
+    """VersionMismatch unless the model's `current` version (None: absent) satisfies
+    `if_match`: a version, a set of versions, or "*" (it exists); None: no condition."""
+    if if_match is None:
+        return
+    if isinstance(if_match, int):
+        ok = current == if_match
+    else:
+        ok = current is not None and (if_match == "*" or current in if_match)
+    if not ok:
+        raise VersionMismatch(category, cad_id, if_match, current)
 
 
 def _claim(conn: psycopg.Connection, key: str, request: str, ttl_s: float) -> dict | None:

@@ -1,11 +1,14 @@
 """Versions, ETags, If-Match and Idempotency-Key of POST/DELETE /models, on a private copy of
-the small index: the exact codes, headers and bodies, and what reaches the disk."""
+the small index in each store (a folder, PostgreSQL; tests/service/conftest.py): the exact
+codes, headers and bodies, and what reaches the store."""
 
 import hashlib
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
+import psycopg
 import pytest
 from fastapi.testclient import TestClient
 
@@ -19,14 +22,19 @@ def index_dir(small_index, tmp_path):
     return shutil.copytree(small_index, tmp_path / "index")
 
 
-def _client(index_dir, **settings) -> TestClient:
-    limits = {"min_points": 32, "max_points": 20_000}
-    return TestClient(create_app(Settings(index_dir=index_dir, limits=limits, **settings)))
+def _client(location, raise_server_exceptions=True, **settings) -> TestClient:
+    """A client of the catalog at `location` (a folder or a postgresql:// URL)."""
+    settings.setdefault("limits", {"min_points": 32, "max_points": 20_000})
+    if str(location).startswith("postgresql://"):
+        config = Settings(catalog={"url": location}, **settings)
+    else:
+        config = Settings(index_dir=location, **settings)
+    return TestClient(create_app(config), raise_server_exceptions=raise_server_exceptions)
 
 
 @pytest.fixture
-def client(index_dir):
-    with _client(index_dir, api_key=None) as c:
+def client(catalog):
+    with _client(catalog, api_key=None) as c:
         yield c
 
 
@@ -45,8 +53,18 @@ def _error(response, status, code, message):
     assert (error["type"], error["message"]) == (code, message)
 
 
-def _snapshot(folder):
-    """Every file and folder under `folder`: path, mtime and content hash."""
+def _snapshot(location):
+    """What the store holds. A folder: every file and folder under it, with its mtime and
+    content hash; a database: every model's version and every change and idempotency key."""
+    if str(location).startswith("postgresql://"):
+        with psycopg.connect(location) as conn:
+            return [
+                conn.execute(f"SELECT {cols} FROM {table} ORDER BY 1, 2").fetchall()
+                for table, cols in (("models", "category, cad_id, version, updated_at"),
+                                    ("changes", "seq, cad_id, kind, version"),
+                                    ("idempotency", "key, request_hash, result"))
+            ]  # fmt: skip
+    folder = Path(location)
     return sorted(
         (str(p.relative_to(folder)), p.stat().st_mtime_ns,
          hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "")
@@ -111,16 +129,16 @@ def test_if_match_on_delete(client):
     assert client.delete("/models/demo-chair-0002", headers={"If-Match": "*"}).status_code == 204
 
 
-def test_a_replay_returns_the_first_answer_byte_for_byte_and_writes_nothing(client, index_dir):
+def test_a_replay_returns_the_first_answer_byte_for_byte_and_writes_nothing(client, catalog):
     key = {"Idempotency-Key": "upload-1"}
     first = _upload(client, headers=key)
     assert first.status_code == 201 and "idempotent-replayed" not in first.headers
-    before = _snapshot(index_dir)
+    before = _snapshot(catalog)
     replay = _upload(client, headers=key)
     assert (replay.status_code, replay.content) == (201, first.content)
     assert replay.headers["etag"] == first.headers["etag"]
     assert replay.headers["idempotent-replayed"] == "true"
-    assert _snapshot(index_dir) == before
+    assert _snapshot(catalog) == before
     # The same cloud as base64 float32 is the same request.
     from service.api.points import encode_points
 
@@ -128,20 +146,20 @@ def test_a_replay_returns_the_first_answer_byte_for_byte_and_writes_nothing(clie
     body = {"cad_id": "mine", "category": "chair", "points": wire}
     again = client.post("/models", json=body, headers=key)
     assert (again.status_code, again.content) == (201, first.content)
-    assert _snapshot(index_dir) == before
+    assert _snapshot(catalog) == before
 
 
-def test_a_key_reused_for_another_request_is_422_and_writes_nothing(client, index_dir):
+def test_a_key_reused_for_another_request_is_422_and_writes_nothing(client, catalog):
     key = {"Idempotency-Key": "upload-2"}
     assert _upload(client, headers=key).status_code == 201
-    before = _snapshot(index_dir)
+    before = _snapshot(catalog)
     message = (
         "Idempotency-Key 'upload-2' was already used for a different request; send a fresh "
         "key for a new upload"
     )
     _error(_upload(client, seed=101, headers=key), 422, "idempotency_key_reused", message)
     _error(_upload(client, headers=key, source="other"), 422, "idempotency_key_reused", message)
-    assert _snapshot(index_dir) == before
+    assert _snapshot(catalog) == before
 
 
 def test_an_old_retry_never_overwrites_a_newer_upload(client):
@@ -155,22 +173,23 @@ def test_an_old_retry_never_overwrites_a_newer_upload(client):
     assert (got["source"], got["version"]) == ("newer", newer.json()["version"])
 
 
-def test_a_failed_first_try_leaves_the_key_free_for_its_retry(index_dir, monkeypatch):
+def test_a_failed_first_try_leaves_the_key_free_for_its_retry(catalog, monkeypatch):
     def crash(*_):
         raise OSError("disk full")
 
-    with TestClient(create_app(Settings(index_dir=index_dir, limits={"max_points": 20_000})),
-                    raise_server_exceptions=False) as c:  # fmt: skip
-        monkeypatch.setattr("index.store._write_json_atomic", crash)
+    postgres = catalog.startswith("postgresql://")
+    where = "index.postgres.writes._write_model" if postgres else "index.store._write_json_atomic"
+    with _client(catalog, limits={"max_points": 20_000}, raise_server_exceptions=False) as c:
+        monkeypatch.setattr(where, crash)
         assert _upload(c, headers={"Idempotency-Key": "k"}).status_code == 500
         monkeypatch.undo()
         assert _upload(c, headers={"Idempotency-Key": "k"}).status_code == 201
 
 
-def test_keys_survive_a_restart(index_dir):
-    with _client(index_dir, api_key=None) as c:
+def test_keys_survive_a_restart(catalog):
+    with _client(catalog, api_key=None) as c:
         first = _upload(c, headers={"Idempotency-Key": "restart"})
-    with _client(index_dir, api_key=None) as c:
+    with _client(catalog, api_key=None) as c:
         replay = _upload(c, headers={"Idempotency-Key": "restart"})
     assert (replay.status_code, replay.content) == (201, first.content)
 

@@ -1,13 +1,17 @@
-"""The CAD library over HTTP: GET/POST/DELETE /models, on a private copy of the small index."""
+"""The CAD library over HTTP: GET/POST/DELETE /models, on a private copy of the small index in
+each store where the store does not matter to the test (`catalog`: a folder, PostgreSQL)."""
 
 import shutil
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+import psycopg
 import pytest
 from fastapi.testclient import TestClient
 
 from index.store import CadIndex
+from index.stores import load_catalog
 from model.shapes import generate, write_obj
 from service.api.main import create_app
 from service.api.points import encode_points
@@ -22,14 +26,19 @@ def index_dir(small_index, tmp_path):
     return shutil.copytree(small_index, tmp_path / "index")
 
 
-def _client(index_dir, **settings) -> TestClient:
+def _client(location, **settings) -> TestClient:
+    """A client of the catalog at `location` (a folder or a postgresql:// URL)."""
     limits = {"min_points": 32, "max_points": 20_000}
-    return TestClient(create_app(Settings(index_dir=index_dir, limits=limits, **settings)))
+    if str(location).startswith("postgresql://"):
+        return TestClient(
+            create_app(Settings(catalog={"url": location}, limits=limits, **settings))
+        )
+    return TestClient(create_app(Settings(index_dir=location, limits=limits, **settings)))
 
 
 @pytest.fixture
-def client(index_dir):
-    with _client(index_dir, api_key=None) as c:
+def client(catalog):
+    with _client(catalog, api_key=None) as c:
         yield c
 
 
@@ -110,12 +119,12 @@ def test_posting_an_existing_cad_id_replaces_it(client):
     assert got["symmetry_classes"] == 2 and got["source"] == "http-upload"
 
 
-def test_a_new_category_is_created_and_removed_with_its_last_model(client, index_dir):
+def test_a_new_category_is_created_and_removed_with_its_last_model(client, catalog):
     r = _upload(client, "s1", "sofa")
     assert r.status_code == 201 and r.json()["category_created"] is True
     assert client.get("/health").json()["categories"] == {"chair": 8, "sofa": 1, "table": 8}
     assert client.delete("/models/s1").status_code == 204
-    assert "sofa" not in CadIndex.load(index_dir).categories
+    assert "sofa" not in load_catalog(catalog).categories
     _error(client.get("/models", params={"category": "sofa"}), 404, "unknown_category", "sofa")
 
 
@@ -157,7 +166,13 @@ def test_a_cad_id_in_two_categories_needs_the_category(client):
     assert r.status_code == 200 and r.json()["category"] == "table"
 
 
-def _tree(folder):
+def _tree(location):
+    """A folder's files and their mtimes; a database's models and changes."""
+    if location.startswith("postgresql://"):
+        with psycopg.connect(location) as conn:
+            return [conn.execute(f"SELECT * FROM {t} ORDER BY 1, 2").fetchall()
+                    for t in ("models", "changes")]  # fmt: skip
+    folder = Path(location)
     return sorted((str(p.relative_to(folder)), p.stat().st_mtime_ns) for p in folder.rglob("*"))
 
 
@@ -173,13 +188,13 @@ def _tree(folder):
         ("category", ".chair"),
     ],
 )
-def test_unsafe_names_are_422_and_never_reach_the_disk(client, index_dir, field, value):
-    before = _tree(index_dir)
+def test_unsafe_names_are_422_and_never_reach_the_store(client, catalog, field, value):
+    before = _tree(catalog)
     body = {"cad_id": "ok", "category": "chair", field: value}
     r = _upload(client, body["cad_id"], body["category"])
     _error(r, 422, "invalid_request", f"{field} '{value[:40]}")
     assert "is not allowed: use 1 to 128 letters, digits" in r.json()["error"]["message"]
-    assert _tree(index_dir) == before
+    assert _tree(catalog) == before
 
 
 @pytest.mark.parametrize("cad_id", [".hidden", "x" * 200])
@@ -187,8 +202,8 @@ def test_unsafe_names_in_the_path_are_422(client, cad_id):
     _error(client.delete(f"/models/{cad_id}"), 422, "invalid_request", "is not allowed")
 
 
-def test_writes_need_the_api_key_when_one_is_set(index_dir):
-    with _client(index_dir, api_key=KEY) as c:
+def test_writes_need_the_api_key_when_one_is_set(catalog):
+    with _client(catalog, api_key=KEY) as c:
         _error(_upload(c), 401, "unauthorized", "send it in the X-API-Key header")
         _error(_upload(c, headers={"X-API-Key": "wrong"}), 403, "forbidden", "does not match")
         _error(c.delete("/models/demo-chair-0000"), 401, "unauthorized", "X-API-Key")
@@ -226,13 +241,13 @@ def test_a_write_killed_mid_way_leaves_both_indexes_as_they_were(index_dir, monk
     }
 
 
-def test_the_index_on_disk_is_what_the_api_lists_and_survives_a_restart(client, index_dir):
+def test_the_stored_catalog_is_what_the_api_lists_and_survives_a_restart(client, catalog):
     _upload(client, "mine", symmetry_classes=1)
     _upload(client, "demo-table-0002", "table", _cloud("table", 104).tolist())  # replaces
     _upload(client, "s1", "sofa")
     client.delete("/models/demo-chair-0005")
     listed = client.get("/models", params={"limit": 1000}).json()["models"]
-    disk = CadIndex.load(index_dir).categories
+    disk = load_catalog(catalog).categories
     on_disk = [
         {
             "cad_id": i,
@@ -246,7 +261,7 @@ def test_the_index_on_disk_is_what_the_api_lists_and_survives_a_restart(client, 
         for i in cat.cad_ids
     ]
     assert listed == sorted(on_disk, key=lambda m: (m["category"], m["cad_id"]))
-    with _client(index_dir, api_key=None) as restarted:
+    with _client(catalog, api_key=None) as restarted:
         assert restarted.get("/models", params={"limit": 1000}).json()["models"] == listed
         query = {"category": "table", "points": _posed_query("table", 104), "k": 1}
         assert restarted.post("/retrieve", json=query).json()["results"][0]["cad_id"] == (

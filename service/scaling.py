@@ -9,9 +9,13 @@ model, in the shared units).
    range (service/retrieval/scale_search.py), in the query's units.
 3. The query is encoded again at the chosen size (the features depend on the voxel size, in
    model units), and the unchanged rigid engine registers it.
-4. An ICP polish with a similarity fit per step corrects the rest of the scale, clamped to the
-   range, kept only when it lowers the SCD in the query's units
-   (service/registration/similarity.py).
+4. The winner is sized by the boxes (service/registration/extent_scale.py): the query's
+   bounding-box diagonal along the registered model's axes over the model's own, within the
+   range, and polished rigidly at that size. A catalog sizes its models by their boxes
+   (ShapeNet's have a unit diagonal), so this is the size in the catalog's sense, free of the
+   two instances' differences in shape that a fitted scale carries.
+5. When that size is more than RESIZE from the one registered at, the query is encoded and
+   registered again at it, and the pass with the lower SCD in the query's units answers.
 
 With ``"scale": "fixed"`` (the default) none of this runs: the answer is the rigid one, to the bit.
 """
@@ -27,7 +31,7 @@ from service.errors import InvalidRequest
 from service.features.base import CANONICAL_DIAGONAL, Features, bbox_diagonal
 from service.geometry.rigid import kabsch, kabsch_about_axis
 from service.pointcloud.validation import ValidatedPoints, as_points
-from service.registration.similarity import polish_scale
+from service.registration.extent_scale import size_by_extent
 from service.retrieval.categories import NEIGHBOURS, choose_category, no_category_needs_reranking
 from service.retrieval.scale_search import MAX_RANGE_RATIO, scale_grid
 from service.retrieval.search import Hit, model_features
@@ -36,6 +40,7 @@ from service.units import to_canonical
 
 FIXED, ESTIMATE = "fixed", "estimate"
 DEFAULT_RANGE = (0.5, 2.0)
+RESIZE = 0.04  # the boxes' size this far (relative) from the size registered at: register again
 EDGE = 0.01  # an estimate this near (relative) to an end of the range gets a warning
 
 
@@ -151,27 +156,40 @@ class ScaleEstimation:
         else:
             tried, margin = self._shortlisted(cat, hits, top_k)
         size = float(hits[0].scale)
-        # Encode again at the best model's size, register rigidly (the unchanged engine).
-        query = self.encode(xyz, cat.category, cat.scale * size)
-        watch.lap("encode")
         cads = [self._model(cat, cad, symmetry_classes) for cad, _ in tried]
-        results, timing_ms = self.engine.register_many(query, cads, options)
-        watch.add(timing_ms)
-        # The winner's ICP polish with scale, within the prior.
-        winner = min(range(len(cads)), key=lambda m: results[m].scd)
-        p = self.engine.params
-        if options.refine and p.icp_iterations > 0:
-            fit = kabsch if options.up is None else partial(kabsch_about_axis, up=options.up)
-            cad = cads[winner][0]
-            results[winner] = polish_scale(
-                query.xyz, cad.xyz, self.engine.geometry.scorer(cad), results[winner],
-                p.icp_distance, p.icp_iterations, (prior.lo / size, prior.hi / size), fit,
-            )  # fmt: skip
-        watch.lap("refine_scale")
+        query, results = self._register_at(xyz, cat, size, cads, options, prior, watch)
+        moved = _winner(results)
+        if moved.found and abs(moved.scale - 1) > RESIZE:
+            again = prior.clamp(size * moved.scale)
+            query2, results2 = self._register_at(xyz, cat, again, cads, options, prior, watch)
+            # SCDs in the query's units: a pass at another size is no cheaper to fit.
+            if _winner(results2).scd * again < moved.scd * size:
+                size, query, results = again, query2, results2
         found = [r for r in results if r.found]
         best = min(found, key=lambda r: r.scd).scale * size if found else size
         edge = prior.edge_warning(best)
         return self._answer(cat, query, tried, results, margin, watch, choice, size, edge)
+
+    def _register_at(self, xyz, cat, size, cads, options, prior, watch):
+        """The query encoded at `size` (its units over the model's) and registered rigidly by
+        the unchanged engine against `cads`; the winner then sized by the boxes (within the
+        prior) and polished rigidly at that size: (query, results), each result's `scale`
+        relative to `size`. Laps "encode" and "refine_scale"."""
+        query = self.encode(xyz, cat.category, cat.scale * size)
+        watch.lap("encode")
+        results, timing_ms = self.engine.register_many(query, cads, options)
+        watch.add(timing_ms)
+        winner = min(range(len(cads)), key=lambda m: results[m].scd)
+        p = self.engine.params
+        fit = kabsch if options.up is None else partial(kabsch_about_axis, up=options.up)
+        cad = cads[winner][0]
+        results[winner] = size_by_extent(
+            query.xyz, cad.xyz, self.engine.geometry.scorer(cad), results[winner],
+            (prior.lo / size, prior.hi / size), p.icp_distance,
+            p.icp_iterations if options.refine else 0, fit,
+        )  # fmt: skip
+        watch.lap("refine_scale")
+        return query, results
 
     def _retrieve_scaled(self, points, category, k, candidates, up, prior, watch):
         """Pipeline.retrieve with each model's size searched: (category, hits, choice)."""
@@ -194,3 +212,7 @@ class ScaleEstimation:
         cat = self.category(category)
         find = partial(self.retriever.search, k=k, candidates=candidates, watch=watch, up=up)
         return cat, self._scaled_hits(xyz, cat, None, watch, up, prior, find)[1], None
+
+
+def _winner(results):
+    return min(results, key=lambda r: r.scd)

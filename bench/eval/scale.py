@@ -15,8 +15,10 @@ w/ sym + ICP (top_k=1). Each case runs four ways:
 - scaled, fixed: the same scaled query, rigid: the problem.
 
 RRE is against the pose nearest the estimate among the shape's symmetries, as the eval scores
-it. The scale error is |s / f - 1| (f = 1 unscaled): the query's shape is the model's only up to
-their instances' differences, so a part of it is no error of the estimate.
+it. The scale error is |s / f - 1| (f = 1 unscaled): the shapes are each normalised to a unit
+bounding-box diagonal, so s = 1 is the dataset's size of the model in the unscaled query. The
+equivariance error |s(f q) / (f s(q)) - 1| compares the same query estimated scaled and
+unscaled: it does not depend on the two instances' own sizes.
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ def run(data: Path | None, queries: int, database: int, draws: int, seed: int) -
         f = factor(seed, cat_no, case)
         row = rows.setdefault((case.table, case.cad_role, case.category), {"n": 0})
         row["n"] += 1
+        estimated = {}
         for size, mode in CONDITIONS:
             true_s = f if size == "scaled" else 1.0
             posed = replace(case, points=(case.points * np.float32(true_s)).astype(np.float32),
@@ -101,6 +104,11 @@ def run(data: Path | None, queries: int, database: int, draws: int, seed: int) -
             cell["ms"].append(ms)
             if found:
                 cell["scale_error"].append(abs(s / true_s - 1))
+                if mode == "estimate":
+                    estimated[size] = s
+        if len(estimated) == 2:  # the same query sized twice: free of the instances' sizes
+            ratio = estimated["scaled"] / (f * estimated["unscaled"])
+            row.setdefault("equivariance", []).append(abs(ratio - 1))
         if (n + 1) % 10 == 0 or n + 1 == len(cases):
             log.info("%d / %d cases, %.0f s", n + 1, len(cases), time.perf_counter() - started)
     return {
@@ -146,6 +154,8 @@ def summarise(row: dict) -> dict:
             err = np.asarray(cell["scale_error"]) if cell["scale_error"] else np.array([np.nan])
             out[f"{name}_scale_error_median_pct"] = round(100 * float(np.median(err)), 2)
             out[f"{name}_scale_error_p90_pct"] = round(100 * float(np.percentile(err, 90)), 2)
+    eq = np.asarray(row.get("equivariance") or [np.nan])
+    out["equivariance_error_median_pct"] = round(100 * float(np.median(eq)), 2)
     return out
 
 
@@ -153,8 +163,8 @@ def markdown(result: dict) -> str:
     lines = [
         "| table, model | category | unscaled fixed | unscaled estimate | scaled estimate "
         "| scaled fixed | scale error, unscaled (median / p90) | scaled (median / p90) "
-        "| median ms, fixed / estimate |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| equivariance error (median) | median ms, fixed / estimate |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in result["rows"]:
         acc = [
@@ -168,6 +178,7 @@ def markdown(result: dict) -> str:
         lines.append(
             f"| {r['table']}, {r['cad_role']} | {r['category']} ({r['n']}) | "
             + " | ".join(acc + err)
+            + f" | {r['equivariance_error_median_pct']}%"
             + f" | {r['unscaled_fixed_median_ms']} / {r['unscaled_estimate_median_ms']} |"
         )
     return "\n".join(lines)

@@ -495,3 +495,44 @@ def _remove_unreferenced(index_dir: Path, manifest: dict) -> None:
     for path in index_dir.iterdir():
         if path.is_dir() and "." in path.name and path.name not in live:
             shutil.rmtree(path, ignore_errors=True)
+
+
+def write_catalog(
+    index_dir: Path | str, categories: tuple[CategoryData, ...], *, keep_versions: bool = True
+) -> int:
+    """Make the index at index_dir hold exactly `categories` (its other categories are
+    removed), in one atomic manifest replacement; returns the write's seq.
+
+    Versions are kept as they are in `categories` when that cannot reuse one (every model's
+    version is above the index's seq: a new or never-written index), and the manifest's seq
+    becomes the highest of them; otherwise every model gets this write's seq, as in
+    write_category. Used to copy a catalog from another store (index/migrate.py)."""
+    if any(not data.models for data in categories):
+        raise ValueError("every category to write needs models")
+    index_dir = Path(index_dir)
+    index_dir.mkdir(parents=True, exist_ok=True)
+    with _locked(index_dir):
+        manifest = _manifest_or_new(index_dir)
+        old_seq = manifest.get("seq", 1)  # 0: a new index
+        versions = [m.version for data in categories for m in data.models]
+        seq = _next_seq(manifest)
+        if keep_versions and min(versions, default=seq) > old_seq:
+            seq = manifest["seq"] = max(seq, *versions)
+        else:
+            categories = tuple(
+                dataclasses.replace(
+                    d, models=tuple(dataclasses.replace(m, version=seq) for m in d.models)
+                )
+                for d in categories
+            )
+        manifest["categories"] = {}
+        for data in categories:
+            folder_name = f"{data.category}.{secrets.token_hex(6)}"
+            _write_category_folder(index_dir / folder_name, data)
+            manifest["categories"][data.category] = {
+                "dir": folder_name,
+                "count": len(data.models),
+                "extractor": data.extractor["name"],
+            }
+        _commit(index_dir, manifest)
+    return seq

@@ -1,12 +1,13 @@
-"""The `corsair` command: the service's commands (serve, index build|info, config) are here; the
-other parts of the project define theirs beside what they drive and register them through the
-entry-point group "corsair.commands" of their pyproject.toml: model/cli.py (train, export, index
-demo), bench/cli.py (eval, bench, drill) and the client's (retrieve, register, models). An
-install without a part has none of its commands. Heavy imports live inside the commands so that
-`--help` is instant.
+"""The `corsair` command: the service's commands (serve, index build|info|migrate, config) are
+here; the other parts of the project define theirs beside what they drive and register them
+through the entry-point group "corsair.commands" of their pyproject.toml: model/cli.py (train,
+export, index demo), bench/cli.py (eval, bench, drill) and the client's (retrieve, register,
+models). An install without a part has none of its commands. Heavy imports live inside the
+commands so that `--help` is instant.
 
 Examples:
     corsair index build --category chair --source ~/cad/chairs --out my-index
+    corsair index migrate my-index postgresql://corsair@db:5432/corsair
     corsair serve --index my-index --host 127.0.0.1 --port 8000
     corsair config
 """
@@ -98,19 +99,47 @@ def serve(
     uvicorn.run("service.api.main:create_app", factory=True, workers=workers, **options)
 
 
+CATALOG_HELP = "index folder or postgresql:// URL"
+
+
+def catalog_errors(command):
+    """A database that cannot be reached, or refuses, is a user error too (one line, exit 1)."""
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        import psycopg
+
+        try:
+            return command(*args, **kwargs)
+        except psycopg.Error as exc:
+            raise ValueError(f"the catalog database: {exc}".strip()) from None
+
+    return run
+
+
+def shown(location: str) -> str:
+    """A catalog location to print, with a password in a URL masked."""
+    import re
+
+    return re.sub(r"^(postgres(?:ql)?://[^:/@]+):[^@]*@", r"\1:***@", str(location))
+
+
 @index_app.command("build")
 @user_errors
+@catalog_errors
 def index_build(
     category: Annotated[str, typer.Option(help="category name, e.g. chair")],
     source: Annotated[Path, typer.Option(help=SOURCE_HELP)],
-    out: Annotated[Path, typer.Option(help="index folder; its other categories are kept")],
+    out: Annotated[str, typer.Option(help=CATALOG_HELP + "; its other categories are kept")],
     symmetry_classes: Annotated[
         int | None, typer.Option(help="G of Algorithm 1 (default: per category)")
     ] = None,
     mesh_points: Annotated[int, typer.Option(help="points sampled on each mesh")] = 20_000,
 ) -> None:
-    """Add or replace CATEGORY in the index OUT, one model per file in SOURCE (id = file stem)."""
+    """Add or replace CATEGORY in the catalog OUT (an index folder or a postgresql:// URL), one
+    model per file in SOURCE (id = file stem)."""
     from index.store import write_category
+    from index.stores import is_postgres
     from service.catalog import build_from_folder
     from service.factories import get_extractors
 
@@ -119,24 +148,74 @@ def index_build(
     g = symmetry_classes_of(settings, category, symmetry_classes)
     extractor = get_extractors(settings).for_category(category)  # the one that will serve it
     data = build_from_folder(source, category, extractor, g, mesh_points)
-    write_category(out, data)
+    if is_postgres(out):
+        from index.postgres import connect
+
+        with connect(out) as catalog:  # one transaction; replicas follow it as changes
+            catalog.write_categories((data,), clear="named")
+    else:
+        write_category(Path(out), data)
     typer.echo(
-        f"{out}: category {category!r} now holds {len(data.models)} models (G={g}), "
+        f"{shown(out)}: category {category!r} now holds {len(data.models)} models (G={g}), "
         f"features {extractor.name}"
     )
 
 
 @index_app.command("info")
 @user_errors
-def index_info(index: Annotated[Path, typer.Argument(help="index folder")]) -> None:
-    """Categories, model counts and the feature extractor of an index."""
-    from index.store import CadIndex
+@catalog_errors
+def index_info(index: Annotated[str, typer.Argument(help=CATALOG_HELP)]) -> None:
+    """Categories, model counts and the feature extractor of a catalog (a folder or a URL)."""
+    from index.stores import load_catalog
 
-    for name, cat in CadIndex.load(index).categories.items():
+    for name, cat in load_catalog(_existing(index)).categories.items():
         ex = cat.extractor
         typer.echo(
             f"{name}: {len(cat)} models, G={cat.symmetry_classes}, {ex['name']} v{ex['version']}"
         )
+
+
+@index_app.command("migrate")
+@user_errors
+@catalog_errors
+def index_migrate(
+    src: Annotated[str, typer.Argument(help="the catalog to copy: " + CATALOG_HELP)],
+    dst: Annotated[str, typer.Argument(help="where to copy it: " + CATALOG_HELP)],
+    replace: Annotated[
+        bool, typer.Option("--replace", help="replace a catalog DST already holds")
+    ] = False,
+    if_empty: Annotated[
+        bool, typer.Option("--if-empty", help="copy only into an empty DST; else do nothing")
+    ] = False,
+) -> None:
+    """Copy every category and model of SRC to DST: an index folder to PostgreSQL, or back.
+
+    A DST that holds another catalog is refused unless --replace; one that holds the same
+    catalog is left as it is, so running it again changes nothing.
+
+    Example: corsair index migrate .cache/demo-index postgresql://corsair@db:5432/corsair
+    """
+    from index.migrate import migrate
+
+    copied = migrate(_existing(src), dst, replace=replace, if_empty=if_empty)
+    what = f"{copied.categories} categories, {copied.models} models"
+    if copied.skipped:
+        typer.echo(f"{shown(dst)} already holds a catalog: left as it is (--if-empty)")
+    elif not copied.written:
+        typer.echo(f"{shown(dst)} already holds the same catalog ({what}): nothing written")
+    else:
+        replaced = f", replacing {copied.removed} models" if copied.removed else ""
+        typer.echo(f"copied {what} from {shown(src)} to {shown(dst)}{replaced}")
+
+
+def _existing(location: str) -> str:
+    """location, checked to be a catalog folder when it is not a URL (FileNotFoundError)."""
+    from index.store import read_manifest
+    from index.stores import is_postgres
+
+    if not is_postgres(location):
+        read_manifest(Path(location))
+    return location
 
 
 @app.command()

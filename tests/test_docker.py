@@ -28,6 +28,8 @@ ENTRY_COMMAND = ("corsair", "serve", "--host", "0.0.0.0", "--port", "8000")
 PORT = 8000
 # Variables of the image that are not corsair settings: the numerical libraries' threads.
 THREAD_VARIABLES = {"OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"}
+# libpq's, read by psycopg: the catalog database's password, kept out of CORSAIR_CATALOG__URL.
+LIBPQ_VARIABLES = {"PGPASSWORD"}
 COMPILERS = ("gcc", "g++", "clang", "build-essential", "make", "cmake", "-dev")
 
 
@@ -56,6 +58,11 @@ def image_env() -> dict[str, str]:
 def entry_command() -> list[str]:
     (cmd,) = [json.loads(a) for k, a in stage("runtime") if k == "CMD"]
     return cmd
+
+
+def corsair_services() -> dict[str, dict]:
+    """The compose services that run the corsair image (not nginx, not PostgreSQL)."""
+    return {n: s for n, s in COMPOSE["services"].items() if s.get("image") == "corsair:latest"}
 
 
 def compose_default(value: str) -> str:
@@ -145,9 +152,10 @@ def test_every_variable_of_the_image_and_compose_is_a_setting():
     serve = typer.main.get_command(app).commands["serve"]
     cli_vars = {p.envvar for p in serve.params if p.envvar}
     names = set(image_env()) | {
-        v for s in COMPOSE["services"].values() for v in s.get("environment", {})
+        v for s in corsair_services().values() for v in s.get("environment", {})
     }
-    for name in sorted(names - THREAD_VARIABLES - {"PYTHONUNBUFFERED", "NUMBA_CACHE_DIR"}):
+    not_settings = THREAD_VARIABLES | LIBPQ_VARIABLES | {"PYTHONUNBUFFERED", "NUMBA_CACHE_DIR"}
+    for name in sorted(names - not_settings):
         assert _is_setting(name) or name in cli_vars, f"{name} is neither a setting nor an option"
 
 
@@ -185,7 +193,7 @@ def test_compose_serves_one_replica_on_8000_by_default():
     assert "profiles" not in corsair
     (port,) = corsair["ports"]
     assert compose_default(port) == f"{PORT}:{PORT}"
-    assert set(COMPOSE["volumes"]) == {"corsair-index"}
+    assert set(COMPOSE["volumes"]) == {"corsair-index", "corsair-catalog-db"}
 
 
 def test_the_scale_profile_puts_replicas_behind_nginx():
@@ -208,3 +216,36 @@ def test_nginx_routes_around_failed_replicas():
     assert {"error", "timeout", "http_502", "http_503"} <= set(retry)
     assert re.search(r"server replica:\S+ .*max_fails=\d+ fail_timeout=\d+s;", NGINX_CONF)
     assert "add_header X-Upstream $upstream_addr always;" in NGINX_CONF
+
+
+def test_the_postgres_profile_serves_the_catalog_from_postgresql(monkeypatch):
+    services = COMPOSE["services"]
+    db, migrate, replica, lb = (services[n] for n in ("postgres", "migrate", "pg-replica", "pg-lb"))
+    assert {n for n, s in services.items() if s.get("profiles") == ["postgres"]} == {
+        "postgres", "migrate", "pg-replica", "pg-lb",
+    }  # fmt: skip
+    assert db["image"] == "postgres:15" and "ports" not in db
+    assert "corsair-catalog-db:/var/lib/postgresql/data" in db["volumes"]
+    env = db["environment"]
+    url = f"postgresql://{env['POSTGRES_USER']}@postgres:5432/{env['POSTGRES_DB']}"
+    # The replicas read the catalog from it, with the password it was given, and no folder.
+    assert replica["environment"]["CORSAIR_CATALOG__URL"] == url
+    for service in (migrate, replica):
+        assert compose_default(service["environment"]["PGPASSWORD"]) == compose_default(
+            env["POSTGRES_PASSWORD"]
+        )
+        assert service["depends_on"]["postgres"] == {"condition": "service_healthy"}
+    monkeypatch.setenv("CORSAIR_CATALOG__URL", url)
+    assert Settings().catalog_location == url
+    assert replica["volumes"] == [] and "ports" not in replica
+    assert replica["depends_on"]["migrate"] == {"condition": "service_completed_successfully"}
+    assert replica["networks"]["default"]["aliases"] == ["replica"]  # nginx.conf's upstream
+    assert lb["depends_on"] == {"pg-replica": {"condition": "service_healthy"}}
+    assert lb["volumes"] == services["lb"]["volumes"]
+    # The one-shot copy: the image's demo catalog into the database, once, never restarted.
+    index_dir = image_env()["CORSAIR_INDEX_DIR"]
+    assert migrate["restart"] == "no"
+    assert migrate["command"] == ["corsair", "index", "migrate", index_dir, url, "--if-empty"]
+    assert f"corsair-index:{index_dir}" in migrate["volumes"]
+    r = CliRunner().invoke(app, [*migrate["command"][1:], "--help"])
+    assert r.exit_code == 0, r.output

@@ -7,6 +7,7 @@ index.store's records (`load`, `read_category`), or the descriptors alone with a
 demand (`descriptors`, `model`), and a change feed (`changes_since`, `listen`: NOTIFY on CHANNEL).
 """
 
+from index.postgres.bulk import BulkResult, CatalogNotEmpty
 from index.postgres.catalog import (
     IDEMPOTENCY_TTL_S,
     CatalogSnapshot,
@@ -30,7 +31,9 @@ __all__ = [
     "CHANNEL",
     "IDEMPOTENCY_TTL_S",
     "SCHEMA_VERSION",
+    "BulkResult",
     "CatalogError",
+    "CatalogNotEmpty",
     "CatalogSnapshot",
     "CategoryDescriptors",
     "CategoryMismatch",

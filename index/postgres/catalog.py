@@ -10,7 +10,7 @@ import psycopg
 from psycopg import errors as pg_errors
 from psycopg_pool import ConnectionPool
 
-from index.postgres import codec, writes
+from index.postgres import bulk, codec, writes
 from index.postgres.errors import ModelNotFound, UnknownCategory
 from index.postgres.listen import Change, ChangeListener
 from index.postgres.schema import migrate
@@ -130,6 +130,24 @@ class PostgresCatalog:
         """Remove one model (ModelNotFound if absent; VersionMismatch if `if_match` is not its
         version); removing a category's last model removes the category."""
         return self._write(lambda conn: writes.delete(conn, category, cad_id, if_match))
+
+    def write_categories(
+        self, categories: tuple[CategoryData, ...], *, clear: str
+    ) -> bulk.BulkResult:
+        """Write whole categories in one transaction (index/postgres/bulk.py): clear="named"
+        replaces those categories and keeps the others, "all" replaces the whole catalog,
+        "none" requires a catalog without models (CatalogNotEmpty)."""
+        for data in categories:
+            if not data.models:
+                raise ValueError(f"category {data.category!r}: no models to write")
+            ref = data.models[0]
+            for m in data.models:
+                codec.check_model(m)
+                if (m.local.shape[1], m.global_.shape) != (ref.local.shape[1], ref.global_.shape):
+                    raise ValueError(
+                        f"model {m.cad_id!r}: features of other sizes than its category's"
+                    )
+        return self._write(lambda conn: bulk.write_categories(conn, categories, clear=clear))
 
     def _write(self, body: Callable[[psycopg.Connection], T]) -> T:
         """body(conn) in one transaction, committed when it returns; run again on _RETRIED."""

@@ -1,8 +1,17 @@
 """HTTP latency of a served index: sequential requests from one client (with the server's own
 timing_ms per stage, and the retrieval hits), and a bounded load of concurrent clients that never
-retry (the 503s of the admission limit counted apart)."""
+retry (the 503s of the admission limit counted apart).
 
+The HTTP overhead of a request is its client wall time minus the server's own `timing_ms`
+total: the transport, the framework, parsing the body and encoding the answer. Run as
+``python -m bench.http_timing --urls URL_A,URL_B`` it compares the overhead of two running
+servers (two revisions, say), their requests alternating in a random order so that the
+machine's drift hits both alike."""
+
+import argparse
 import json
+import random
+import statistics
 import threading
 import time
 from collections.abc import Sequence
@@ -10,7 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from bench.latency import by_category, latency_summary, percentile_ms
-from bench.pairs import Pair
+from bench.pairs import Pair, make_pairs
 from service.api.points import encode_points
 
 REQUEST_TIMEOUT_S = 120.0
@@ -74,11 +83,14 @@ def time_http(url: str, pairs: list[Pair], repeats: int) -> tuple[dict, dict]:
 
 
 def _latency(wall_ms: list[float], timings: list[dict], categories: Sequence[str]) -> dict:
-    """Median and p90 of the wall times (and the median per category), and the median of each
-    server-side timing_ms stage."""
+    """Median and p90 of the wall times (and the median per category), the median HTTP
+    overhead (wall time minus the server's total), and the median of each server-side
+    timing_ms stage."""
     stages = STAGES
+    overhead = [w - t["total"] for w, t in zip(wall_ms, timings, strict=True)]
     return {
         "median_ms": percentile_ms(wall_ms, 50),
+        "overhead_median_ms": percentile_ms(overhead, 50),
         "median_ms_by_category": by_category(wall_ms, categories),
         "p90_ms": percentile_ms(wall_ms, 90),
         "server_median_ms": {
@@ -174,3 +186,64 @@ def time_load(
             outcomes, wall_s = run_clients(url, requests, c, per_client)
             out[name].append(summarise_load(c, outcomes, wall_s))
     return out
+
+
+OVERHEAD_ENDPOINTS = ("POST /register (default top_k=3)", JSON_LISTS)  # base64, then lists
+
+
+def compare_overhead(urls: Sequence[str], pairs: list[Pair], repeats: int) -> dict:
+    """The HTTP overhead of the same requests to each server, in turn and in a random order
+    per request: per endpoint, each server's median ms and the median ratio of each later
+    server's overhead to the first's on the same request."""
+    import httpx
+
+    headers = {"content-type": "application/json"}
+    clients = [httpx.Client(base_url=u, timeout=REQUEST_TIMEOUT_S, headers=headers) for u in urls]
+    bodies = [{k: v for k, v in _bodies(p).items() if k in OVERHEAD_ENDPOINTS} for p in pairs]
+    ms = {(i, name): [] for i in range(len(urls)) for name in OVERHEAD_ENDPOINTS}
+    order = random.Random(0)
+    try:
+        for client in clients:  # warm-up
+            for path, body in bodies[0].values():
+                client.post(path, content=body).raise_for_status()
+        for _ in range(repeats):
+            for requests in bodies:
+                for name, (path, body) in requests.items():
+                    for i in order.sample(range(len(urls)), len(urls)):
+                        start = time.perf_counter()
+                        resp = clients[i].post(path, content=body)
+                        wall = 1000 * (time.perf_counter() - start)
+                        resp.raise_for_status()
+                        ms[(i, name)].append(wall - resp.json()["timing_ms"]["total"])
+    finally:
+        for client in clients:
+            client.close()
+    out: dict = {}
+    for name in OVERHEAD_ENDPOINTS:
+        first = ms[(0, name)]
+        out[name] = {
+            url: {
+                "overhead_median_ms": percentile_ms(ms[(i, name)], 50),
+                "ratio_to_first": round(
+                    statistics.median(b / a for a, b in zip(first, ms[(i, name)], strict=True)), 3
+                ),
+            }
+            for i, url in enumerate(urls)
+        }
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=compare_overhead.__doc__)
+    parser.add_argument("--urls", required=True, help="comma-separated base URLs of servers")
+    parser.add_argument("--pairs", type=int, default=10)
+    parser.add_argument("--repeats", type=int, default=6)
+    parser.add_argument("--points", type=int, default=5000)
+    args = parser.parse_args()
+    pairs = make_pairs(args.pairs, args.points)
+    result = compare_overhead(args.urls.split(","), pairs, args.repeats)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -7,7 +7,9 @@ already read into an array and validated (ValidatedPoints), never re-encoded for
 
 Every JSON text the service decodes (a body, a multipart form field) is first checked for its
 nesting: arrays and objects more than MAX_JSON_DEPTH inside each other are a 422, before any
-parser can recurse on them.
+parser can recurse on them. A body whose points are nested lists is read by
+service/api/list_points.py straight into an array when it is plainly valid, and by the path
+below, which names every fault, when it is not.
 """
 
 import json
@@ -22,6 +24,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from pydantic import BaseModel, InstanceOf, ValidationError, create_model
 
+from service.api.list_points import parse_list_points
 from service.errors import InvalidRequest
 from service.pointcloud.readers import read_point_cloud_bytes
 from service.pointcloud.validation import ValidatedPoints
@@ -126,12 +129,27 @@ def json_depth(text: bytes) -> int:
 
 def check_json_depth(text: bytes, what: str = "body") -> None:
     """InvalidRequest when the JSON text nests deeper than MAX_JSON_DEPTH."""
+    if _openers_at_most(text, MAX_JSON_DEPTH):
+        return  # too few brackets to nest deeper: a base64 body, in 0.01 ms instead of 0.2
     depth = json_depth(text)
     if depth > MAX_JSON_DEPTH:
         raise InvalidRequest(
             f"{what} nests JSON arrays and objects {depth} levels deep; at most "
             f"{MAX_JSON_DEPTH} are allowed"
         )
+
+
+def _openers_at_most(text: bytes, most: int) -> bool:
+    """Whether the text holds at most `most` of "[" and "{" (find is a memchr; count is not)."""
+    seen = 0
+    for opener in b"[{":
+        at = text.find(opener)
+        while at >= 0:
+            seen += 1
+            if seen > most:
+                return False
+            at = text.find(opener, at + 1)
+    return True
 
 
 def _validate(model: type[Body], data: dict) -> Body:
@@ -164,6 +182,10 @@ async def parse_json_body(request: Request, model: type[Body]) -> Body:
 
 
 def _parse_json(raw: bytes, model: type[Body]) -> Body:
+    if "points" in model.model_fields:
+        body = parse_list_points(raw, model, MAX_JSON_DEPTH)  # None unless valid
+        if body is not None:
+            return body  # type: ignore[return-value]
     check_json_depth(raw)
     try:
         # pydantic's own JSON parser: 2 ms for a 5,000-point body of nested lists, where

@@ -13,7 +13,9 @@ from service.pipeline import Pipeline
 from service.settings import Settings
 
 
-def get_pipeline(request: Request) -> Pipeline:
+# The dependencies that do no blocking work are async: FastAPI runs a sync one in its thread
+# pool, a round trip through a worker thread (0.1 ms) per dependency and request.
+async def get_pipeline(request: Request) -> Pipeline:
     pipeline = getattr(request.app.state, "pipeline", None)
     if pipeline is None:
         raise NotReady("the service is still loading its index")
@@ -64,7 +66,7 @@ def get_settings(request: Request) -> Settings:
 
 
 def _require_key(scope: Literal["writes", "models", "all", "metrics"]):
-    def require_key(request: Request, given: ApiKey) -> None:
+    async def require_key(request: Request, given: ApiKey) -> None:
         settings = get_settings(request)
         if settings.key_required(scope):
             _check_key(settings, given)

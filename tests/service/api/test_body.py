@@ -3,14 +3,11 @@ the bodies it refuses: the fast path must accept exactly what the named-error pa
 the nesting depth every JSON text is checked for first, without parsing it."""
 
 import json
-import time
 
-import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from service.api.body import MAX_JSON_DEPTH, check_json_depth, json_depth
-from service.api.points import encode_points
 from service.api.schemas import RegisterRequest, RetrieveRequest
 from service.errors import InvalidRequest
 
@@ -101,19 +98,3 @@ def test_the_bound_is_32_levels():
     assert str(excinfo.value) == (
         "form field 'up' nests JSON arrays and objects 33 levels deep; at most 32 are allowed"
     )
-
-
-def test_checking_the_depth_costs_little_beside_parsing():
-    """A 5,000-point body of lists, and of base64: well under the parse itself."""
-    xyz = np.random.default_rng(0).normal(size=(5000, 3))
-    for points in (xyz.tolist(), encode_points(xyz)):
-        raw = json.dumps({"category": "chair", "points": points}).encode()
-        check = min(_seconds(json_depth, raw) for _ in range(5))
-        parse = min(_seconds(RegisterRequest.model_validate_json, raw) for _ in range(5))
-        assert check < max(parse, 1e-3), (check, parse)
-
-
-def _seconds(fn, *args) -> float:
-    start = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - start

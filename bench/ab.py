@@ -1,7 +1,7 @@
 """Two versions of corsair side by side in one process: how much faster (or slower) a change
 makes each stage of a registration, on a machine whose speed drifts.
 
-    python -m bench.ab --base REF [--index .cache/demo-index] [--top-k 0] [--passes 6]
+    python -m bench.ab --base REF [--index .cache/demo-index] [--top-k 0] [--passes 6] [--up]
 
 On a shared machine the same code runs 1.5x faster or slower from one minute to the next, so
 two runs of `make bench` cannot tell a 10% change from the noise. Here the working tree and the
@@ -9,7 +9,9 @@ git revision REF (checked out into a temporary worktree) are both imported, each
 modules, and register every demo pair in turn (which one goes first alternates), so both see the
 same machine. What is compared is the median, per category and stage, of the ratio new / base
 on the same pair: the drift cancels in each ratio. Both use the same index, settings and seed;
-the answers are compared too (the largest difference of R and p between the two).
+the answers are compared too (the largest difference of R and p between the two). With --up
+the queries are posed upright (turned about y only) and both register them with gravity known
+(up = +y): the 4-DoF path.
 
 OpenMP runs one thread (OMP_NUM_THREADS=1, unless set): two versions' OpenMP runtimes in one
 process (FAISS's, pykdtree's) would otherwise wait for each other's spinning threads, which a
@@ -26,6 +28,7 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -69,10 +72,27 @@ def _measuring_modules(tree: Path):
     raise SystemExit(f"{tree} has none of the benchmark modules {[b for b, _ in LAYOUTS]}")
 
 
-def compare(base, new, pairs, top_k: int, passes: int) -> dict:
+UP = np.array([0.0, 1.0, 0.0])  # the demo models' up, and the upright queries' (--up)
+
+
+def upright(pairs: list) -> list:
+    """The pairs with each query turned about y only (a yaw drawn per pair from its own
+    generator) instead of its random rotation, so that up = +y in the query frame (--up)."""
+    out = []
+    for j, pair in enumerate(pairs):
+        yaw = np.random.default_rng([20_000, j]).uniform(0.0, 2.0 * np.pi)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        in_cad = (pair.query.astype(np.float64) - pair.trans) @ pair.rot  # R^T (x - p)
+        query = (in_cad @ rot.T + pair.trans).astype(np.float32)
+        out.append(replace(pair, query=query, rot=rot))
+    return out
+
+
+def compare(base, new, pairs, top_k: int, passes: int, up=None) -> dict:
     """Per (category, stage): the base's and the new median ms and the median paired ratio; the
     largest difference between the two versions' poses of one model, and how many answers
-    picked another model. top_k 0: the model is named."""
+    picked another model. top_k 0: the model is named; up: gravity given to both."""
     times: dict[tuple[str, str, str], list[float]] = defaultdict(list)
     largest, other_model = 0.0, 0
     for rep in range(passes + 1):  # the first pass warms up, untimed
@@ -82,7 +102,9 @@ def compare(base, new, pairs, top_k: int, passes: int) -> dict:
             answers = {}
             for side, pipe in sides if (rep + i) % 2 == 0 else sides[::-1]:
                 start = time.perf_counter()
-                out = pipe.register(pair.query, pair.category, cad_id, top_k=top_k or None, seed=0)
+                out = pipe.register(
+                    pair.query, pair.category, cad_id, top_k=top_k or None, seed=0, up=up
+                )
                 wall = 1000 * (time.perf_counter() - start)
                 result = out.best.result
                 answers[side] = (
@@ -107,8 +129,12 @@ def compare(base, new, pairs, top_k: int, passes: int) -> dict:
     return {"rows": rows, "largest_pose_difference": largest, "other_model": other_model}
 
 
-def markdown(report: dict, base_ref: str, top_k: int, passes: int, n_pairs: int) -> str:
+def markdown(
+    report: dict, base_ref: str, top_k: int, passes: int, n_pairs: int, up: bool = False
+) -> str:
     mode = "the model named (cad_id)" if top_k == 0 else f"top_k={top_k}"
+    if up:
+        mode += ", upright queries with up = +y given"
     lines = [
         f"{n_pairs} demo pairs, {mode}, {passes} passes, each pair registered by both in turn; "
         f"base = {base_ref}, new = the working tree; OMP_NUM_THREADS="
@@ -135,6 +161,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", type=int, default=10, help="demo pairs, chairs and tables")
     parser.add_argument("--top-k", type=int, default=0, help="0: name the model (cad_id)")
     parser.add_argument("--passes", type=int, default=6, help="timed passes over the pairs")
+    parser.add_argument(
+        "--up", action="store_true", help="upright queries, registered with up = +y (4-DoF)"
+    )
     args = parser.parse_args(argv)
     # Before the first pipeline loads an OpenMP runtime (none is loaded yet by `python -m`).
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -154,10 +183,13 @@ def main(argv: list[str] | None = None) -> None:
             base, _ = load_pipeline(tree, index)
             new, make_pairs = load_pipeline(REPO, index)
             pairs = make_pairs(args.pairs, 5000)
-            report = compare(base, new, pairs, args.top_k, args.passes)
+            if args.up:
+                pairs = upright(pairs)
+            up = UP if args.up else None
+            report = compare(base, new, pairs, args.top_k, args.passes, up)
         finally:
             subprocess.run([*git, "worktree", "remove", "--force", str(tree)], check=False)
-    print(markdown(report, args.base, args.top_k, args.passes, args.pairs))
+    print(markdown(report, args.base, args.top_k, args.passes, args.pairs, args.up))
 
 
 if __name__ == "__main__":

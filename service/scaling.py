@@ -29,7 +29,7 @@ import numpy as np
 from index.store import CategoryIndex
 from service.errors import InvalidRequest
 from service.features.base import CANONICAL_DIAGONAL, Features, bbox_diagonal
-from service.geometry.rigid import kabsch, kabsch_about_axis
+from service.geometry.rigid import YawFit, kabsch
 from service.pointcloud.validation import ValidatedPoints, as_points
 from service.registration.extent_scale import size_by_extent
 from service.retrieval.categories import NEIGHBOURS, choose_category, no_category_needs_reranking
@@ -181,7 +181,7 @@ class ScaleEstimation:
         watch.add(timing_ms)
         winner = min(range(len(cads)), key=lambda m: results[m].scd)
         p = self.engine.params
-        fit = kabsch if options.up is None else partial(kabsch_about_axis, up=options.up)
+        fit = kabsch if options.up is None else YawFit(options.up)
         cad = cads[winner][0]
         results[winner] = size_by_extent(
             query.xyz, cad.xyz, self.engine.geometry.scorer(cad), results[winner],

@@ -1,6 +1,7 @@
 """The geometry's inner loops, compiled (numba): the closed-form rigid fits of RANSAC's 3-point
-samples, the rigid fit from two point sets' moments and the moments of paired points (RANSAC's
-refinement, the ICP steps), and the distance-field lookup of many poses' truncated SCDs.
+samples, the rigid and the yaw-only (gravity) fits from two point sets' moments and the
+moments of paired points (RANSAC's refinement, the ICP steps), and the distance-field lookup of
+many poses' truncated SCDs.
 
 Why compiled: at registration's sizes (250-1,000 samples, a few hundred query points, about 140
 fits from moments of a table at top_k=3) numpy's fixed cost per operation and its temporaries
@@ -137,6 +138,63 @@ def kabsch_from_moments(src_mean, dst_mean, cov):
         rot = vt.T @ u.T
     rot = np.ascontiguousarray(rot)
     return rot, dst_mean - rot @ src_mean
+
+
+@compiled("Tuple((f8[:, ::1], f8[::1]))(f8[::1], f8[::1], f8[:, ::1], f8[:, ::1])")
+def yaw_from_moments(src_mean, dst_mean, cov, frame):
+    """geometry.kabsch_about_axis from the two point sets' means (3,) and cross-covariance
+    sum (s - s̄)(d - d̄)^T (3, 3), the moments kabsch_from_moments takes: the source stood
+    upright (s -> tilt s, so H -> tilt H), then the 2-D Procrustes angle in the plane (a, b)
+    normal to up, atan2(a.H b - b.H a, a.H a + b.H b); R = rotation_about(up, angle) @ tilt,
+    p = d̄ - R s̄. frame (6, 3): rows tilt (3), a, b, up (rigid.YawFit.frame). The same pose as
+    kabsch_about_axis to rounding (a test), and R @ UP = up exactly as rotation_about keeps up."""
+    tilt = frame[0:3]
+    a, b, up = frame[3], frame[4], frame[5]
+    h = tilt @ cov
+    sin = a @ (h @ b) - b @ (h @ a)
+    cos = a @ (h @ a) + b @ (h @ b)
+    angle = np.arctan2(sin, cos)
+    k = np.zeros((3, 3))
+    k[0, 1], k[0, 2], k[1, 2] = -up[2], up[1], -up[0]  # skew(up), as rigid.rotation_about
+    k[1, 0], k[2, 0], k[2, 1] = up[2], -up[1], up[0]
+    turn = np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+    rot = np.ascontiguousarray(turn @ tilt)
+    return rot, dst_mean - rot @ src_mean
+
+
+@compiled("Tuple((f8[:, ::1], f8[::1]))(f8[::1], f8[::1], f8[:, ::1], f8[:, ::1])")
+def fit_from_moments(src_mean, dst_mean, cov, frame):
+    """The fit of RANSAC's refinement and the ICP steps from the pairs' moments: rigid
+    (kabsch_from_moments) when frame has no rows, yaw-only about up (yaw_from_moments, frame:
+    rigid.YawFit.frame) otherwise; one compiled path for both."""
+    if frame.shape[0] == 0:
+        return kabsch_from_moments(src_mean, dst_mean, cov)
+    return yaw_from_moments(src_mean, dst_mean, cov, frame)
+
+
+@compiled("Tuple((f8[:, :, ::1], f8[:, ::1]))(f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1])")
+def fit_yaw_batched(src, dst, frame):
+    """rigid.YawFit on many point sets src, dst (n, M, 3): each set's moments (centred in a
+    second pass, as pair_moments), then yaw_from_moments. RANSAC's 3-point samples, which
+    numpy fitted in a dozen whole-batch operations per batch."""
+    n, m = src.shape[0], src.shape[1]
+    rot, trans = np.empty((n, 3, 3)), np.empty((n, 3))
+    src_mean, dst_mean, cov = np.empty(3), np.empty(3), np.empty((3, 3))
+    for r in range(n):
+        for a in range(3):
+            total_s, total_d = 0.0, 0.0
+            for i in range(m):
+                total_s += src[r, i, a]
+                total_d += dst[r, i, a]
+            src_mean[a], dst_mean[a] = total_s / max(m, 1), total_d / max(m, 1)
+        cov[:] = 0.0
+        for i in range(m):
+            for a in range(3):
+                sa = src[r, i, a] - src_mean[a]
+                for b in range(3):
+                    cov[a, b] += sa * (dst[r, i, b] - dst_mean[b])
+        rot[r], trans[r] = yaw_from_moments(src_mean, dst_mean, cov, frame)
+    return rot, trans
 
 
 # float16 -> float64 for every bit pattern: the distance fields are stored as float16, which

@@ -3,6 +3,8 @@
 Pose convention everywhere: ``query ≈ R @ cad + p`` (R, p place the CAD model in the query frame).
 """
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from service.geometry import kernels
@@ -163,6 +165,45 @@ def kabsch_about_axis(src: np.ndarray, dst: np.ndarray, up: np.ndarray):
     rot = rotation_about(up, angle) @ tilt
     trans = d_mean - np.einsum("...ij,...j->...i", rotation_about(up, angle), s_mean)
     return rot, trans
+
+
+@dataclass(frozen=True, eq=False)
+class YawFit:
+    """The yaw-only fit about `up` (kabsch_about_axis) as an object the compiled stages dispatch
+    on (RANSAC's refinement and the ICP loop run it from the pairs' moments, like kabsch), and
+    callable as kabsch_about_axis(src, dst, up) for everyone else.
+
+    up: (3,) unit vector in the dst frame. frame: (6, 3) rows tilt (3, 3) = rotation_between(UP,
+    up), then a, b, up: the right-handed basis kabsch_about_axis measures the yaw in.
+    """
+
+    up: np.ndarray
+    frame: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        up = np.array(self.up, np.float64).reshape(3)
+        a = np.cross(up, np.eye(3)[np.argmin(np.abs(up))])
+        a /= np.linalg.norm(a)
+        frame = np.vstack([rotation_between(UP, up), a, np.cross(up, a), up])
+        up.flags.writeable = False  # (frame stays writeable: the kernels take it so typed)
+        object.__setattr__(self, "up", up)
+        object.__setattr__(self, "frame", np.ascontiguousarray(frame))
+
+    def __call__(self, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """kabsch_about_axis(src, dst, up) for src, dst (M, 3) or (n, M, 3), compiled (from the
+        moments: kernels.yaw_from_moments, the same fit to rounding, a test)."""
+        src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+        if src.ndim == 2:
+            src, dst = src[None], dst[None]
+            rot, trans = kernels.fit_yaw_batched(
+                np.ascontiguousarray(src), np.ascontiguousarray(dst), self.frame
+            )
+            return rot[0], trans[0]
+        if src.ndim == 3:
+            return kernels.fit_yaw_batched(
+                np.ascontiguousarray(src), np.ascontiguousarray(dst), self.frame
+            )
+        return kabsch_about_axis(src, dst, self.up)
 
 
 def principal_frame(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ import numpy as np
 
 from service.features.base import Features
 from service.geometry.cad_geometry import CadGeometry
-from service.geometry.rigid import kabsch, kabsch_about_axis
+from service.geometry.rigid import YawFit, kabsch
 from service.model_cache import ModelCache
 from service.registration.correspondences import jobs_of, match
 from service.registration.icp import polish
@@ -97,7 +97,7 @@ class RegistrationEngine:
         the lowest SCD gets the ICP polish. Returns one result per model and the stage timings.
         """
         p, opts = self.params, options or RegisterOptions()
-        fit = kabsch if opts.up is None else partial(kabsch_about_axis, up=opts.up)
+        fit = kabsch if opts.up is None else YawFit(opts.up)  # both compiled (ransac.moments_frame)
         clock = Stopwatch()
         # Match local features, with and without the symmetry-aided part constraints.
         splits = self._query_splits(query, cads, opts.seed)

@@ -1,6 +1,7 @@
 """Point-to-point ICP polish of a RANSAC pose. Each step pairs the query points with their nearest
 CAD points within the ICP distance, on the cell grid of the model's scorer (scd.BoundedNearest);
-with the rigid fit the whole loop is one compiled call (kernels.icp_rigid)."""
+with the rigid fit
+or a yaw about up (YawFit) the whole loop is one compiled call (kernels.icp_pose)."""
 
 from dataclasses import replace
 
@@ -9,6 +10,7 @@ import numpy as np
 from service.geometry.distance import ChamferScorer
 from service.geometry.rigid import kabsch
 from service.registration.kernels import icp as kernels
+from service.registration.ransac import moments_frame
 from service.registration.results import RegistrationResult
 
 
@@ -29,13 +31,14 @@ def icp_refine(
     solver RANSAC used (e.g. yaw-only), so a constraint holds after the polish too.
     """
     rot, trans = np.ascontiguousarray(rot, np.float64), np.ascontiguousarray(trans, np.float64)
-    if fit is kabsch:  # the whole loop compiled, on the scorer's grid of the ICP distance
+    frame = moments_frame(fit)
+    if frame is not None:  # the whole loop compiled, on the scorer's grid of the ICP distance
         grid = scorer.bounded(max_distance)
         query64 = np.ascontiguousarray(query_xyz, np.float64)
         if not np.isfinite(query64).all():
             raise ValueError("ICP needs finite query points; got NaN or inf coordinates")
-        return kernels.icp_rigid(
-            query64, *grid.layout, rot, trans, float(max_distance), int(iterations)
+        return kernels.icp_pose(
+            query64, *grid.layout, rot, trans, float(max_distance), int(iterations), frame
         )
     for _ in range(iterations):
         dist, nearest = scorer.nearest(query_xyz, rot, trans, bound=max_distance)

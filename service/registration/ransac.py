@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.geometry.rigid import kabsch
+from service.geometry.rigid import YawFit, kabsch
 from service.registration.kernels import ransac as kernels
 
 
@@ -320,8 +320,11 @@ def _fit_valid(src, dst, idx, p: RansacParams, fit: Fit):
 def _refine(src, dst, pairs: _Pairs, rot, trans, thr_sq, rounds, fit):
     """Re-fit on all inliers while that does not lose inliers (the usual RANSAC polish)."""
     rot, trans = np.ascontiguousarray(rot, np.float64), np.ascontiguousarray(trans, np.float64)
-    if fit is kabsch:  # compiled, from the inliers' moments without gathering them
-        return kernels.refine_rigid(src, dst, pairs.src, pairs.dst, rot, trans, thr_sq, rounds)
+    frame = moments_frame(fit)
+    if frame is not None:  # compiled, from the inliers' moments without gathering them
+        return kernels.refine_pose(
+            src, dst, pairs.src, pairs.dst, rot, trans, thr_sq, rounds, frame
+        )  # fmt: skip
     inliers = pairs.inlier_mask(rot, trans, thr_sq)
     for _ in range(rounds):
         new_rot, new_trans = fit(src[inliers], dst[inliers])
@@ -333,6 +336,20 @@ def _refine(src, dst, pairs: _Pairs, rot, trans, thr_sq, rounds, fit):
         if same:  # the next round would fit the same inliers again: the same pose
             break
     return rot, trans, inliers
+
+
+_RIGID = np.zeros((0, 3))
+
+
+def moments_frame(fit) -> np.ndarray | None:
+    """The compiled fits' `frame` of a fit they run from the pairs' moments (geometry.kernels.
+    fit_from_moments): no rows for kabsch, YawFit.frame for a yaw about up; None for any other
+    fit, which the Python loops call on the gathered pairs."""
+    if fit is kabsch:
+        return _RIGID
+    if isinstance(fit, YawFit):
+        return fit.frame
+    return None
 
 
 def _distinct_top(rot, score, k: int, cos_min: float, look: int) -> np.ndarray:

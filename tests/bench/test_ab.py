@@ -35,3 +35,19 @@ def test_main_refuses_options_out_of_range(argv, small_index):
 def test_main_needs_an_index(tmp_path):
     with pytest.raises(SystemExit):
         bench_ab.main(["--base", "HEAD", "--index", str(tmp_path)])
+
+
+def test_upright_pairs_are_turned_about_up_only_and_registered_with_it(settings):
+    import numpy as np
+
+    pairs = make_pairs(2, 1500)
+    for pair, up_pair in zip(pairs, bench_ab.upright(pairs), strict=True):
+        np.testing.assert_allclose(up_pair.rot @ bench_ab.UP, bench_ab.UP, atol=1e-12)
+        cad_frame = (pair.query.astype(np.float64) - pair.trans) @ pair.rot
+        posed = cad_frame @ up_pair.rot.T + up_pair.trans
+        np.testing.assert_allclose(up_pair.query, posed, atol=1e-5)
+    pipe = Pipeline.from_settings(settings)
+    ours = [p for p in bench_ab.upright(pairs) if p.cad_id in pipe.category(p.category)]
+    report = bench_ab.compare(pipe, pipe, ours, top_k=0, passes=1, up=bench_ab.UP)
+    assert report["largest_pose_difference"] == 0.0 and report["other_model"] == 0
+    assert "upright queries" in bench_ab.markdown(report, "HEAD", 0, 1, len(ours), up=True)

@@ -1,6 +1,6 @@
 """The ICP polish's loop, compiled (numba): nearest points within reach on the CAD model's cell
-grid (service/cellgrid.py), pair moments and rigid fits (service/geometry/kernels.py), step
-after step, in one call (icp.icp_refine with the rigid fit).
+grid (service/cellgrid.py), pair moments and rigid or yaw-only fits (service/geometry/kernels.py),
+step after step, in one call (icp.icp_refine).
 
 Why compiled: per step the Python loop spent more on numpy's fixed costs than on the search
 (256 points in verification). The same searches, moments and fits as that loop, in the same
@@ -13,16 +13,16 @@ service's start-up), never inside a request, and cached (service/jit.py).
 import numpy as np
 
 from service.cellgrid import grid_nearest
-from service.geometry.kernels import kabsch_from_moments, pair_moments
+from service.geometry.kernels import fit_from_moments, pair_moments
 from service.jit import compiled
 
 
 @compiled(
     "Tuple((f8[:, ::1], f8[::1]))(f8[:, ::1], f8[:, ::1], i4[::1], i4[::1], f8[::1], f8, "
-    "i8, i8, i8, f8[:, ::1], f8[::1], f8, i8)"
+    "i8, i8, i8, f8[:, ::1], f8[::1], f8, i8, f8[:, ::1])"
 )
-def icp_rigid(query, cad, order, starts, origin, cell, nx, ny, nz, rot, trans, reach, steps):
-    """icp.icp_refine's loop with a rigid fit, in one call: up to `steps` times, each query
+def icp_pose(query, cad, order, starts, origin, cell, nx, ny, nz, rot, trans, reach, steps, frame):
+    """icp.icp_refine's loop, in one call: up to `steps` times, each query
     point's nearest CAD point within `reach` (grid_nearest on the CAD model's cell grid:
     order, starts, origin, cell, nx, ny, nz), then R, p from those pairs' moments; it stops
     when fewer than 3 pairs are left or the pose moved less than 1e-5 (R) and 1e-6 (p).
@@ -40,7 +40,7 @@ def icp_rigid(query, cad, order, starts, origin, cell, nx, ny, nz, rot, trans, r
         count, cad_mean, query_mean, cov = pair_moments(cad, query, nearest, close)
         if count < 3:
             break
-        new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
+        new_rot, new_trans = fit_from_moments(cad_mean, query_mean, cov, frame)
         moved = False
         for a in range(3):
             moved = moved or abs(new_trans[a] - trans[a]) > 1e-6 + 1e-5 * abs(trans[a])

@@ -1,6 +1,6 @@
 """RANSAC's inner loops, compiled (numba): the guided draws, sample checks, inlier counts and masks,
 the pick of distinct top hypotheses, the gathering of the correspondences, and the refinement of
-the best pose (its fits from pair moments: service/geometry/kernels.py).
+the best pose (its rigid or yaw-only fits from pair moments: service/geometry/kernels.py).
 
 Why compiled: in numpy each of these was a few dozen whole-array operations per batch, and at
 RANSAC's sizes (250-1,000 samples, 256-6,000 correspondences) numpy's fixed cost per operation
@@ -18,7 +18,7 @@ The public kernels have explicit signatures, so they are compiled when this modu
 
 import numpy as np
 
-from service.geometry.kernels import kabsch_from_moments, pair_moments
+from service.geometry.kernels import fit_from_moments, pair_moments
 from service.jit import compiled
 
 
@@ -203,21 +203,22 @@ def gather_pairs(src_points, dst_points, src_index, dst_index):
 
 @compiled(
     "Tuple((f8[:, ::1], f8[::1], b1[::1]))"
-    "(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, i8)"
+    "(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, i8, f8[:, ::1])"
 )
-def refine_rigid(src, dst, src_rows, dst_rows, rot, trans, thr_sq, rounds):
-    """RANSAC's polish of a rigid pose (ransac._refine with kabsch), in one call: up to
-    `rounds` re-fits on all inliers (from their moments), each kept unless it loses inliers,
-    stopping once the inliers repeat. The pairs src[i] <-> dst[i] (M, 3), and as (3, M) rows for
-    the inlier masks. Returns the pose and its inliers (M,). The same kernels and order as the
-    Python loop it replaced, so the same pose to the bit (a test); a table at top_k=3 polishes
+def refine_pose(src, dst, src_rows, dst_rows, rot, trans, thr_sq, rounds, frame):
+    """RANSAC's polish of a pose (ransac._refine), in one call: up to `rounds` re-fits on all
+    inliers (from their moments: fit_from_moments, rigid when frame has no rows, else the yaw
+    about up of rigid.YawFit.frame), each kept unless it loses inliers, stopping once the
+    inliers repeat. The pairs src[i] <-> dst[i] (M, 3), and as (3, M) rows for the inlier
+    masks. Returns the pose and its inliers (M,). The same kernels and order as the Python
+    loop it replaced, so the same rigid pose to the bit (a test); a table at top_k=3 polishes
     about 30 sets, and the loop's numpy calls were most of each polish."""
     identity = np.arange(src.shape[0])  # the pairs are fixed: src[i] <-> dst[i]
     inliers = inlier_mask(src_rows, dst_rows, rot, trans, thr_sq)
     count = inliers.sum()
     for _ in range(rounds):
         _, src_mean, dst_mean, cov = pair_moments(src, dst, identity, inliers)
-        new_rot, new_trans = kabsch_from_moments(src_mean, dst_mean, cov)
+        new_rot, new_trans = fit_from_moments(src_mean, dst_mean, cov, frame)
         new_inliers = inlier_mask(src_rows, dst_rows, new_rot, new_trans, thr_sq)
         new_count = new_inliers.sum()
         if new_count < count:

@@ -57,3 +57,44 @@ def test_compiled_kabsch_from_moments_is_numpys_to_the_bit():
         for g, w in zip(got, want, strict=True):
             assert np.array_equal(g, w)
         assert np.linalg.det(got[0]) > 0
+
+
+def _random_up(rng) -> np.ndarray:
+    up = rng.normal(size=3)
+    return up / np.linalg.norm(up)
+
+
+def test_the_compiled_yaw_fit_is_kabsch_about_axis():
+    """YawFit (the yaw from the moments, compiled) against kabsch_about_axis on the points, for
+    arbitrary up axes (the CAD models' own and its opposite among them), one point set and
+    batches of 3-point samples."""
+    from service.geometry.rigid import UP, YawFit, kabsch_about_axis
+
+    rng = np.random.default_rng(9)
+    ups = [UP, -UP, np.array([1.0, 0.0, 0.0])] + [_random_up(rng) for _ in range(60)]
+    for up in ups:
+        fit = YawFit(up)
+        src, dst = _correspondences(rng, m=int(rng.integers(3, 300)))
+        tri_src, tri_dst = rng.normal(size=(40, 3, 3)), rng.normal(size=(40, 3, 3))
+        for s, d in ((src, dst), (tri_src, tri_dst)):
+            got, want = fit(s, d), kabsch_about_axis(s, d, up)
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got[0] @ UP, np.broadcast_to(up, got[0][..., 0].shape),
+                                       rtol=0, atol=1e-12)  # fmt: skip
+
+
+def test_fit_from_moments_is_kabsch_without_a_frame_and_the_yaw_fit_with_one():
+    from service.geometry.rigid import YawFit, kabsch_about_axis
+
+    rng = np.random.default_rng(10)
+    src, dst = _correspondences(rng, m=300)
+    keep = rng.random(300) < 0.5
+    _, src_mean, dst_mean, cov = kernels.pair_moments(src, dst, np.arange(300), keep)
+    rigid = kernels.fit_from_moments(src_mean, dst_mean, cov, np.zeros((0, 3)))
+    for g, w in zip(rigid, kernels.kabsch_from_moments(src_mean, dst_mean, cov), strict=True):
+        assert np.array_equal(g, w)
+    up = _random_up(rng)
+    yaw = kernels.fit_from_moments(src_mean, dst_mean, cov, YawFit(up).frame)
+    for g, w in zip(yaw, kabsch_about_axis(src[keep], dst[keep], up), strict=True):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)

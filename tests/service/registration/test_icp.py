@@ -1,4 +1,5 @@
-"""ICP: the compiled rigid loop against the Python loop it replaced, and what it recovers."""
+"""ICP: the compiled rigid and yaw-only loops against the Python loops they replaced, and what
+they recover."""
 
 from functools import partial
 
@@ -9,9 +10,12 @@ from model.shapes import generate
 from service.geometry.distance import ChamferScorer
 from service.geometry.kernels import kabsch_from_moments, pair_moments
 from service.geometry.rigid import (
+    UP,
+    YawFit,
     kabsch,
     kabsch_about_axis,
     random_rotation,
+    rotation_about,
     rotation_error_deg,
 )
 from service.registration.icp import icp_refine
@@ -19,8 +23,9 @@ from service.registration.icp import icp_refine
 REACH = 0.06
 
 
-def _python_icp(query, cad, scorer, rot, trans, reach, steps):
-    """The per-step numpy loop kernels/icp.py's icp_rigid replaced."""
+def _python_icp(query, cad, scorer, rot, trans, reach, steps, fit=None):
+    """The per-step numpy loop kernels/icp.py's icp_pose replaced; with `fit`, that fit of the
+    gathered float64 pairs instead of kabsch from their moments."""
     query64, cad64 = query.astype(np.float64), cad.astype(np.float64)
     for _ in range(steps):
         dist, nearest = scorer.nearest(query, rot, trans, bound=reach)
@@ -28,7 +33,10 @@ def _python_icp(query, cad, scorer, rot, trans, reach, steps):
         n, cad_mean, query_mean, cov = pair_moments(cad64, query64, nearest.astype(np.int64), close)
         if n < 3:
             break
-        new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
+        if fit is None:
+            new_rot, new_trans = kabsch_from_moments(cad_mean, query_mean, cov)
+        else:
+            new_rot, new_trans = fit(cad64[nearest[close]], query64[close])
         moved = not (
             np.all(np.abs(new_rot - rot) <= 1e-5 + 1e-5 * np.abs(rot))
             and np.all(np.abs(new_trans - trans) <= 1e-6 + 1e-5 * np.abs(trans))
@@ -79,6 +87,28 @@ def test_icp_recovers_a_nudged_pose_and_a_yaw_only_fit_stays_upright(seed):
     yaw = partial(kabsch_about_axis, up=up)
     upright_rot, _ = icp_refine(query, cad, scorer, rot, trans, REACH, 10, fit=yaw)
     np.testing.assert_allclose(upright_rot @ np.array([0.0, 1.0, 0.0]), up, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_compiled_yaw_loop_follows_the_python_loop_and_keeps_up(seed):
+    """YawFit runs the compiled loop (from the pairs' moments); the Python loop with
+    kabsch_about_axis, the same fit, takes the same steps to rounding, and R @ UP = up."""
+    query, cad, rot, trans, _, _ = _case(seed, turn_deg=0.0)
+    up = rot @ UP
+    # A start turned about up by 5 degrees, and moved.
+    start_rot = rotation_about(up, np.radians(5.0)) @ rot
+    start_trans = trans + np.array([0.01, -0.005, 0.008])
+    scorer = ChamferScorer(cad)
+    for steps in (1, 5, 20):
+        got = icp_refine(query, cad, scorer, start_rot, start_trans, REACH, steps, YawFit(up))
+        want = _python_icp(
+            query, cad, scorer, start_rot, start_trans, REACH, steps,
+            partial(kabsch_about_axis, up=up),
+        )  # fmt: skip
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, atol=1e-9)
+        np.testing.assert_allclose(got[0] @ UP, up, atol=1e-12)
+    assert rotation_error_deg(got[0], rot) < 1.0
 
 
 def test_icp_refuses_non_finite_query_points():

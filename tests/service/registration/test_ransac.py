@@ -200,3 +200,38 @@ def test_a_search_of_indexed_pairs_is_the_search_of_the_gathered_ones():
         RansacSearch.of_pairs(src, dst, pairs[:2], params, np.random.default_rng(2), kabsch)
     with pytest.raises(ValueError, match="indices out of range"):
         RansacSearch.of_pairs(src[:100], dst, pairs, params, np.random.default_rng(2), kabsch)
+
+
+def test_a_yaw_only_search_refines_compiled_as_the_python_loop_and_stays_upright():
+    """With YawFit the refinement runs from the inliers' moments (compiled); with
+    kabsch_about_axis itself, the same fit, the Python loop: the same pose to rounding, the
+    same inliers, and the model's up exactly on `up`."""
+    from functools import partial
+
+    from service.geometry.rigid import (
+        UP,
+        YawFit,
+        kabsch_about_axis,
+        rotation_about,
+        rotation_between,
+    )
+
+    rng = np.random.default_rng(11)
+    up = rng.normal(size=3)
+    up /= np.linalg.norm(up)
+    src, dst, _, trans, outliers = _pairs(rng, 1500, 0.6)
+    rot = rotation_about(up, 2.0) @ rotation_between(UP, up)
+    dst[~outliers] = (
+        src[~outliers] @ rot.T + trans + rng.normal(0, 0.002, (int((~outliers).sum()), 3))
+    )
+    params = RansacParams(distance=0.01)
+    compiled = ransac(src, dst, params, np.random.default_rng(3), fit=YawFit(up))
+    loop = ransac(src, dst, params, np.random.default_rng(3), fit=partial(kabsch_about_axis, up=up))
+    assert compiled.found and np.array_equal(compiled.inliers, loop.inliers)
+    np.testing.assert_allclose(compiled.rotation, loop.rotation, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(compiled.translation, loop.translation, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(compiled.rotation @ UP, up, rtol=0, atol=1e-12)
+    assert rotation_error_deg(compiled.rotation, rot) < 0.5
+    again = ransac(src, dst, params, np.random.default_rng(3), fit=YawFit(up))
+    assert np.array_equal(again.rotation, compiled.rotation)
+    assert np.array_equal(again.translation, compiled.translation)

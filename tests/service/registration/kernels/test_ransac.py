@@ -144,7 +144,7 @@ def test_gather_pairs_gives_every_form_of_the_same_correspondences(dtype):
 
 
 def _refine_reference(src, dst, rot, trans, thr_sq, rounds):
-    """The Python loop kernels.refine_rigid replaced (ransac._refine with kabsch)."""
+    """The Python loop kernels.refine_pose replaced (ransac._refine with kabsch)."""
     rows = (np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T))
     inliers = kernels.inlier_mask(*rows, rot, trans, thr_sq)
     for _ in range(rounds):
@@ -170,9 +170,9 @@ def test_the_compiled_polish_is_the_python_loop_to_the_bit(seed):
     )
     start = random_rotation(rng) if seed == 2 else true_rot  # seed 2: a bad start
     for rounds in (0, 1, 3):
-        got = kernels.refine_rigid(
+        got = kernels.refine_pose(
             src, dst, np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T),
-            np.ascontiguousarray(start), true_trans, THR_SQ * 4, rounds,
+            np.ascontiguousarray(start), true_trans, THR_SQ * 4, rounds, np.zeros((0, 3)),
         )  # fmt: skip
         want = _refine_reference(src, dst, start, true_trans, THR_SQ * 4, rounds)
         for g, w in zip(got, want, strict=True):

@@ -30,15 +30,17 @@ import shutil
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import faiss
 import numpy as np
 
+from index import search_index
 from index.durable import fsync_dir, fsync_files
 from index.durable import write_json_atomic as _write_json_atomic
+from index.model_cache import FolderArrays, StoredArrays
 
 FORMAT = 1
 MANIFEST = "manifest.json"
@@ -58,18 +60,77 @@ class VersionMismatch(Exception):
         super().__init__(f"model {cad_id!r} of category {category!r} {now}")
 
 
+class _Heavy:
+    """A model's heavy array (xyz or local): the one it was built with, or, for a model read
+    from a store (`stored`), fetched through the process-wide cache on each read
+    (index/model_cache.py) and never kept on the model, so an index holds no points."""
+
+    def __init__(self, which: int):
+        self.which = which
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.slot = "_" + name
+
+    def __get__(self, model, owner=None):
+        if model is None:
+            raise AttributeError(self.slot[1:])  # no class-level default for the dataclass
+        held = model.__dict__[self.slot]
+        return held if held is not None else model.stored.arrays()[self.which]
+
+    def __set__(self, model, value) -> None:
+        model.__dict__[self.slot] = value
+
+
 @dataclass(frozen=True)
 class CadModel:
-    """One CAD model as stored: xyz (N, 3) float32, local (N, C) float32, global_ (D,) float32."""
+    """One CAD model as stored: xyz (N, 3) float32, local (N, C) float32, global_ (D,) float32.
+
+    Built from arrays (a write, a test), it holds them. Read from a store, its xyz and local are
+    None here and `stored` fetches them when read, through the cache (index/model_cache.py): a
+    reader that needs both at once, or across a request, takes `arrays()` and holds those."""
 
     cad_id: str
     category: str
     source: str
-    xyz: np.ndarray
-    local: np.ndarray
-    global_: np.ndarray
+    xyz: np.ndarray = _Heavy(0)  # type: ignore[assignment]
+    local: np.ndarray = _Heavy(1)  # type: ignore[assignment]
+    global_: np.ndarray  # type: ignore[misc]
     symmetry_classes: int | None = None  # this model's own G; None: its category's
     version: int = 1  # the seq of the write that stored it (set by the store's writes)
+    stored: StoredArrays | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def in_store(
+        cls, cad_id: str, category: str, source: str, global_: np.ndarray,
+        symmetry_classes: int | None, version: int, stored: StoredArrays,
+    ) -> "CadModel":  # fmt: skip
+        """A model whose points and local features stay in its store (`stored`)."""
+        none: Any = None
+        return cls(cad_id, category, source, none, none, global_, symmetry_classes, version, stored)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(xyz, local), read together (one cache entry)."""
+        held = self.__dict__["_xyz"], self.__dict__["_local"]
+        if held[0] is not None or self.stored is None:
+            return held
+        return self.stored.arrays()
+
+    @property
+    def n_points(self) -> int:
+        """N, without fetching the arrays."""
+        return self.stored.n_points if self.stored is not None else len(self.__dict__["_xyz"])
+
+    @property
+    def local_dim(self) -> int:
+        """C, without fetching the arrays."""
+        if self.stored is not None:
+            return self.stored.local_dim
+        return self.__dict__["_local"].shape[1]
+
+    def with_version(self, version: int) -> "CadModel":
+        """This model at another version: its arrays read once, in hand (a write's input)."""
+        xyz, local = self.arrays()
+        return dataclasses.replace(self, xyz=xyz, local=local, version=version, stored=None)
 
 
 @dataclass(frozen=True)
@@ -90,18 +151,38 @@ class _Rows:
     row r (FAISS label r) is `cad_ids[r]`. A delta appends a row; a snapshot (CategoryIndex)
     searches only the rows it holds (its `live` bitmap), so rows appended after it and rows it
     dropped are invisible to it. Shared by the snapshots built from one another by deltas;
-    `lock` keeps an append from reallocating the index under a search."""
+    `lock` keeps an append from reallocating the index under a search. The index is flat (exact)
+    or approximate (HNSW, IVF) as `config` says for its size (index/search_index.py); `built`:
+    the rows it was built (an IVF index: trained) with."""
 
-    def __init__(self, faiss_index: faiss.Index, cad_ids: list[str]):
+    def __init__(
+        self, faiss_index: faiss.Index, cad_ids: list[str],
+        config: search_index.SearchConfig | None = None,
+    ):  # fmt: skip
         self.faiss = faiss_index
         self.cad_ids = cad_ids  # append-only, like the index
         self.lock = threading.Lock()
+        self.config = config or search_index.current()
+        self.kind = search_index.kind_of(faiss_index)
+        self.built = faiss_index.ntotal
 
     @classmethod
     def of(cls, models) -> "_Rows":
+        """Flat rows of `models`: the stored form (global.faiss)."""
         flat = faiss.IndexFlatL2(len(models[0].global_))
         flat.add(np.stack([m.global_ for m in models]).astype(np.float32))
         return cls(flat, [m.cad_id for m in models])
+
+    @classmethod
+    def for_search(cls, flat: faiss.Index, cad_ids: list[str]) -> "_Rows":
+        """Rows to search, of the kind the configured search picks for their number: `flat`
+        itself, or an approximate index built from its descriptors."""
+        config = search_index.current()
+        kind = config.kind_for(flat.ntotal)
+        if kind == "flat":
+            return cls(flat, cad_ids, config)
+        descriptors = flat.reconstruct_n(0, flat.ntotal)
+        return cls(search_index.build(descriptors, kind, config), cad_ids, config)
 
     def append(self, model: CadModel) -> int:
         with self.lock:
@@ -126,10 +207,8 @@ class CategoryIndex:
         self.extractor = data.extractor
         self.scale = data.scale
         self._models = {m.cad_id: m for m in data.models}
-        if faiss_index is None:
-            self._rows = _Rows.of(data.models)
-        else:
-            self._rows = _Rows(faiss_index, [m.cad_id for m in data.models])
+        flat = _Rows.of(data.models).faiss if faiss_index is None else faiss_index
+        self._rows = _Rows.for_search(flat, [m.cad_id for m in data.models])
         self._row = {m.cad_id: r for r, m in enumerate(data.models)}  # cad_id -> its row
         self._live: np.ndarray | None = None  # None: rows 0..len-1, all of them live
 
@@ -157,15 +236,22 @@ class CategoryIndex:
         """The k models nearest to descriptor (D,), as (cad_id, L2 distance), nearest first."""
         k = min(k, len(self._models))
         query = descriptor.reshape(1, -1).astype(np.float32)
-        with self._rows.lock:
-            if self._live is None and self._rows.faiss.ntotal == len(self._models):
-                sq_dist, idx = self._rows.faiss.search(query, k)
+        rows = self._rows
+        with rows.lock:
+            if self._live is None and rows.faiss.ntotal == len(self._models):
+                live, sel = None, None  # every row is this snapshot's
             else:
-                live = self._bitmap()
+                live = self._bitmap()  # held while FAISS reads it
                 sel = faiss.IDSelectorBitmap(len(live), faiss.swig_ptr(live))
+            if rows.kind != "flat":  # approximate (search_index.py)
+                n = len(self._models)
+                sq_dist, idx = search_index.search(rows.faiss, query, k, rows.config, sel, n)
+            elif sel is None:
+                sq_dist, idx = rows.faiss.search(query, k)
+            else:
                 params = faiss.SearchParameters()
                 params.sel = sel
-                sq_dist, idx = self._rows.faiss.search(query, k, params=params)
+                sq_dist, idx = rows.faiss.search(query, k, params=params)
         pairs = zip(sq_dist[0], idx[0], strict=True)
         ids = self._rows.cad_ids
         return [(ids[i], float(np.sqrt(max(d, 0.0)))) for d, i in pairs if i >= 0]
@@ -177,7 +263,7 @@ class CategoryIndex:
         if model.category != self.category:
             raise ValueError(f"model {model.cad_id!r} is not of category {self.category!r}")
         ref = next(iter(self._models.values()))
-        if (model.global_.shape, model.local.shape[1:]) != (ref.global_.shape, ref.local.shape[1:]):
+        if (model.global_.shape, model.local_dim) != (ref.global_.shape, ref.local_dim):
             raise ValueError(f"model {model.cad_id!r}: features of other sizes than the category's")
         new = self._copy()
         new._models[model.cad_id] = model
@@ -218,10 +304,22 @@ class CategoryIndex:
         return np.packbits(bits, bitorder="little")
 
     def _compacted(self) -> "CategoryIndex":
-        """Itself, or the same models on fresh rows once dead rows outnumber the live ones."""
-        if self._rows.faiss.ntotal <= 2 * len(self._models) + 64:
-            return self
-        return CategoryIndex(self.data)
+        """Itself, or the same models on fresh rows once dead rows outnumber the live ones, once
+        an IVF index has grown IVF_RETRAIN_GROWTH times the rows it was trained on, or once
+        "auto" search calls for the other kind: flat past flat_max models, approximate again
+        under half of it (so a size near the threshold does not rebuild at every delta)."""
+        rows, n = self._rows, len(self._models)
+        dead = rows.faiss.ntotal > 2 * n + 64
+        growth = search_index.IVF_RETRAIN_GROWTH
+        grown = rows.kind == "ivf" and rows.faiss.ntotal > growth * max(rows.built, 64)
+        config = rows.config
+        if config.kind == "auto" and rows.kind == "flat":
+            resize = n > config.flat_max
+        else:
+            resize = config.kind == "auto" and 2 * n <= config.flat_max
+        if dead or grown or resize:
+            return CategoryIndex(self.data)
+        return self
 
 
 def _clear(bitmap: np.ndarray, row: int) -> None:
@@ -249,7 +347,7 @@ class CadIndex:
         index_dir = Path(index_dir)
         manifest = read_manifest(index_dir)
         cats = {
-            name: CategoryIndex(*_read_folder(index_dir / entry["dir"]))
+            name: CategoryIndex(*_read_folder(index_dir / entry["dir"], lazy=True))
             for name, entry in sorted(manifest["categories"].items())
         }
         return cls(cats, manifest.get("seq", 1))
@@ -277,31 +375,50 @@ def read_manifest(index_dir: Path) -> dict:
     return manifest
 
 
-def _read_folder(folder: Path) -> tuple[CategoryData, faiss.Index]:
+def _read_folder(folder: Path, lazy: bool = False) -> tuple[CategoryData, faiss.Index]:
+    """One category folder. lazy: the models' points and local features stay in the files,
+    read when a model's are (index/model_cache.py); else every array is read now (a write)."""
     meta = json.loads((folder / "meta.json").read_text())
-    points = np.load(folder / "points.npy")
-    local = np.load(folder / "local.npy")
     faiss_index = faiss.read_index(str(folder / "global.faiss"))
     descriptors = faiss_index.reconstruct_n(0, faiss_index.ntotal)
     offsets = np.cumsum([0] + [r["n_points"] for r in meta["models"]])
+    heavy = _stored_arrays(folder, meta, offsets) if lazy else _held_arrays(folder, offsets)
     models = tuple(
         CadModel(
             r["cad_id"],
             meta["category"],
             r["source"],
-            points[offsets[i] : offsets[i + 1]],
-            local[offsets[i] : offsets[i + 1]],
+            xyz,
+            local,
             descriptors[i],
             r.get("symmetry_classes"),  # absent from indexes written before per-model G
             r.get("version", 1),  # absent from indexes written before versions
+            stored=stored,
         )
-        for i, r in enumerate(meta["models"])
+        for (i, r), (xyz, local, stored) in zip(enumerate(meta["models"]), heavy, strict=True)
     )
     data = CategoryData(
         meta["category"], meta["symmetry_classes"], meta["extractor"], models,
         meta.get("scale", 1.0),
     )  # fmt: skip
     return data, faiss_index
+
+
+def _held_arrays(folder: Path, offsets: np.ndarray) -> Iterator[tuple]:
+    """(xyz, local) of each model, every array read now."""
+    points = np.load(folder / "points.npy")
+    local = np.load(folder / "local.npy")
+    for i in range(len(offsets) - 1):
+        yield points[offsets[i] : offsets[i + 1]], local[offsets[i] : offsets[i + 1]], None
+
+
+def _stored_arrays(folder: Path, meta: dict, offsets: np.ndarray) -> Iterator[tuple]:
+    """(None, None, stored) of each model: its arrays read from the folder when needed."""
+    source = FolderArrays(folder)
+    for i, r in enumerate(meta["models"]):
+        n, version = int(offsets[i + 1] - offsets[i]), r.get("version", 1)
+        ref = StoredArrays(source, r["cad_id"], version, n, source.local_dim, int(offsets[i]))
+        yield None, None, ref
 
 
 @contextmanager
@@ -351,7 +468,7 @@ def write_category(index_dir: Path | str, data: CategoryData) -> None:
     with _locked(index_dir):
         manifest = _manifest_or_new(index_dir)
         version = _next_seq(manifest)
-        models = tuple(dataclasses.replace(m, version=version) for m in data.models)
+        models = tuple(m.with_version(version) for m in data.models)
         _replace_category(index_dir, manifest, dataclasses.replace(data, models=models))
 
 
@@ -399,12 +516,13 @@ def upsert_models(
         for m in models:
             _check_if_match(if_match, category, m.cad_id, current.get(m.cad_id))
         version = _next_seq(manifest)
-        new = {m.cad_id: dataclasses.replace(m, version=version) for m in models}
+        new = {m.cad_id: m.with_version(version) for m in models}
         replaced = tuple(m.cad_id for m in old.models if m.cad_id in new)
         kept = [new.pop(m.cad_id, m) for m in old.models]
         models_out = (*kept, *new.values())
         data = CategoryData(category, old.symmetry_classes, old.extractor, models_out, old.scale)
-        _replace_category(index_dir, manifest, data)
+        folder = _replace_category(index_dir, manifest, data)
+        data = _reopened(folder, data, seed=set(m.cad_id for m in models))
     return data, replaced
 
 
@@ -432,7 +550,7 @@ def delete_model(
             _commit(index_dir, manifest)
             return None
         data = CategoryData(category, old.symmetry_classes, old.extractor, models, old.scale)
-        _replace_category(index_dir, manifest, data)
+        data = _reopened(_replace_category(index_dir, manifest, data), data, seed=set())
     return data
 
 
@@ -471,8 +589,9 @@ def _next_seq(manifest: dict) -> int:
     return manifest["seq"]
 
 
-def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> None:
-    """Write data to a fresh folder, then point the manifest at it (the caller holds the lock)."""
+def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> Path:
+    """Write data to a fresh folder, then point the manifest at it (the caller holds the lock);
+    returns the folder."""
     folder_name = f"{data.category}.{secrets.token_hex(6)}"
     _write_category_folder(index_dir / folder_name, data)
     manifest["categories"][data.category] = {
@@ -481,6 +600,19 @@ def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> No
         "extractor": data.extractor["name"],
     }
     _commit(index_dir, manifest)
+    return index_dir / folder_name
+
+
+def _reopened(folder: Path, written: CategoryData, seed: set[str]) -> CategoryData:
+    """The category just written to `folder`, as an index reads it (its arrays stay in the
+    files; the caller still holds the lock, so the folder is there), with the arrays of the
+    models named in `seed`, in hand, put in the cache."""
+    data = _read_folder(folder, lazy=True)[0]
+    held = {m.cad_id: m for m in written.models if m.cad_id in seed}
+    for m in data.models:
+        if m.cad_id in held and m.stored is not None:
+            m.stored.seed(held[m.cad_id].arrays())
+    return data
 
 
 def _commit(index_dir: Path, manifest: dict) -> None:
@@ -520,9 +652,7 @@ def write_catalog(
             seq = manifest["seq"] = max(seq, *versions)
         else:
             categories = tuple(
-                dataclasses.replace(
-                    d, models=tuple(dataclasses.replace(m, version=seq) for m in d.models)
-                )
+                dataclasses.replace(d, models=tuple(m.with_version(seq) for m in d.models))
                 for d in categories
             )
         manifest["categories"] = {}

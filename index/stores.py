@@ -16,8 +16,9 @@ replica learns of another's writes (`feed`):
 """
 
 import base64
-import dataclasses
 import json
+import threading
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,6 +94,8 @@ def open_store(location: str | Path, *, ttl_s: float, max_keys: int) -> CatalogS
 def load_catalog(location: str | Path) -> CadIndex:
     """The whole catalog at `location` in memory, read once (the store is closed after)."""
     catalog = open_store(location, ttl_s=1.0, max_keys=1)
+    if isinstance(catalog, PostgresStore):  # its models read their arrays through it
+        return catalog.load_and_lend()
     try:
         return catalog.load()
     finally:
@@ -186,7 +189,13 @@ class PostgresStore:
         self._answers = ConnectionPool(url, min_size=0, max_size=4, timeout=30.0, open=True)
 
     def load(self) -> CadIndex:
-        return self.catalog.load().to_index()
+        """Every model's record and descriptor; their arrays are read when used (through
+        index/model_cache.py), from this store while it is open."""
+        return self.catalog.load(lazy=True).to_index()
+
+    def load_and_lend(self) -> CadIndex:
+        """load(), with this store closed once no model of the index reads from it."""
+        return self.catalog.load(lazy=True, keep=_Lease(self)).to_index()
 
     def upsert(
         self, model: CadModel, *, symmetry_classes: int, extractor: dict, scale: float,
@@ -196,7 +205,7 @@ class PostgresStore:
             model, symmetry_classes=symmetry_classes, extractor=extractor, scale=scale,
             if_match=if_match,
         )  # fmt: skip
-        written = dataclasses.replace(model, version=r.version)
+        written = self.catalog.lazy_model(model.with_version(r.version))
         return Upserted(written, r.created, r.category_created, r.seq, None)
 
     def delete(self, category: str, cad_id: str, *, if_match: IfMatch) -> Deleted:
@@ -214,7 +223,12 @@ class PostgresStore:
         return self.catalog.listen()
 
     def model_and_category(self, category: str, cad_id: str):
-        return self.catalog.model_and_category(category, cad_id)
+        """The model as it is now (its arrays in the cache, read from here when evicted) and
+        its category's header; None if absent."""
+        found = self.catalog.model_and_category(category, cad_id)
+        if found is None:
+            return None
+        return self.catalog.lazy_model(found[0]), found[1]
 
     def once(self, key: str, request: str, write: Callable[[], Answer]) -> tuple[Answer, bool]:
         from psycopg.types.json import Jsonb
@@ -255,3 +269,15 @@ class PostgresStore:
     def close(self) -> None:
         self._answers.close()
         self.catalog.close()
+
+
+class _Lease:
+    """Closes `store` when collected: the index that load_and_lend gave holds it through its
+    models. Closed from another thread (a pool cannot close from its own worker threads)."""
+
+    def __init__(self, store: "PostgresStore"):
+        weakref.finalize(self, _close_soon, store)
+
+
+def _close_soon(store: "PostgresStore") -> None:
+    threading.Thread(target=store.close, name="corsair-store-close", daemon=True).start()

@@ -8,6 +8,8 @@ import math
 from collections.abc import Mapping
 from pathlib import Path
 
+from index import search_index
+from index.search_index import SearchConfig
 from service.features.base import FeatureExtractor
 from service.registration.engine import RegistrationEngine
 from service.registration.params import EngineParams
@@ -124,3 +126,23 @@ def limit_blas_threads(settings: Settings) -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=settings.features.blas_threads, user_api="blas")
+
+
+def get_search_config(settings: Settings) -> SearchConfig:
+    """How categories search their descriptors (catalog.search and its parameters)."""
+    c = settings.catalog
+    return SearchConfig(
+        kind=c.search,
+        flat_max=c.flat_max,
+        hnsw_m=c.hnsw_m,
+        hnsw_ef_construction=c.hnsw_ef_construction,
+        hnsw_ef_search=c.hnsw_ef_search,
+        ivf_nlist=c.ivf_nlist,
+        ivf_nprobe=c.ivf_nprobe,
+    )
+
+
+def configure_search(settings: Settings) -> None:
+    """Make get_search_config(settings) the search of every category built from now on
+    (process-wide, like the BLAS threads): called before the catalog is loaded."""
+    search_index.configure(get_search_config(settings))

@@ -10,6 +10,7 @@ from functools import partial
 
 import numpy as np
 
+from index import model_cache
 from index.store import CadIndex, CategoryIndex
 from index.stores import load_catalog
 from service.errors import (
@@ -18,7 +19,13 @@ from service.errors import (
     UnknownCategory,
     UnknownModel,
 )
-from service.factories import Extractors, get_engine, get_extractors, limit_blas_threads
+from service.factories import (
+    Extractors,
+    configure_search,
+    get_engine,
+    get_extractors,
+    limit_blas_threads,
+)
 from service.features.base import FeatureExtractor, Features
 from service.pointcloud.validation import ValidatedPoints, as_points
 from service.quality import assess, extent_warning
@@ -110,10 +117,13 @@ class Pipeline(ScaleEstimation):
         # Held by whoever writes the index folder and swaps the result in (the library) and by
         # the reload watcher while it swaps, so the two cannot interleave.
         self.write_lock = threading.RLock()
+        model_cache.ARRAYS.resize(int(settings.catalog.cache_mb * 2**20))  # process-wide
+        engine.geometry.resize(int(settings.catalog.geometry_cache_mb * 2**20))
         self._check(index)
 
     @classmethod
     def from_settings(cls, settings: Settings) -> "Pipeline":
+        configure_search(settings)  # process-wide: how the categories loaded next search
         index = load_catalog(settings.catalog_location)
         return cls(index, get_extractors(settings), get_engine(settings), settings)
 
@@ -302,7 +312,11 @@ class Pipeline(ScaleEstimation):
         """A model's features and its G: the request's, else the model's own, else the
         category's."""
         m = cat.get(cad_id)
-        return model_features(m), symmetry_classes or m.symmetry_classes or cat.symmetry_classes
+        # The arrays, held by the request until it answers: evicted from the cache meanwhile,
+        # they stay alive for it (index/model_cache.py).
+        xyz, local = m.arrays()
+        features = Features(xyz, local, m.global_)
+        return features, symmetry_classes or m.symmetry_classes or cat.symmetry_classes
 
     def _answer(
         self, cat, query, tried, results, margin, watch, choice, size=1.0, warning=""

@@ -155,9 +155,29 @@ class CatalogSettings(BaseModel):
     """Where the CAD catalog is stored (index/stores.py). `url`: a postgresql:// URL (the
     catalog in PostgreSQL, shared by replicas on any host), or a folder path; unset: the index
     folder `index_dir`. Keep a password out of the URL (`corsair config` prints it): libpq reads
-    PGPASSWORD or ~/.pgpass."""
+    PGPASSWORD or ~/.pgpass.
+
+    `search`: how each category searches its global descriptors (index/search_index.py): "flat"
+    (exact), "hnsw" or "ivf" (approximate), or "auto": flat up to `flat_max` models, IVF above
+    (docs/benchmarks.md, bench.index_scale). HNSW: `hnsw_m` links per model (memory),
+    `hnsw_ef_construction` and `hnsw_ef_search` (recall against time; at least the k asked for
+    is used). IVF: `ivf_nlist` lists (0: sqrt of the models it is trained on), `ivf_nprobe`
+    searched."""
 
     url: str | None = None
+    # Every model's descriptor stays in memory; its points and local features are read from the
+    # store when a request needs them and kept in one LRU of this many MiB per process
+    # (index/model_cache.py), and what registration derives from them (KD-tree, distance field,
+    # ICP grid) in another of geometry_cache_mb (service/geometry/cad_geometry.py).
+    cache_mb: float = Field(1024.0, ge=0.0)
+    geometry_cache_mb: float = Field(512.0, ge=0.0)
+    search: Literal["auto", "flat", "hnsw", "ivf"] = "auto"
+    flat_max: PositiveInt = 30_000
+    hnsw_m: int = Field(32, ge=4, le=128)
+    hnsw_ef_construction: int = Field(40, ge=8, le=1024)
+    hnsw_ef_search: int = Field(64, ge=8, le=4096)
+    ivf_nlist: int = Field(0, ge=0)
+    ivf_nprobe: PositiveInt = 16
 
 
 class Settings(BaseSettings):

@@ -10,6 +10,7 @@ import psycopg
 from psycopg import errors as pg_errors
 from psycopg_pool import ConnectionPool
 
+from index.model_cache import StaleModel, StoredArrays
 from index.postgres import bulk, codec, writes
 from index.postgres.errors import ModelNotFound, UnknownCategory
 from index.postgres.listen import Change, ChangeListener
@@ -26,6 +27,12 @@ _MODEL_COLUMNS = (
     "category, cad_id, source, symmetry_classes, xyz, xyz_shape, xyz_dtype,"
     " local, local_shape, local_dtype, global_, global_shape, global_dtype, version"
 )
+# A model's record without its points and features (TOAST: those bytes are not read).
+_RECORD_COLUMNS = (
+    "category, cad_id, source, symmetry_classes, xyz_shape, local_shape,"
+    " global_, global_shape, global_dtype, version"
+)
+_ARRAY_COLUMNS = "cad_id, version, xyz, xyz_shape, xyz_dtype, local, local_shape, local_dtype"
 _CATEGORY_COLUMNS = "name, symmetry_classes, extractor, scale"
 T = TypeVar("T")
 
@@ -82,6 +89,7 @@ class PostgresCatalog:
     def __init__(self, pool: ConnectionPool, url: str):
         self._pool = pool
         self.url = url
+        self._sources: dict[str, PostgresArrays] = {}  # of the models lazy_model makes
 
     def close(self) -> None:
         self._pool.close()
@@ -160,18 +168,31 @@ class PostgresCatalog:
         with self._pool.connection() as conn, conn.transaction():
             return body(conn)
 
-    def load(self) -> CatalogSnapshot:
-        """Every category with every model, as index.store's records, from one snapshot."""
+    def load(self, lazy: bool = False, keep: object = None) -> CatalogSnapshot:
+        """Every category with every model, as index.store's records, from one snapshot.
+        lazy: the models' points and local features are not read; each model fetches its own
+        when they are (`arrays_of`, through index/model_cache.py), and holds `keep` (the store
+        to close once no model reads from it)."""
+        sources: dict[str, PostgresArrays] = {}
+
+        def record(row: tuple) -> CadModel:
+            if not lazy:
+                return _model(row)
+            if row[0] not in sources:
+                sources[row[0]] = PostgresArrays(self, row[0], keep)
+            return _record(row, sources[row[0]])
+
+        columns = _RECORD_COLUMNS if lazy else _MODEL_COLUMNS
         with self._pool.connection() as conn:
             seq = _begin_snapshot(conn)
             heads = {r[0]: r for r in conn.execute(f"SELECT {_CATEGORY_COLUMNS} FROM categories")}
             by_category: dict[str, list[CadModel]] = {name: [] for name in heads}
             # A server-side cursor streams the rows instead of holding every result at once.
             with conn.cursor(name="corsair_load", binary=True) as cur:
-                cur.itersize = 256
-                cur.execute(f"SELECT {_MODEL_COLUMNS} FROM models ORDER BY category, cad_id")
+                cur.itersize = 256 if not lazy else 4096
+                cur.execute(f"SELECT {columns} FROM models ORDER BY category, cad_id")
                 for row in cur:
-                    by_category[row[0]].append(_model(row))
+                    by_category[row[0]].append(record(row))
         cats = {n: _category_data(heads[n], ms) for n, ms in sorted(by_category.items()) if ms}
         return CatalogSnapshot(seq, cats)
 
@@ -218,6 +239,42 @@ class PostgresCatalog:
         if row is None:
             raise ModelNotFound(f"cad_id {cad_id!r} is not in category {category!r}")
         return _model(row)
+
+    def arrays_of(self, refs: list[StoredArrays], category: str) -> dict[str, tuple]:
+        """{cad_id: (xyz, local)} of the models `refs` name, in one query; StaleModel when
+        the database holds another version of one of them (replaced, or removed, since)."""
+        ids = [r.cad_id for r in refs]
+        with self._pool.connection() as conn, conn.cursor(binary=True) as cur:
+            cur.execute(
+                f"SELECT {_ARRAY_COLUMNS} FROM models WHERE category = %s AND cad_id = ANY(%s)",
+                (category, ids),
+            )
+            rows = {r[0]: r for r in cur}
+        out = {}
+        for ref in refs:
+            row = rows.get(ref.cad_id)
+            if row is None or int(row[1]) != ref.version:
+                now = "is gone" if row is None else f"is at version {row[1]}"
+                raise StaleModel(
+                    f"model {ref.cad_id!r} of category {category!r} {now}, not {ref.version}"
+                )
+            # Copies: writable, as the folder store's, which the compiled kernels expect.
+            out[ref.cad_id] = (codec.decode(*row[2:5]).copy(), codec.decode(*row[5:8]).copy())
+        return out
+
+    def lazy_model(self, model: CadModel) -> CadModel:
+        """`model` (as stored, with its version) reading its arrays from here on, with the
+        arrays it holds put in the cache: what an index keeps of a write or a fetched change."""
+        if model.category not in self._sources:
+            self._sources[model.category] = PostgresArrays(self, model.category)
+        source = self._sources[model.category]
+        ref = StoredArrays(source, model.cad_id, model.version, model.n_points, model.local_dim)
+        xyz, local = (a if a.flags.writeable else a.copy() for a in model.arrays())
+        ref.seed((xyz, local))
+        return CadModel.in_store(
+            model.cad_id, model.category, model.source, model.global_,
+            model.symmetry_classes, model.version, ref,
+        )  # fmt: skip
 
     def model_and_category(self, category: str, cad_id: str) -> tuple[CadModel, tuple] | None:
         """One model with its arrays and its category's (symmetry_classes, extractor, scale),
@@ -303,7 +360,27 @@ def _category_data(head: tuple, models: Iterable[CadModel]) -> CategoryData:
     return CategoryData(name, g, extractor, tuple(models), scale)
 
 
+def _record(row: tuple, arrays: "PostgresArrays") -> CadModel:
+    """A model of a _RECORD_COLUMNS row, its arrays left in the database."""
+    category, cad_id, source, g, xyz_shape, local_shape = row[:6]
+    global_, version = codec.decode(*row[6:9]), int(row[9])
+    ref = StoredArrays(arrays, cad_id, version, xyz_shape[0], local_shape[1])
+    return CadModel.in_store(cad_id, category, source, global_, g, version, ref)
+
+
 def _model(row: tuple) -> CadModel:
     category, cad_id, source, g = row[:4]
     xyz, local, global_ = (codec.decode(*row[i : i + 3]) for i in (4, 7, 10))
     return CadModel(cad_id, category, source, xyz, local, global_, g, int(row[13]))
+
+
+class PostgresArrays:
+    """One category's arrays in the database (an index/model_cache.ArraySource): a model's row
+    read when its arrays are, at the version its index holds."""
+
+    def __init__(self, catalog: PostgresCatalog, category: str, keep: object = None):
+        self.catalog, self.category, self.keep = catalog, category, keep
+        self.origin = f"{catalog.url}#{category}"
+
+    def fetch(self, ref: StoredArrays) -> tuple[np.ndarray, np.ndarray]:
+        return self.catalog.arrays_of([ref], self.category)[ref.cad_id]

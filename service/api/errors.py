@@ -8,6 +8,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
+from index.model_cache import StaleModel
 from service import errors
 from service.api import context
 
@@ -102,6 +103,16 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(errors.CorsairError)
     async def corsair_error(request: Request, exc: errors.CorsairError) -> JSONResponse:
         return error_response(status_of(exc), exc.code, str(exc), request_id=_request_id(request))
+
+    @app.exception_handler(StaleModel)
+    async def stale_model(request: Request, exc: StaleModel) -> JSONResponse:
+        # The model was replaced between this replica's index and the fetch of its arrays:
+        # the index the change feed brings next serves the new version, so retry.
+        message = f"{exc}; the catalog changed during the request, retry"
+        return error_response(
+            503, "model_replaced", message, request_id=_request_id(request),
+            headers={"Retry-After": "1"},
+        )  # fmt: skip
 
     @app.exception_handler(HTTPException)
     async def http_error(request: Request, exc: HTTPException) -> JSONResponse:

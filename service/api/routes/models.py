@@ -65,7 +65,7 @@ def _info(m: CadModel) -> ModelInfo:
         cad_id=m.cad_id,
         category=m.category,
         source=m.source,
-        n_points=len(m.xyz),
+        n_points=m.n_points,  # from the record: listing reads no arrays
         symmetry_classes=m.symmetry_classes,
         version=m.version,
     )

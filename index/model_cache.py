@@ -119,6 +119,25 @@ class ArraySource(Protocol):
         ...
 
 
+def prefetch(models) -> None:
+    """Fetch the arrays of `models` (CadModels) that are not in ARRAYS, in one call per store
+    that can read many at once (`fetch_many`: one PostgreSQL query for the re-ranking's 20
+    shortlisted models instead of 20); models held in memory, or whose store reads one at a
+    time, are left to their first read."""
+    missing: dict[int, tuple[object, dict[tuple, StoredArrays]]] = {}
+    for m in models:
+        ref = getattr(m, "stored", None)
+        if ref is not None and ref.key not in ARRAYS:
+            missing.setdefault(id(ref.source), (ref.source, {}))[1][ref.key] = ref
+    for source, unique in missing.values():
+        refs = list(unique.values())
+        many = getattr(source, "fetch_many", None)
+        if many is None or len(refs) < 2:
+            continue
+        for ref, (xyz, local) in zip(refs, many(refs), strict=True):
+            ARRAYS.put(ref.key, (xyz, local), xyz.nbytes + local.nbytes)
+
+
 class StaleModel(LookupError):
     """The store no longer holds that version of the model (replaced since this index was
     read, and its arrays were not in the cache): a newer index serves the new version."""

@@ -384,3 +384,8 @@ class PostgresArrays:
 
     def fetch(self, ref: StoredArrays) -> tuple[np.ndarray, np.ndarray]:
         return self.catalog.arrays_of([ref], self.category)[ref.cad_id]
+
+    def fetch_many(self, refs: list[StoredArrays]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The arrays of `refs`, in their order, in one query."""
+        found = self.catalog.arrays_of(refs, self.category)
+        return [found[ref.cad_id] for ref in refs]

@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from index.model_cache import prefetch
 from index.store import CadModel, CategoryIndex
 from service.errors import InvalidRequest, UnknownModel
 from service.features.base import Features
@@ -64,7 +65,9 @@ class Retriever:
         watch.lap("retrieve")
         if not rerank:
             return tuple(hits)
-        models = [model_features(cat.get(h.cad_id)) for h in hits]
+        shortlisted = [cat.get(h.cad_id) for h in hits]
+        prefetch(shortlisted)  # the arrays the cache lacks, in one read per store that can
+        models = [model_features(m) for m in shortlisted]
         distances = [h.distance for h in hits]
         if scales is not None:
             order, chamfer, sizes = self.reranker.rerank_scaled(

@@ -169,5 +169,33 @@ def test_postgres_reads_arrays_on_demand_and_never_a_stale_version(pg_url, array
         store.close()
 
 
+def test_the_shortlist_is_read_from_postgres_in_one_query(pg_url, arrays_budget, monkeypatch):
+    models = [_model(f"m{i}", i, n=20 + i) for i in range(5)]
+    with connect(pg_url) as catalog:
+        for m in models:
+            catalog.upsert_model(m, symmetry_classes=2, extractor=EXTRACTOR)
+    store = PostgresStore(pg_url, ttl_s=1.0, max_keys=1)
+    try:
+        cat = store.load().categories["chair"]
+        shortlisted = [cat.get(m.cad_id) for m in models]
+        source = shortlisted[0].stored.source
+        calls = []
+        arrays_of = source.catalog.arrays_of
+        monkeypatch.setattr(
+            source.catalog,
+            "arrays_of",
+            lambda refs, c: calls.append(len(refs)) or arrays_of(refs, c),
+        )
+        model_cache.prefetch(shortlisted[:1] + shortlisted)  # a repeat is fetched once
+        assert calls == [5]
+        for got, m in zip(shortlisted, models, strict=True):  # now read from the cache
+            assert _same(got.xyz, m.xyz) and _same(got.local, m.local)
+        assert calls == [5]
+        model_cache.prefetch(shortlisted)  # all cached: no query
+        assert calls == [5]
+    finally:
+        store.close()
+
+
 def test_default_budget_is_documented():
     assert model_cache.DEFAULT_CACHE_MB == 1024

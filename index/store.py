@@ -592,6 +592,14 @@ def _next_seq(manifest: dict) -> int:
 def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> Path:
     """Write data to a fresh folder, then point the manifest at it (the caller holds the lock);
     returns the folder."""
+    folder = _add_category_folder(index_dir, manifest, data)
+    _commit(index_dir, manifest)
+    return folder
+
+
+def _add_category_folder(index_dir: Path, manifest: dict, data: CategoryData) -> Path:
+    """Write data to a fresh folder and name it in `manifest` (not yet committed); returns the
+    folder."""
     folder_name = f"{data.category}.{secrets.token_hex(6)}"
     _write_category_folder(index_dir / folder_name, data)
     manifest["categories"][data.category] = {
@@ -599,7 +607,6 @@ def _replace_category(index_dir: Path, manifest: dict, data: CategoryData) -> Pa
         "count": len(data.models),
         "extractor": data.extractor["name"],
     }
-    _commit(index_dir, manifest)
     return index_dir / folder_name
 
 
@@ -657,12 +664,6 @@ def write_catalog(
             )
         manifest["categories"] = {}
         for data in categories:
-            folder_name = f"{data.category}.{secrets.token_hex(6)}"
-            _write_category_folder(index_dir / folder_name, data)
-            manifest["categories"][data.category] = {
-                "dir": folder_name,
-                "count": len(data.models),
-                "extractor": data.extractor["name"],
-            }
+            _add_category_folder(index_dir, manifest, data)
         _commit(index_dir, manifest)
     return seq

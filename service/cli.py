@@ -14,6 +14,7 @@ Examples:
 
 import functools
 import logging
+import re
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any
@@ -119,8 +120,6 @@ def catalog_errors(command):
 
 def shown(location: str) -> str:
     """A catalog location to print, with a password in a URL masked."""
-    import re
-
     return re.sub(r"^(postgres(?:ql)?://[^:/@]+):[^@]*@", r"\1:***@", str(location))
 
 

@@ -7,6 +7,7 @@ import shutil
 import socket
 import subprocess
 import tempfile
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -141,6 +142,18 @@ def postgres_url() -> Iterator[str]:
             pg(str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop")
         finally:
             shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture
+def db_url(postgres_url) -> Iterator[str]:
+    """postgresql://... of a fresh, empty database on the test run's server, dropped after the
+    test."""
+    name = f"t_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(postgres_url, autocommit=True) as conn:
+        conn.execute(f"CREATE DATABASE {name}")
+    yield postgres_url.rsplit("/", 1)[0] + f"/{name}"
+    with psycopg.connect(postgres_url, autocommit=True) as conn:
+        conn.execute(f"DROP DATABASE {name} WITH (FORCE)")
 
 
 def _user_exists(name: str) -> bool:

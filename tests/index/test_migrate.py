@@ -3,27 +3,14 @@ a real server (tests/conftest.py's postgres_url)."""
 
 import dataclasses
 import json
-import uuid
 
 import numpy as np
-import psycopg
 import pytest
 
 from index.migrate import NotEmpty, migrate, same_catalog
 from index.postgres import CatalogNotEmpty, connect
 from index.store import CadIndex, upsert_models, write_category
 from index.stores import load_catalog
-
-
-@pytest.fixture
-def db_url(postgres_url):
-    """A fresh, empty database for one test."""
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    yield postgres_url.rsplit("/", 1)[0] + f"/{name}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"DROP DATABASE {name} WITH (FORCE)")
 
 
 def _assert_identical(a: CadIndex, b: CadIndex) -> None:

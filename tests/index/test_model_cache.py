@@ -122,26 +122,12 @@ def test_a_replaced_model_is_read_at_its_new_version(folder, arrays_budget):
     assert _same(again[0], old[0]) and _same(again[1], old[1])
 
 
-@pytest.fixture
-def pg_url(postgres_url):
-    import uuid
-
-    import psycopg
-
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    yield postgres_url.rsplit("/", 1)[0] + f"/{name}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"DROP DATABASE {name} WITH (FORCE)")
-
-
-def test_postgres_reads_arrays_on_demand_and_never_a_stale_version(pg_url, arrays_budget):
+def test_postgres_reads_arrays_on_demand_and_never_a_stale_version(db_url, arrays_budget):
     models = [_model(f"m{i}", i, n=20 + i) for i in range(4)]
-    with connect(pg_url) as catalog:
+    with connect(db_url) as catalog:
         for m in models:
             catalog.upsert_model(m, symmetry_classes=2, extractor=EXTRACTOR)
-    store = PostgresStore(pg_url, ttl_s=1.0, max_keys=1)
+    store = PostgresStore(db_url, ttl_s=1.0, max_keys=1)
     try:
         index = store.load()
         cat = index.categories["chair"]
@@ -169,12 +155,12 @@ def test_postgres_reads_arrays_on_demand_and_never_a_stale_version(pg_url, array
         store.close()
 
 
-def test_the_shortlist_is_read_from_postgres_in_one_query(pg_url, arrays_budget, monkeypatch):
+def test_the_shortlist_is_read_from_postgres_in_one_query(db_url, arrays_budget, monkeypatch):
     models = [_model(f"m{i}", i, n=20 + i) for i in range(5)]
-    with connect(pg_url) as catalog:
+    with connect(db_url) as catalog:
         for m in models:
             catalog.upsert_model(m, symmetry_classes=2, extractor=EXTRACTOR)
-    store = PostgresStore(pg_url, ttl_s=1.0, max_keys=1)
+    store = PostgresStore(db_url, ttl_s=1.0, max_keys=1)
     try:
         cat = store.load().categories["chair"]
         shortlisted = [cat.get(m.cad_id) for m in models]

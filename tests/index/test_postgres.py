@@ -2,7 +2,6 @@
 
 import threading
 import time
-import uuid
 
 import numpy as np
 import psycopg
@@ -23,17 +22,6 @@ from index.store import CadModel
 
 EXTRACTOR = {"name": "test", "version": "1", "voxel_size": 0.03}
 G = 2
-
-
-@pytest.fixture
-def db_url(postgres_url):
-    """A fresh, empty database for one test."""
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    yield postgres_url.rsplit("/", 1)[0] + f"/{name}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"DROP DATABASE {name} WITH (FORCE)")
 
 
 @pytest.fixture

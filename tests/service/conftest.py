@@ -5,28 +5,13 @@ fresh PostgreSQL database holding the same models (the `postgres_url` server of 
 location to give Settings: `index_dir` for a folder, `catalog.url` for a database."""
 
 import shutil
-import uuid
 
-import psycopg
 import pytest
 
 from index.postgres import connect
 from index.store import CadIndex
 
 STORES = ("folder", "postgres")
-
-
-def fresh_database(postgres_url: str) -> str:
-    """The URL of a new, empty database on the server of `postgres_url`."""
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    return postgres_url.rsplit("/", 1)[0] + f"/{name}"
-
-
-def drop_database(postgres_url: str, url: str) -> None:
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"DROP DATABASE {url.rsplit('/', 1)[1]} WITH (FORCE)")
 
 
 def fill(url: str, index_dir) -> None:
@@ -48,17 +33,13 @@ def catalog(request, small_index, tmp_path):
     if request.param == "folder":
         yield str(shutil.copytree(small_index, tmp_path / "catalog"))
         return
-    server = request.getfixturevalue("postgres_url")
-    url = fresh_database(server)
+    url = request.getfixturevalue("db_url")
     fill(url, small_index)
     yield url
-    drop_database(server, url)
 
 
 @pytest.fixture
-def postgres_catalog(postgres_url, small_index):
+def postgres_catalog(db_url, small_index):
     """The small index's models in a fresh PostgreSQL database (`catalog`'s postgres case)."""
-    url = fresh_database(postgres_url)
-    fill(url, small_index)
-    yield url
-    drop_database(postgres_url, url)
+    fill(db_url, small_index)
+    return db_url

@@ -1,9 +1,6 @@
 import json
-import uuid
 
 import numpy as np
-import psycopg
-import pytest
 from typer.testing import CliRunner
 
 from model.shapes import generate, write_obj
@@ -102,17 +99,6 @@ def test_index_build_encodes_a_category_with_its_model(tmp_path, chair_model):
     info = runner.invoke(app, ["index", "info", str(out)]).output
     assert "chair: 4 models, G=2, learned-resunet-small vuntrained-" in info
     assert "table: 4 models, G=4, classical-fpfh v1" in info
-
-
-@pytest.fixture
-def db_url(postgres_url):
-    """A fresh, empty database for one test."""
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    yield postgres_url.rsplit("/", 1)[0] + f"/{name}"
-    with psycopg.connect(postgres_url, autocommit=True) as conn:
-        conn.execute(f"DROP DATABASE {name} WITH (FORCE)")
 
 
 def test_index_build_and_info_take_a_database_url(tmp_path, db_url):

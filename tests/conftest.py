@@ -1,12 +1,6 @@
 """Shared fixtures: a small generated CAD index, built once per test session."""
 
-import glob
 import os
-import pwd
-import shutil
-import socket
-import subprocess
-import tempfile
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -14,6 +8,7 @@ from pathlib import Path
 import psycopg
 import pytest
 
+from bench import pgserver
 from index.store import write_category
 from model.demo import build_generated
 from service.features.classical import ClassicalExtractor
@@ -77,71 +72,22 @@ def per_category_settings(chair_model, tmp_path_factory) -> Settings:
 
 
 # A throwaway PostgreSQL server for the tests of the catalog in PostgreSQL (index/postgres/):
-# Debian's server binaries, a cluster in a temp folder, a free loopback port, trust auth.
-PG_BINARIES = "/usr/lib/postgresql/*/bin"
-
-
-def _pg_bindir() -> Path | None:
-    """The newest installed server's bin folder, or None."""
-    found = [Path(p) for p in glob.glob(PG_BINARIES) if (Path(p) / "initdb").is_file()]
-    return max(found, key=lambda p: int(p.parent.name), default=None)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="session")
 def postgres_url() -> Iterator[str]:
-    """postgresql://... of an empty database `corsair` on a server started for the test run.
-
-    PostgreSQL refuses to run as root: as root, the server runs as the `postgres` user that
-    Debian's package creates, in a folder that user owns. Skips when the binaries are missing,
-    except under CI=true, where that fails."""
-    bindir = _pg_bindir()
-    as_root = os.geteuid() == 0
-    missing = None
-    if bindir is None:
-        missing = f"no PostgreSQL server binaries under {PG_BINARIES} (apt-get install postgresql)"
-    elif as_root and (shutil.which("runuser") is None or not _user_exists("postgres")):
-        missing = "running as root needs runuser and the postgres user to start PostgreSQL"
-    if missing:
+    """postgresql://... of an empty database `corsair` on a throwaway server started for the
+    test run (bench/pgserver.py). Skips when the binaries are missing, except under CI=true,
+    where that fails."""
+    why = pgserver.missing()
+    if why:
         if os.environ.get("CI") == "true":
-            pytest.fail(missing)
-        pytest.skip(missing)
-    assert bindir is not None
-    root = Path(tempfile.mkdtemp(prefix="corsair-pg-"))  # not under pytest's root-only folder
-    as_server = ["runuser", "-u", "postgres", "--"] if as_root else []
-    if as_root:
-        shutil.chown(root, "postgres", "postgres")
-    data, port = root / "data", _free_port()
-
-    def pg(*args: str) -> None:
-        subprocess.run([*as_server, *args], cwd=root, check=True, capture_output=True)
-
-    # fsync off: a cluster that lives for one test run needs no durability, and it is faster.
-    options = f"-h 127.0.0.1 -p {port} -c unix_socket_directories='' -c fsync=off"
+            pytest.fail(why)
+        pytest.skip(why)
     try:
-        pg(str(bindir / "initdb"), "-D", str(data), "-U", "corsair", "--auth=trust",
-           "-E", "UTF8", "--no-sync")  # fmt: skip
-        pg(str(bindir / "pg_ctl"), "-D", str(data), "-l", str(root / "log"), "-w", "-t", "60",
-           "-o", options, "start")  # fmt: skip
-    except subprocess.CalledProcessError as exc:
-        log = (root / "log").read_text() if (root / "log").exists() else ""
-        shutil.rmtree(root, ignore_errors=True)
-        pytest.fail(f"PostgreSQL did not start: {exc.stderr.decode()}{log}")
-    server = f"postgresql://corsair@127.0.0.1:{port}"
-    try:
-        with psycopg.connect(f"{server}/postgres", autocommit=True) as conn:
-            conn.execute("CREATE DATABASE corsair")
-        yield f"{server}/corsair"
-    finally:
-        try:
-            pg(str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop")
-        finally:
-            shutil.rmtree(root, ignore_errors=True)
+        server = pgserver.LocalPostgres.start()
+    except RuntimeError as exc:
+        pytest.fail(f"PostgreSQL did not start: {exc}")
+    with server:
+        yield server.create_database("corsair")
 
 
 @pytest.fixture
@@ -154,11 +100,3 @@ def db_url(postgres_url) -> Iterator[str]:
     yield postgres_url.rsplit("/", 1)[0] + f"/{name}"
     with psycopg.connect(postgres_url, autocommit=True) as conn:
         conn.execute(f"DROP DATABASE {name} WITH (FORCE)")
-
-
-def _user_exists(name: str) -> bool:
-    try:
-        pwd.getpwnam(name)
-    except KeyError:
-        return False
-    return True

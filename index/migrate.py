@@ -11,8 +11,12 @@ source) is copied bit for bit.
   change (a version is that seq), in the source's version order, so a client's old ETags no
   longer match after a copy into a database.
 - Each destination is written in one step: one manifest replacement, or one transaction.
+- Memory: a source's points and features are read on demand (index/model_cache.py), a batch at
+  a time into a database; a folder destination is written a category at a time, so it holds
+  the largest category's arrays.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,11 +40,12 @@ class Copied:
     skipped: bool = False  # `if_empty` and the destination held a catalog: nothing done
 
 
-def migrate(src: str | Path, dst: str | Path, *, replace: bool = False,
-            if_empty: bool = False) -> Copied:  # fmt: skip
+def migrate(src: str | Path, dst: str | Path, *, replace: bool = False, if_empty: bool = False,
+            progress: Callable[[int, int], None] | None = None) -> Copied:  # fmt: skip
     """Copy the catalog at `src` to `dst` (folders or postgresql:// URLs).
 
-    if_empty: leave a destination that holds models as it is (skipped), whatever it holds."""
+    if_empty: leave a destination that holds models as it is (skipped), whatever it holds.
+    progress(done, total): called as models are written."""
     if str(src) == str(dst):
         raise ValueError(f"the source and the destination are the same: {src}")
     source = load_catalog(src)
@@ -58,10 +63,19 @@ def migrate(src: str | Path, dst: str | Path, *, replace: bool = False,
         raise NotEmpty(
             f"{dst} already holds another catalog ({held} models); pass --replace to replace it"
         )
+    done = 0
+
+    def written(n: int) -> None:
+        nonlocal done
+        done += n
+        if progress is not None:
+            progress(done, n_models)
+
     if is_postgres(dst):
-        _to_postgres(str(dst), categories)
+        _to_postgres(str(dst), categories, written)
     else:
         store.write_catalog(Path(dst), categories)
+        written(n_models)
     return Copied(len(categories), n_models, held, written=True)
 
 
@@ -72,11 +86,12 @@ def _current(dst: str | Path) -> CadIndex | None:
     return load_catalog(dst)
 
 
-def _to_postgres(url: str, categories: tuple[CategoryData, ...]) -> None:
+def _to_postgres(url: str, categories: tuple[CategoryData, ...],
+                 written: Callable[[int], None]) -> None:  # fmt: skip
     from index.postgres import connect
 
     with connect(url) as catalog:
-        catalog.write_categories(categories, clear="all")
+        catalog.write_categories(categories, clear="all", progress=written)
 
 
 def same_catalog(a: CadIndex, b: CadIndex) -> bool:

@@ -37,18 +37,25 @@ from typing import Any, Literal
 import faiss
 import numpy as np
 
-from index import search_index
+from index import model_cache, search_index
 from index.durable import fsync_dir, fsync_files
 from index.durable import write_json_atomic as _write_json_atomic
 from index.model_cache import FolderArrays, StoredArrays
 
 FORMAT = 1
+_READ_BATCH = 256  # models whose arrays a write reads from a lazy source at once
 MANIFEST = "manifest.json"
 # What must agree for two sets of features to be comparable (FeatureExtractor.describe() keys).
 EXTRACTOR_IDENTITY = ("name", "version", "voxel_size")
 # A write's precondition on the model it replaces or deletes (HTTP If-Match): "*" = it must
 # exist; a set = its current version must be one of these; None = no condition.
 IfMatch = Literal["*"] | frozenset[int] | None
+
+
+class CatalogUnavailable(Exception):
+    """The store cannot be reached now (a database that is down, restarting or out of
+    connections): the same request may succeed later. A write interrupted by it may or may not
+    have been committed; a retry with the same idempotency key settles which."""
 
 
 class VersionMismatch(Exception):
@@ -438,7 +445,7 @@ def _write_category_folder(folder: Path, data: CategoryData) -> None:
         {
             "cad_id": m.cad_id,
             "source": m.source,
-            "n_points": len(m.xyz),
+            "n_points": m.n_points,
             "symmetry_classes": m.symmetry_classes,
             "version": m.version,
         }
@@ -451,8 +458,15 @@ def _write_category_folder(folder: Path, data: CategoryData) -> None:
         "extractor": data.extractor,
         "models": records,
     }
-    np.save(folder / "points.npy", np.concatenate([m.xyz for m in data.models]).astype(np.float32))
-    np.save(folder / "local.npy", np.concatenate([m.local for m in data.models]).astype(np.float32))
+    xyz, local = [], []
+    for start in range(0, len(data.models), _READ_BATCH):
+        batch = data.models[start : start + _READ_BATCH]
+        model_cache.prefetch(batch)  # a lazily read source (a database): one query per batch
+        for x, f in (m.arrays() for m in batch):
+            xyz.append(x)
+            local.append(f)
+    np.save(folder / "points.npy", np.concatenate(xyz).astype(np.float32))
+    np.save(folder / "local.npy", np.concatenate(local).astype(np.float32))
     faiss.write_index(_Rows.of(data.models).faiss, str(folder / "global.faiss"))
     (folder / "meta.json").write_text(json.dumps(meta, indent=2))
     fsync_files(folder)  # make the data durable before the manifest points at it

@@ -169,24 +169,35 @@ class PostgresStore:
     ANSWER_PREFIX. `once` inserts the key's row in a transaction that it keeps open while the
     write runs (on another connection), so a second request with the same key, on any replica,
     waits on that row and then replays the answer; an error rolls the row back and leaves the
-    key free. As in the folder store, the answer is remembered after the write commits: a crash
-    in between leaves the key free, and a retry writes again. Keys expire `ttl_s` after their
-    first use (max_keys is not enforced here: the expiry bounds the table)."""
+    key free. The write itself claims the key too, under WRITE_PREFIX, in its own transaction
+    (index/postgres/writes.py): a process that dies after the write commits and before the
+    answer does leaves that claim, and the retry finds it and writes nothing. Keys expire
+    `ttl_s` after their first use; beyond `max_keys` answers the oldest are forgotten first,
+    checked every PRUNE_EVERY writes of a replica (a soft bound)."""
 
     feed: Literal["poll", "deltas"] = "deltas"
     ANSWER_PREFIX = "http-answer:"
+    WRITE_PREFIX = "http-write:"
+    PRUNE_EVERY = 32
 
     def __init__(self, url: str, *, ttl_s: float, max_keys: int):
         from psycopg_pool import ConnectionPool
 
         from index.postgres import connect
+        from index.postgres.catalog import RECONNECT_S, WAIT_S
 
         self.location = url
         self.ttl_s = ttl_s
         self.max_keys = max_keys
         self.catalog = connect(url, max_connections=8)
         # Its own pool: each `once` holds a connection while its write takes another.
-        self._answers = ConnectionPool(url, min_size=0, max_size=4, timeout=30.0, open=True)
+        self._answers = ConnectionPool(
+            url, min_size=0, max_size=4, timeout=WAIT_S, open=True,
+            check=ConnectionPool.check_connection, reconnect_timeout=RECONNECT_S,
+        )  # fmt: skip
+        # The idempotency key of the write `once` runs in this thread, for upsert to claim.
+        self._writing = threading.local()
+        self._writes = 0
 
     def load(self) -> CadIndex:
         """Every model's record and descriptor; their arrays are read when used (through
@@ -201,9 +212,11 @@ class PostgresStore:
         self, model: CadModel, *, symmetry_classes: int, extractor: dict, scale: float,
         if_match: IfMatch,
     ) -> Upserted:  # fmt: skip
+        key, request = getattr(self._writing, "key", None) or (None, None)
         r = self.catalog.upsert_model(
             model, symmetry_classes=symmetry_classes, extractor=extractor, scale=scale,
-            if_match=if_match,
+            if_match=if_match, idempotency_key=key, request_hash=request,
+            idempotency_ttl_s=self.ttl_s,
         )  # fmt: skip
         written = self.catalog.lazy_model(model.with_version(r.version))
         return Upserted(written, r.created, r.category_created, r.seq, None)
@@ -233,8 +246,10 @@ class PostgresStore:
     def once(self, key: str, request: str, write: Callable[[], Answer]) -> tuple[Answer, bool]:
         from psycopg.types.json import Jsonb
 
+        from index.postgres.catalog import connection
+
         name = self.ANSWER_PREFIX + key
-        with self._answers.connection() as conn, conn.transaction() as tx:
+        with connection(self._answers) as conn, conn.transaction() as tx:
             conn.execute("DELETE FROM idempotency WHERE key = %s AND expires_at < now()", (name,))
             taken = conn.execute(
                 "INSERT INTO idempotency (key, request_hash, expires_at)"
@@ -253,7 +268,11 @@ class PostgresStore:
                 if row is not None and row[0] != request:
                     raise KeyReused(key)
                 # else: expired and purged by another writer meanwhile; write without a key
-            answer = write()
+            self._writing.key = (self.WRITE_PREFIX + key, request) if taken else None
+            try:
+                answer = write()
+            finally:
+                self._writing.key = None
             if taken is None or not 200 <= answer.status < 300:
                 tx.force_rollback = True  # leave the key free for a retry
                 return answer, False
@@ -263,8 +282,25 @@ class PostgresStore:
                 "body": base64.b64encode(answer.body).decode(),
             }
             conn.execute("UPDATE idempotency SET result = %s WHERE key = %s", (Jsonb(record), name))
-            conn.execute("DELETE FROM idempotency WHERE expires_at < now()")
+            self._writes += 1
+            if self._writes % self.PRUNE_EVERY == 1:
+                self._prune(conn)
         return answer, False
+
+    def _prune(self, conn) -> None:
+        """Forget expired keys, then the oldest answers beyond max_keys with their writes'
+        claims (the expiry orders them: every key lives ttl_s)."""
+        conn.execute("DELETE FROM idempotency WHERE expires_at < now()")
+        conn.execute(
+            "DELETE FROM idempotency WHERE key IN ("
+            " SELECT key FROM idempotency WHERE starts_with(key, %s)"
+            " ORDER BY expires_at DESC OFFSET %s)"
+            " OR key IN ("
+            " SELECT %s || substr(key, %s) FROM idempotency WHERE starts_with(key, %s)"
+            " ORDER BY expires_at DESC OFFSET %s)",
+            (self.ANSWER_PREFIX, self.max_keys, self.WRITE_PREFIX, len(self.ANSWER_PREFIX) + 1,
+             self.ANSWER_PREFIX, self.max_keys),
+        )  # fmt: skip
 
     def close(self) -> None:
         self._answers.close()

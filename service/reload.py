@@ -16,6 +16,7 @@ holds from its write to its own swap.
 import asyncio
 import logging
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -202,11 +203,16 @@ class ChangeFollower:
         log.info("catalog reloaded from its database at seq %d", index.seq)
 
     def _run(self) -> None:
+        lost_at = None  # when the feed was lost; None while connected
         while not self._stop.is_set():
             try:
                 with self.store.listen() as listener:
                     self.catch_up()
                     self.connected.set()
+                    if lost_at is not None:
+                        log.info("catalog change feed back after %.1f s, caught up to seq %d",
+                                 time.monotonic() - lost_at, self.seen)  # fmt: skip
+                        lost_at = None
                     while not self._stop.is_set():
                         for change in listener.changes(timeout=0.5):
                             self.apply(change)
@@ -216,6 +222,9 @@ class ChangeFollower:
                 self.connected.clear()
                 if self._stop.is_set():
                     break
-                log.warning("catalog change feed lost, reconnecting: %s", exc)
+                if lost_at is None:  # once per outage, not once per try
+                    log.warning("catalog change feed lost, reconnecting every %.1f s: %s",
+                                self.retry_s, exc)  # fmt: skip
+                    lost_at = time.monotonic()
                 self._stop.wait(self.retry_s)
         self.connected.clear()

@@ -8,15 +8,21 @@ taken; a deadlock with a concurrent single-model writer aborts one of them, and
 PostgresCatalog._write runs this one again.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import psycopg
 from psycopg.types.json import Jsonb
 
-from index.postgres import writes
+from index import model_cache
+from index.postgres import listen, writes
 from index.postgres.errors import CatalogError
-from index.postgres.listen import notify
-from index.store import CategoryData
+from index.postgres.listen import CHANNEL, Change, notify
+from index.store import CadModel, CategoryData
+
+# Models written per round trip (psycopg's executemany pipelines each batch): large enough that
+# the network is not the cost, small enough that a lazily read source holds one batch's arrays.
+BATCH = 256
 
 
 class CatalogNotEmpty(CatalogError, ValueError):
@@ -36,13 +42,16 @@ def write_categories(
     categories: tuple[CategoryData, ...],
     *,
     clear: str,
+    progress: Callable[[int], None] | None = None,
 ) -> BulkResult:
     """Write `categories`, each replacing the category of its name; the caller commits.
 
     clear: "named" removes the named categories' models first and keeps the others (a build);
     "all" removes every category first; "none" requires a catalog without models
     (CatalogNotEmpty otherwise). Models are written in the order of their versions in
-    `categories`, so the copy keeps their relative order; each gets its change's seq."""
+    `categories`, so the copy keeps their relative order; each gets its change's seq, in
+    batches of BATCH (their arrays read together from a lazily read source, index/model_cache.py;
+    `progress(n)` after each)."""
     names = sorted(d.category for d in categories)
     if clear == "all":
         held = conn.execute("SELECT name FROM categories ORDER BY name FOR UPDATE").fetchall()
@@ -74,12 +83,40 @@ def write_categories(
         ((m.version, i, j, m) for i, d in enumerate(categories) for j, m in enumerate(d.models)),
         key=lambda t: t[:3],
     )
-    for *_, model in ordered:
-        change = writes._record(conn, model.category, model.cad_id, "upsert", None)
-        writes._write_model(conn, model, change.seq)
-        notify(conn, change)
-        seq = change.seq
+    models = [t[-1] for t in ordered]
+    for start in range(0, len(models), BATCH):
+        batch = models[start : start + BATCH]
+        seq = _insert_models(conn, batch)
+        if progress is not None:
+            progress(len(batch))
     return BulkResult(len(categories), len(ordered), removed, seq)
+
+
+def _insert_models(conn: psycopg.Connection, batch: list[CadModel]) -> int:
+    """Each model of `batch` with its change row and notification, as writes.upsert writes one
+    (a version is its change's seq); returns the last seq."""
+    model_cache.prefetch(batch)  # one query for the batch when the source is a database
+    seqs = sorted(
+        int(r[0])
+        for r in conn.execute(
+            "SELECT nextval(pg_get_serial_sequence('changes', 'seq')) FROM generate_series(1, %s)",
+            (len(batch),),
+        )
+    )
+    row = conn.execute("SELECT now()").fetchone()  # a change's `at`: its transaction's start
+    assert row is not None
+    at = row[0]
+    pairs = list(zip(seqs, batch, strict=True))
+    changes = [Change(s, m.category, m.cad_id, "upsert", s, at) for s, m in pairs]
+    with conn.cursor() as cur:
+        cur.executemany(
+            "INSERT INTO changes (seq, category, cad_id, kind, version, at)"
+            " VALUES (%s, %s, %s, %s, %s, %s)",
+            [(c.seq, c.category, c.cad_id, c.kind, c.version, c.at) for c in changes],
+        )
+        cur.executemany(writes.INSERT_MODEL, [writes.model_row(m, s) for s, m in pairs])
+        cur.executemany("SELECT pg_notify(%s, %s)", [(CHANNEL, listen.payload(c)) for c in changes])
+    return seqs[-1]
 
 
 def _insert_category(conn: psycopg.Connection, data: CategoryData) -> None:

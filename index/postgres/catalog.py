@@ -1,7 +1,8 @@
 """PostgresCatalog: the CAD catalog in a PostgreSQL database, read and written by many processes
 on many hosts. Writes are in writes.py; this file holds the connection pool and the reads."""
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -12,7 +13,7 @@ from psycopg_pool import ConnectionPool
 
 from index.model_cache import StaleModel, StoredArrays
 from index.postgres import bulk, codec, writes
-from index.postgres.errors import ModelNotFound, UnknownCategory
+from index.postgres.errors import DatabaseUnavailable, ModelNotFound, UnknownCategory
 from index.postgres.listen import Change, ChangeListener
 from index.postgres.schema import migrate
 from index.postgres.writes import CategoryHeader, DeleteResult, UpsertResult
@@ -64,18 +65,48 @@ class CategoryDescriptors:
     seq: int
 
 
-def connect(url: str, *, max_connections: int = 4, timeout_s: float = 10.0) -> "PostgresCatalog":
-    """A catalog on the database at `url` (postgresql://...), its schema migrated."""
+# How long a request waits for a pooled connection before it is a 503: a pool whose server went
+# away keeps trying to reconnect in the background, and a client would rather retry than hang.
+WAIT_S = 3.0
+# The pool's own reconnection backs off exponentially without a cap (1, 2, 4, ... s): after a
+# minute's outage it would try again a minute later. Giving up after RECONNECT_S instead leaves
+# the next request to open a connection at once, so a replica is back within about a request
+# of the database.
+RECONNECT_S = 2.0
+
+
+@contextmanager
+def connection(pool: ConnectionPool) -> Iterator[psycopg.Connection]:
+    """A pooled connection; a database that cannot be reached, or that breaks the connection
+    while it is used, raises DatabaseUnavailable (psycopg's OperationalError and InterfaceError:
+    connection failures, shutdowns, cancelled queries, a pool timeout; its errors of class 40,
+    deadlocks and serialisation failures, too, which _write retries first)."""
+    try:
+        with pool.connection() as conn:
+            yield conn
+    except (psycopg.OperationalError, psycopg.InterfaceError) as exc:
+        raise DatabaseUnavailable(f"the catalog database is unavailable: {_reason(exc)}") from exc
+
+
+def _reason(exc: Exception) -> str:
+    first = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {first[0]}" if first else type(exc).__name__
+
+
+def connect(url: str, *, max_connections: int = 4, timeout_s: float = WAIT_S) -> "PostgresCatalog":
+    """A catalog on the database at `url` (postgresql://...), its schema migrated; a database
+    that cannot be reached is a DatabaseUnavailable."""
     pool = ConnectionPool(
         url,
         min_size=1,
         max_size=max_connections,
         timeout=timeout_s,
         check=ConnectionPool.check_connection,  # drop connections a server restart broke
+        reconnect_timeout=RECONNECT_S,
         open=True,
     )
     try:
-        with pool.connection() as conn:
+        with connection(pool) as conn:
             migrate(conn)
     except BaseException:
         pool.close()  # else its worker threads outlive the failed connect
@@ -109,6 +140,8 @@ class PostgresCatalog:
         scale: float = 1.0,
         if_match: IfMatch | int = None,
         idempotency_key: str | None = None,
+        request_hash: str | None = None,
+        idempotency_ttl_s: float = IDEMPOTENCY_TTL_S,
     ) -> UpsertResult:
         """Add `model` to its category, or replace the model of that cad_id, in one transaction.
 
@@ -117,7 +150,9 @@ class PostgresCatalog:
         (else CategoryMismatch, a ValueError). `if_match`: the version the model must be at, a
         set of versions, or "*" (it must exist): VersionMismatch if it is not, or is absent.
         `idempotency_key`: a replay of the same request returns the first result and writes
-        nothing; other content under the same key is an IdempotencyConflict.
+        nothing; other content under the same key is an IdempotencyConflict. The request is
+        the model and its header, or `request_hash` when the caller hashes its own request
+        (the HTTP answer's key, index/stores.py), kept `idempotency_ttl_s` seconds.
         """
         codec.check_model(model)
         header = CategoryHeader(
@@ -125,11 +160,11 @@ class PostgresCatalog:
         )
         idempotency = None
         if idempotency_key is not None:
-            request = codec.request_hash(
+            request = request_hash or codec.request_hash(
                 "upsert", model, symmetry_classes=symmetry_classes, extractor=extractor,
                 scale=scale, if_match=if_match,
             )  # fmt: skip
-            idempotency = (idempotency_key, request, IDEMPOTENCY_TTL_S)
+            idempotency = (idempotency_key, request, idempotency_ttl_s)
         return self._write(lambda conn: writes.upsert(conn, model, header, if_match, idempotency))
 
     def delete_model(
@@ -140,11 +175,16 @@ class PostgresCatalog:
         return self._write(lambda conn: writes.delete(conn, category, cad_id, if_match))
 
     def write_categories(
-        self, categories: tuple[CategoryData, ...], *, clear: str
+        self,
+        categories: tuple[CategoryData, ...],
+        *,
+        clear: str,
+        progress: Callable[[int], None] | None = None,
     ) -> bulk.BulkResult:
         """Write whole categories in one transaction (index/postgres/bulk.py): clear="named"
         replaces those categories and keeps the others, "all" replaces the whole catalog,
-        "none" requires a catalog without models (CatalogNotEmpty)."""
+        "none" requires a catalog without models (CatalogNotEmpty). progress(n): after each
+        batch of n models."""
         for data in categories:
             if not data.models:
                 raise ValueError(f"category {data.category!r}: no models to write")
@@ -155,18 +195,23 @@ class PostgresCatalog:
                     raise ValueError(
                         f"model {m.cad_id!r}: features of other sizes than its category's"
                     )
-        return self._write(lambda conn: bulk.write_categories(conn, categories, clear=clear))
+        return self._write(
+            lambda conn: bulk.write_categories(conn, categories, clear=clear, progress=progress)
+        )
+
+    def _connection(self):
+        return connection(self._pool)
 
     def _write(self, body: Callable[[psycopg.Connection], T]) -> T:
         """body(conn) in one transaction, committed when it returns; run again on _RETRIED."""
-        for _ in range(_ATTEMPTS - 1):
+        for attempt in range(_ATTEMPTS):
             try:
-                with self._pool.connection() as conn, conn.transaction():
+                with self._connection() as conn, conn.transaction():
                     return body(conn)
-            except _RETRIED:
-                pass
-        with self._pool.connection() as conn, conn.transaction():
-            return body(conn)
+            except DatabaseUnavailable as exc:
+                if attempt == _ATTEMPTS - 1 or not isinstance(exc.__cause__, _RETRIED):
+                    raise
+        raise AssertionError("unreachable")
 
     def load(self, lazy: bool = False, keep: object = None) -> CatalogSnapshot:
         """Every category with every model, as index.store's records, from one snapshot.
@@ -183,7 +228,7 @@ class PostgresCatalog:
             return _record(row, sources[row[0]])
 
         columns = _RECORD_COLUMNS if lazy else _MODEL_COLUMNS
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             seq = _begin_snapshot(conn)
             heads = {r[0]: r for r in conn.execute(f"SELECT {_CATEGORY_COLUMNS} FROM categories")}
             by_category: dict[str, list[CadModel]] = {name: [] for name in heads}
@@ -198,7 +243,7 @@ class PostgresCatalog:
 
     def read_category(self, category: str) -> CategoryData:
         """One category with every model; UnknownCategory (a KeyError) if there is none such."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             _begin_snapshot(conn)
             head = _category_row(conn, category)
             with conn.cursor(binary=True) as cur:
@@ -211,7 +256,7 @@ class PostgresCatalog:
     def descriptors(self, category: str) -> CategoryDescriptors:
         """The cad_ids, versions and global descriptors of one category, for a replica that
         keeps only those in memory; UnknownCategory if there is none such."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             seq = _begin_snapshot(conn)
             name, g, extractor, scale = _category_row(conn, category)
             with conn.cursor(binary=True) as cur:
@@ -230,7 +275,7 @@ class PostgresCatalog:
 
     def model(self, category: str, cad_id: str) -> CadModel:
         """One model with its arrays, fetched now; ModelNotFound if absent."""
-        with self._pool.connection() as conn, conn.cursor(binary=True) as cur:
+        with self._connection() as conn, conn.cursor(binary=True) as cur:
             cur.execute(
                 f"SELECT {_MODEL_COLUMNS} FROM models WHERE category = %s AND cad_id = %s",
                 (category, cad_id),
@@ -244,7 +289,7 @@ class PostgresCatalog:
         """{cad_id: (xyz, local)} of the models `refs` name, in one query; StaleModel when
         the database holds another version of one of them (replaced, or removed, since)."""
         ids = [r.cad_id for r in refs]
-        with self._pool.connection() as conn, conn.cursor(binary=True) as cur:
+        with self._connection() as conn, conn.cursor(binary=True) as cur:
             cur.execute(
                 f"SELECT {_ARRAY_COLUMNS} FROM models WHERE category = %s AND cad_id = ANY(%s)",
                 (category, ids),
@@ -279,7 +324,7 @@ class PostgresCatalog:
     def model_and_category(self, category: str, cad_id: str) -> tuple[CadModel, tuple] | None:
         """One model with its arrays and its category's (symmetry_classes, extractor, scale),
         from one snapshot, as they are now; None if the model is absent."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             _begin_snapshot(conn)
             with conn.cursor(binary=True) as cur:
                 cur.execute(
@@ -294,7 +339,7 @@ class PostgresCatalog:
 
     def category_header(self, category: str) -> tuple | None:
         """(symmetry_classes, extractor, scale) of `category`; None if there is none such."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             row = conn.execute(
                 "SELECT symmetry_classes, extractor, scale FROM categories WHERE name = %s",
                 (category,),
@@ -303,7 +348,7 @@ class PostgresCatalog:
 
     def version(self, category: str, cad_id: str) -> int | None:
         """The model's current version, None if absent."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             row = conn.execute(
                 "SELECT version FROM models WHERE category = %s AND cad_id = %s",
                 (category, cad_id),
@@ -312,7 +357,7 @@ class PostgresCatalog:
 
     def changes_since(self, seq: int, limit: int = 10_000) -> list[Change]:
         """The changes after `seq`, oldest first, at most `limit` of them."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             rows = conn.execute(
                 "SELECT seq, category, cad_id, kind, version, at FROM changes"
                 " WHERE seq > %s ORDER BY seq LIMIT %s",
@@ -322,7 +367,7 @@ class PostgresCatalog:
 
     def last_seq(self) -> int:
         """The seq of the latest committed change; 0 when there is none."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             return _last_seq(conn)
 
     def listen(self) -> ChangeListener:
@@ -331,7 +376,7 @@ class PostgresCatalog:
 
     def purge_idempotency(self) -> int:
         """Forget idempotency keys past their expiry; returns how many."""
-        with self._pool.connection() as conn:
+        with self._connection() as conn:
             return conn.execute("DELETE FROM idempotency WHERE expires_at < now()").rowcount
 
 

@@ -1,6 +1,7 @@
 """What the PostgreSQL catalog raises, one class per answer the API gives.
 
-VersionMismatch is the 412 of an If-Match; IdempotencyConflict the 409 (or 422) of a reused
+DatabaseUnavailable is the 503 of a database that is down or restarting; VersionMismatch is the
+412 of an If-Match; IdempotencyConflict the 409 (or 422) of a reused
 Idempotency-Key; CategoryMismatch subclasses ValueError and ModelNotFound / UnknownCategory
 subclass KeyError, as index.store raises for the same cases, so callers written for the folder
 store map them the same way.
@@ -23,6 +24,11 @@ class VersionMismatch(CatalogError, store.VersionMismatch):
         now = "is absent" if actual is None else f"is at version {actual}"
         wanted = f"version {expected}" if isinstance(expected, int) else f"If-Match {expected!r}"
         Exception.__init__(self, f"model {cad_id!r} of category {category!r} {now}, not {wanted}")
+
+
+class DatabaseUnavailable(CatalogError, store.CatalogUnavailable):
+    """The database did not answer: a connection could not be had in time, or it broke (the
+    server shut down, restarted, or cancelled the query). The psycopg error is its __cause__."""
 
 
 class IdempotencyConflict(CatalogError):

@@ -30,8 +30,11 @@ class Change:
 
 def notify(conn: psycopg.Connection, change: Change) -> None:
     """Queue the notification of `change`; PostgreSQL sends it when the transaction commits."""
-    payload = {**asdict(change), "at": change.at.isoformat()}
-    conn.execute("SELECT pg_notify(%s, %s)", (CHANNEL, json.dumps(payload)))
+    conn.execute("SELECT pg_notify(%s, %s)", (CHANNEL, payload(change)))
+
+
+def payload(change: Change) -> str:
+    return json.dumps({**asdict(change), "at": change.at.isoformat()})
 
 
 def parse(payload: str) -> Change:

@@ -207,19 +207,26 @@ def _record(
     return Change(int(row[0]), category, cad_id, kind, int(row[1]), row[2])
 
 
-def _write_model(conn: psycopg.Connection, m: CadModel, version: int) -> None:
+INSERT_MODEL = (
+    "INSERT INTO models (category, cad_id, version, symmetry_classes, source, n_points,"
+    " global_, global_shape, global_dtype, xyz, xyz_shape, xyz_dtype,"
+    " local, local_shape, local_dtype)"
+    " VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s)"
+    " ON CONFLICT (category, cad_id) DO UPDATE SET version = excluded.version,"
+    " symmetry_classes = excluded.symmetry_classes, source = excluded.source,"
+    " n_points = excluded.n_points, global_ = excluded.global_,"
+    " global_shape = excluded.global_shape, global_dtype = excluded.global_dtype,"
+    " xyz = excluded.xyz, xyz_shape = excluded.xyz_shape, xyz_dtype = excluded.xyz_dtype,"
+    " local = excluded.local, local_shape = excluded.local_shape,"
+    " local_dtype = excluded.local_dtype, updated_at = now()"
+)
+
+
+def model_row(m: CadModel, version: int) -> tuple:
+    """INSERT_MODEL's parameters for `m` at `version`."""
     g, x, f = codec.encode(m.global_), codec.encode(m.xyz), codec.encode(m.local)
-    conn.execute(
-        "INSERT INTO models (category, cad_id, version, symmetry_classes, source, n_points,"
-        " global_, global_shape, global_dtype, xyz, xyz_shape, xyz_dtype,"
-        " local, local_shape, local_dtype)"
-        " VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s)"
-        " ON CONFLICT (category, cad_id) DO UPDATE SET version = excluded.version,"
-        " symmetry_classes = excluded.symmetry_classes, source = excluded.source,"
-        " n_points = excluded.n_points, global_ = excluded.global_,"
-        " global_shape = excluded.global_shape, global_dtype = excluded.global_dtype,"
-        " xyz = excluded.xyz, xyz_shape = excluded.xyz_shape, xyz_dtype = excluded.xyz_dtype,"
-        " local = excluded.local, local_shape = excluded.local_shape,"
-        " local_dtype = excluded.local_dtype, updated_at = now()",
-        (m.category, m.cad_id, version, m.symmetry_classes, m.source, len(m.xyz), *g, *x, *f),
-    )
+    return (m.category, m.cad_id, version, m.symmetry_classes, m.source, len(m.xyz), *g, *x, *f)
+
+
+def _write_model(conn: psycopg.Connection, m: CadModel, version: int) -> None:
+    conn.execute(INSERT_MODEL, model_row(m, version))

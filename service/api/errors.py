@@ -9,6 +9,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
 from index.model_cache import StaleModel
+from index.store import CatalogUnavailable
 from service import errors
 from service.api import context
 
@@ -30,6 +31,10 @@ STATUS = {
     errors.ViewerNotBuilt: 404,
 }
 
+
+# Seconds a client is told to wait when the catalog's database is unreachable: about what a
+# PostgreSQL restart takes.
+CATALOG_RETRY_AFTER_S = 2
 
 # FastAPI's detail for a JSON body it cannot decode (not UTF-8).
 FASTAPI_PARSE_ERROR = "There was an error parsing the body"
@@ -112,6 +117,19 @@ def install(app: FastAPI) -> None:
         return error_response(
             503, "model_replaced", message, request_id=_request_id(request),
             headers={"Retry-After": "1"},
+        )  # fmt: skip
+
+    @app.exception_handler(CatalogUnavailable)
+    async def catalog_unavailable(request: Request, exc: CatalogUnavailable) -> JSONResponse:
+        # The database is down or restarting: the replica keeps serving what it holds in
+        # memory (retrieval, cached models) and its pool reconnects by itself; this request
+        # needed the database. A write it interrupted may have committed: the retry's
+        # Idempotency-Key settles that.
+        log.warning("catalog unavailable (request_id=%s): %s", _request_id(request), exc)
+        message = f"{exc}; retry later"
+        return error_response(
+            503, "catalog_unavailable", message, request_id=_request_id(request),
+            headers={"Retry-After": str(CATALOG_RETRY_AFTER_S)},
         )  # fmt: skip
 
     @app.exception_handler(HTTPException)

@@ -110,9 +110,11 @@ def catalog_errors(command):
     def run(*args, **kwargs):
         import psycopg
 
+        from index.store import CatalogUnavailable
+
         try:
             return command(*args, **kwargs)
-        except psycopg.Error as exc:
+        except (psycopg.Error, CatalogUnavailable) as exc:
             raise ValueError(f"the catalog database: {exc}".strip()) from None
 
     return run
@@ -194,9 +196,18 @@ def index_migrate(
 
     Example: corsair index migrate .cache/demo-index postgresql://corsair@db:5432/corsair
     """
+    from tqdm import tqdm
+
     from index.migrate import migrate
 
-    copied = migrate(_existing(src), dst, replace=replace, if_empty=if_empty)
+    with tqdm(desc="copying", unit="model", leave=False) as bar:
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        copied = migrate(_existing(src), dst, replace=replace, if_empty=if_empty,
+                         progress=progress)  # fmt: skip
     what = f"{copied.categories} categories, {copied.models} models"
     if copied.skipped:
         typer.echo(f"{shown(dst)} already holds a catalog: left as it is (--if-empty)")

@@ -5,10 +5,11 @@ import dataclasses
 import json
 
 import numpy as np
+import psycopg
 import pytest
 
 from index.migrate import NotEmpty, migrate, same_catalog
-from index.postgres import CatalogNotEmpty, connect
+from index.postgres import CatalogNotEmpty, bulk, connect
 from index.store import CadIndex, upsert_models, write_category
 from index.stores import load_catalog
 
@@ -53,6 +54,34 @@ def test_a_folder_migrated_to_postgres_serves_the_same_catalog(small_index, db_u
     versions = [db.categories[c].get(i).version for c in ("chair", "table")
                 for i in sorted(db.categories[c].cad_ids)]  # fmt: skip
     assert len(set(versions)) == 16 and db.seq == max(versions)
+
+
+def test_a_copy_in_batches_reports_progress_and_feeds_each_change(small_index, db_url, monkeypatch):
+    """Batches of 3 (16 models: 6 batches): the same catalog as one batch, each model a change
+    of its own in the feed, progress up to the total, and a database-to-database copy."""
+    monkeypatch.setattr(bulk, "BATCH", 3)
+    seen = []
+    migrate(small_index, db_url, progress=lambda done, total: seen.append((done, total)))
+    assert seen == [(min(n, 16), 16) for n in range(3, 19, 3)]
+    _assert_identical(load_catalog(small_index), load_catalog(db_url))
+    with connect(db_url) as catalog:
+        changes = catalog.changes_since(0)
+    db = load_catalog(db_url)
+    assert [c.seq for c in changes] == list(range(1, 17))
+    assert {(c.category, c.cad_id, c.version) for c in changes} == {
+        (m.category, m.cad_id, m.version) for cat in db.categories.values() for m in cat.data.models
+    }
+    other = db_url.rsplit("/", 1)[0] + "/postgres"
+    with psycopg.connect(other, autocommit=True) as conn:
+        conn.execute("DROP DATABASE IF EXISTS copy_of_copy WITH (FORCE)")
+        conn.execute("CREATE DATABASE copy_of_copy")
+    try:
+        copy = db_url.rsplit("/", 1)[0] + "/copy_of_copy"
+        assert migrate(db_url, copy).models == 16
+        _assert_identical(load_catalog(small_index), load_catalog(copy))
+    finally:
+        with psycopg.connect(other, autocommit=True) as conn:
+            conn.execute("DROP DATABASE copy_of_copy WITH (FORCE)")
 
 
 def test_running_it_again_changes_nothing(small_index, db_url):

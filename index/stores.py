@@ -283,7 +283,7 @@ class PostgresStore:
             }
             conn.execute("UPDATE idempotency SET result = %s WHERE key = %s", (Jsonb(record), name))
             self._writes += 1
-            if self._writes % self.PRUNE_EVERY == 1:
+            if self._writes % self.PRUNE_EVERY == 0:
                 self._prune(conn)
         return answer, False
 

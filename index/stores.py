@@ -70,6 +70,11 @@ class CatalogStore(Protocol):
         """(symmetry_classes, extractor, scale) of `category` as stored; None: none such."""
         ...
 
+    def categories_of(self, cad_id: str) -> list[str]:
+        """The categories that hold cad_id as stored now (which a replica's index may not show
+        yet), by name."""
+        ...
+
     def once(self, key: str, request: str, write: Callable[[], Answer]) -> tuple[Answer, bool]:
         """`write()`'s answer, remembered when a success, or the one remembered for `key` (and
         True: replayed) when it was first used for the same `request` hash; KeyReused when it
@@ -115,6 +120,14 @@ class FolderStore:
 
     def load(self) -> CadIndex:
         return CadIndex.load(self.folder)
+
+    def categories_of(self, cad_id: str) -> list[str]:
+        held = []
+        for name, entry in sorted(_manifest(self.folder)["categories"].items()):
+            meta = json.loads((self.folder / entry["dir"] / "meta.json").read_text())
+            if any(m["cad_id"] == cad_id for m in meta["models"]):
+                held.append(name)
+        return held
 
     def signature(self) -> bytes | None:
         """The manifest's bytes, which every write replaces; None when unreadable."""
@@ -227,6 +240,10 @@ class PostgresStore:
 
     def category_header(self, category: str) -> tuple[int, dict, float] | None:
         return self.catalog.category_header(category)
+
+    def categories_of(self, cad_id: str) -> list[str]:
+        """The categories that hold cad_id now."""
+        return self.catalog.categories_of(cad_id)
 
     # The change feed (feed = "deltas").
     def changes_since(self, seq: int, limit: int = 10_000):

@@ -28,6 +28,7 @@ from service.errors import (
     InvalidPointCloud,
     InvalidRequest,
     PreconditionFailed,
+    UnknownCategory,
     UnknownModel,
 )
 from service.features.base import FeatureExtractor, category_scale
@@ -193,7 +194,7 @@ class CadLibrary:
         if category is not None:
             check_name("category", category)
         with self._lock:
-            category = self._find(self.pipeline.index, cad_id, category).category
+            category = self._holder(cad_id, category)
             try:
                 out = self.store.delete(
                     category, cad_id, if_match=versions(if_match, category, cad_id)
@@ -204,6 +205,22 @@ class CadLibrary:
                 raise UnknownModel(f"cad_id {cad_id!r} is not in category {category!r}") from None
             self._apply_delete(out)
         return category
+
+    def _holder(self, cad_id: str, category: str | None) -> str:
+        """The category to delete cad_id from: this replica's index's, or the store's (a model
+        another replica added, which this one has not loaded yet, is not a false 404)."""
+        try:
+            return self._find(self.pipeline.index, cad_id, category).category
+        except (UnknownModel, UnknownCategory):
+            held = [c for c in self.store.categories_of(cad_id) if category in (None, c)]
+            if not held:
+                raise
+        if len(held) > 1:
+            raise Conflict(
+                f"cad_id {cad_id!r} is in several categories ({', '.join(held)}); "
+                "pass ?category= to choose one"
+            )
+        return held[0]
 
     def _apply_delete(self, out: Deleted) -> None:
         if self.store.feed == "poll":  # the folder store: the category as written, or none

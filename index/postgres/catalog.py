@@ -346,6 +346,14 @@ class PostgresCatalog:
             ).fetchone()
         return None if row is None else tuple(row)
 
+    def categories_of(self, cad_id: str) -> list[str]:
+        """The categories holding a model of that cad_id, by name."""
+        with self._connection() as conn:
+            rows = conn.execute(
+                "SELECT category FROM models WHERE cad_id = %s ORDER BY category", (cad_id,)
+            ).fetchall()
+        return [r[0] for r in rows]
+
     def version(self, category: str, cad_id: str) -> int | None:
         """The model's current version, None if absent."""
         with self._connection() as conn:

@@ -77,8 +77,11 @@ _V1 = (
     "CREATE INDEX idempotency_expires_at ON idempotency (expires_at)",
 )
 
+# A model found by cad_id alone (a DELETE /models/{cad_id} without ?category=).
+_V2 = ("CREATE INDEX models_cad_id ON models (cad_id)",)
+
 # MIGRATIONS[i] takes the schema from version i to i + 1; append, never edit a shipped one.
-MIGRATIONS: tuple[tuple[str, ...], ...] = (_V1,)
+MIGRATIONS: tuple[tuple[str, ...], ...] = (_V1, _V2)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

@@ -163,3 +163,19 @@ def test_a_follower_catches_up_on_start_and_after_a_lost_connection(catalog):
         finally:
             follower.stop()
             library.close()
+
+
+def test_a_delete_of_a_model_this_replica_has_not_seen_yet_is_not_a_404(catalog):
+    """A replica that does not follow the feed (reload_interval_s 0) deletes a model that
+    another replica added: it finds it in the database."""
+    settings = _settings(catalog)
+    deaf = settings.model_copy(update={"reload_interval_s": 0.0})
+    with TestClient(create_app(settings)) as a, TestClient(create_app(deaf)) as b:
+        assert _upload(a, "new-on-a").status_code == 201
+        assert _upload(a, "sofa-on-a", "sofa").status_code == 201
+        assert b.get("/models/new-on-a").status_code == 404  # not seen here
+        assert b.delete("/models/new-on-a").status_code == 204
+        assert b.delete("/models/sofa-on-a", params={"category": "sofa"}).status_code == 204
+        assert b.delete("/models/new-on-a").status_code == 404
+        _wait(lambda: a.get("/models/new-on-a").status_code == 404)
+        _wait(lambda: "sofa" not in a.get("/health").json()["categories"])

@@ -70,7 +70,8 @@ def assign(xyz: np.ndarray, centres: np.ndarray) -> np.ndarray:
     # One centre at a time on (S, N) arrays: an (S, N, G, 3) array of differences costs several
     # times more, in the segmentation of every query.
     def sq_dist(j: int) -> np.ndarray:  # (S, N) to centre j of every set
-        return sum((xyz[None, :, a] - c[:, j, a, None]) ** 2 for a in range(3))
+        d = [(xyz[None, :, a] - c[:, j, a, None]) ** 2 for a in range(3)]
+        return d[0] + d[1] + d[2]
 
     best = sq_dist(0)
     labels = np.zeros(best.shape, np.int64)

@@ -5,7 +5,7 @@ not name the model's current ETag, service/versions.py), Idempotency-Key on POST
 the first answer, byte for byte, and writes nothing; service/api/idempotency.py).
 """
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
@@ -56,8 +56,15 @@ ETAG = {"ETag": _header('the model\'s "<category>/<cad_id>/<version>"')}
 REPLAYED = {REPLAYED_HEADER: _header("true: the answer remembered for this Idempotency-Key")}
 
 
-def _errors(*codes: int) -> dict:
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: {"model": ErrorBody} for code in codes}
+
+
+def _written() -> dict[int | str, dict[str, Any]]:
+    return {
+        201: {"description": "created", "headers": ETAG | REPLAYED},
+        200: {"model": ModelWritten, "description": "replaced", "headers": ETAG | REPLAYED},
+    }
 
 
 def _info(m: CadModel) -> ModelInfo:
@@ -135,11 +142,7 @@ def get_model_points(
     status_code=201,
     response_model=ModelWritten,
     dependencies=WRITE,
-    responses={
-        201: {"description": "created", "headers": ETAG | REPLAYED},
-        200: {"model": ModelWritten, "description": "replaced", "headers": ETAG | REPLAYED},
-    }
-    | _errors(401, 403, 412, 413, 422),
+    responses=_written() | _errors(401, 403, 412, 413, 422),
     openapi_extra=openapi_body(ModelUpload),
 )
 async def add_model(

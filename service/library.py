@@ -12,6 +12,7 @@ checked by the store against the stored model, under its lock, so a write by ano
 that this one has not loaded yet still fails the check.
 """
 
+import contextlib
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -124,7 +125,7 @@ class CadLibrary:
         xyz = as_points(points, min_points=limits.min_points, max_points=limits.max_points)
         matching = self.pipeline.settings.matching
         g = matching.symmetry_classes.get(category, matching.default_symmetry_classes)
-        with self._lock:
+        with self._writing():
             extractor = self.pipeline.extractor_for(category)
             # An existing category keeps its scale; a new one takes this model's. A category
             # this replica has not seen yet may exist in the store (another replica's): its
@@ -160,6 +161,14 @@ class CadLibrary:
             self._apply_upsert(out)
         return ModelWrite(out.model, out.created, out.category_created)
 
+    def _writing(self):
+        """What a write holds from reading the index to applying its change: the folder store's
+        writes hold the pipeline's write lock (two writers of one process must swap in their
+        categories in the order they wrote them). A database's hold nothing, so the change
+        feed applies other replicas' writes while this one encodes and commits; each delta
+        takes the lock itself and is applied once, in seq order, whatever the threads' order."""
+        return self._lock if self.store.feed == "poll" else contextlib.nullcontext()
+
     def _stored_scale(self, category: str) -> float | None:
         header = self.store.category_header(category)
         return None if header is None else float(header[2])
@@ -193,7 +202,7 @@ class CadLibrary:
         check_name("cad_id", cad_id)
         if category is not None:
             check_name("category", category)
-        with self._lock:
+        with self._writing():
             category = self._holder(cad_id, category)
             try:
                 out = self.store.delete(

@@ -6,6 +6,7 @@ Examples:
     corsair eval --data ../shared/data/shapenet_pc15k --queries 20 --out .cache/eval
     corsair bench --index .cache/demo-index --json .cache/bench.json
     corsair drill --requests 2000 --out docs/reliability.json --doc docs/reliability.md
+    corsair drill --catalog --doc docs/reliability.md
 """
 
 import logging
@@ -40,7 +41,9 @@ def bench(ctx: typer.Context) -> None:
 
 def drill(ctx: typer.Context) -> None:
     """Reliability drills on loopback: load, soak, reload, SIGKILL, SIGTERM and a fleet of 16
-    clients (bench/drill/; --help for options). Exits 1 when a drill lost or failed a request."""
+    clients; with --catalog, two replicas on one PostgreSQL catalog: concurrent writers, SIGKILL,
+    a database restart, a category created twice at once (bench/drill/; --help for options).
+    Exits 1 when a drill lost or failed a request."""
     from bench.drill.run import main
 
     sys.exit(main(ctx.args))

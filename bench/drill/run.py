@@ -1,9 +1,12 @@
 """Reliability drills against a real `corsair serve` on loopback: load, fleet, fleet_raw, soak,
-reload, kill, term.
+reload, kill, term; with --catalog instead, the catalog drills of two replicas on one PostgreSQL
+catalog (bench/drill/catalog/): catalog_writers (and catalog_writers_one, every write to one
+replica), catalog_kill, catalog_db_restart, catalog_create_race.
 
     corsair drill --requests 2000 --out docs/reliability.json --doc docs/reliability.md
+    corsair drill --catalog --doc docs/reliability.md
 
-(`make drill`; `python -m bench.drill` takes the same arguments.)
+(`make drill` is the first; `python -m bench.drill` takes the same arguments.)
 
 Every drill returns a dict of figures: requests tried, accepted (2xx), rejected (503 with
 Retry-After), failed (any other answer) and lost (no answer at all; for the kill drill: a model
@@ -12,7 +15,10 @@ with --doc, as the table between the drill markers of docs/reliability.md. The t
 tests/reliability run the same drills, smaller, and assert on the same figures.
 
 Only the loopback interface is used; each drill starts its own server on a free port, on its own
-copy of a generated index (8 chairs, 8 tables), and stops it.
+copy of a generated index (8 chairs, 8 tables), and stops it. A catalog drill starts its own
+PostgreSQL (bench/pgserver.py) with that index in a database, and its replicas on it; its
+figures go between the catalog markers of the document, and each says what made it fail
+(`problems`).
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from bench import pgserver
+from bench.drill import catalog
 from bench.drill.faults import kill_drill, reload_drill, term_drill
 from bench.drill.fleet import fleet_drill, raw_fleet_drill
 from bench.drill.load import load_drill, soak_drill
@@ -65,6 +73,36 @@ def run_all(
         ("kill", lambda: kill_drill(_fresh(work, "kill", index), work / "kill.log", rounds=kills)),
         ("term", lambda: with_server("term", lambda s, _: term_drill(s))),
     ]  # fmt: skip
+    return _run_each(drills)
+
+
+def run_catalog(writers: int, uploads: int, kills: int, work: Path) -> dict:
+    """The catalog drills, each on its own PostgreSQL seeded with the generated index."""
+    why = pgserver.missing()
+    if why:
+        raise SystemExit(f"the catalog drills need PostgreSQL: {why}")
+    index = build_index(work / "built")
+
+    def on_catalog(name: str, drill: Callable[[catalog.Catalog], dict]) -> Callable[[], dict]:
+        def run() -> dict:
+            with catalog.seeded_catalog(index, work / name) as seeded:
+                return drill(seeded)
+
+        return run
+
+    return _run_each([
+        ("catalog_writers", on_catalog("writers", lambda c: catalog.writers_drill(
+            c, writers=writers, uploads=uploads))),
+        # The same writes all to one replica: the other only follows, with no upload of its own.
+        ("catalog_writers_one", on_catalog("writers_one", lambda c: catalog.writers_drill(
+            c, writers=writers, uploads=uploads, targets=1))),
+        ("catalog_kill", on_catalog("kill", lambda c: catalog.kill_drill(c, rounds=kills))),
+        ("catalog_db_restart", on_catalog("db_restart", catalog.db_restart_drill)),
+        ("catalog_create_race", on_catalog("create_race", catalog.create_race_drill)),
+    ])  # fmt: skip
+
+
+def _run_each(drills: list[tuple[str, Callable[[], dict]]]) -> dict:
     results = {}
     for name, drill in drills:
         print(f"drill {name} ...", file=sys.stderr, flush=True)
@@ -80,15 +118,23 @@ def main(argv: list[str] | None = None) -> int:
                         help="load and fleet_raw drills' duration")  # fmt: skip
     parser.add_argument("--fleet-requests", type=int, default=200,
                         help="fleet drill: registrations per SDK client (16 clients)")  # fmt: skip
-    parser.add_argument("--kills", type=int, default=5, help="kill drill: SIGKILLs")
+    parser.add_argument("--kills", type=int, default=5, help="kill drills: SIGKILLs")
+    parser.add_argument("--catalog", action="store_true",
+                        help="run the catalog drills (PostgreSQL, 2 replicas) instead")  # fmt: skip
+    parser.add_argument("--writers", type=int, default=4, help="catalog_writers: writer processes")
+    parser.add_argument("--uploads", type=int, default=50,
+                        help="catalog_writers: concurrent uploads per writer")  # fmt: skip
     parser.add_argument("--out", type=Path, help="write the figures as JSON here")
     parser.add_argument("--doc", type=Path, help="fill the drill block of this Markdown file")
     args = parser.parse_args(argv)
     command = "corsair drill " + " ".join(argv if argv is not None else sys.argv[1:])
     with tempfile.TemporaryDirectory(prefix="corsair-drill-") as tmp:
-        drills = run_all(
-            args.requests, args.load_seconds, args.kills, Path(tmp), args.fleet_requests
-        )
+        if args.catalog:
+            drills = run_catalog(args.writers, args.uploads, args.kills, Path(tmp))
+        else:
+            drills = run_all(
+                args.requests, args.load_seconds, args.kills, Path(tmp), args.fleet_requests
+            )
     results = {
         "command": command,
         "date": time.strftime("%Y-%m-%d"),
@@ -102,6 +148,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2) + "\n")
+    if args.catalog:
+        if args.doc:
+            catalog.write_doc(args.doc, results, command)
+        print(catalog.table(results))
+        return 1 if any(r["problems"] for r in drills.values()) else 0
     if args.doc:
         write_doc(args.doc, results, command)
     print(table(results))

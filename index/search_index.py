@@ -10,6 +10,8 @@ index is built from it when a category is loaded.
 """
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Literal
 
@@ -45,6 +47,8 @@ class SearchConfig:
 
 
 _current = SearchConfig()
+# OpenMP's threads for FAISS as the process started with them (OMP_NUM_THREADS, else the cores).
+_BUILD_THREADS = faiss.omp_get_max_threads()
 
 
 def configure(config: SearchConfig) -> None:
@@ -54,13 +58,37 @@ def configure(config: SearchConfig) -> None:
     _current = config
 
 
+def one_thread() -> None:
+    """Run this thread's FAISS calls on one OpenMP thread (OpenMP's setting is per thread).
+
+    What a request asks of FAISS is one query, and what a delta asks one appended row; a second
+    thread only adds its wake-up, a scheduler quantum on a busy machine: one IVF append at
+    100,000 models took 8 ms with two threads against 0.01 ms with one, and a flat search of
+    30,000 descriptors 1.1 against 0.5 ms (2 shared cores, loaded). Builds use every core."""
+    faiss.omp_set_num_threads(1)
+
+
+@contextmanager
+def _all_cores() -> Iterator[None]:
+    before = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(_BUILD_THREADS)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(before)
+
+
 def current() -> SearchConfig:
     return _current
 
 
 def build(descriptors: np.ndarray, kind: Kind, config: SearchConfig) -> faiss.Index:
     """An index of `kind` over descriptors (n, D) float32, row r = FAISS label r."""
-    descriptors = np.ascontiguousarray(descriptors, dtype=np.float32)
+    with _all_cores():
+        return _build(np.ascontiguousarray(descriptors, dtype=np.float32), kind, config)
+
+
+def _build(descriptors: np.ndarray, kind: Kind, config: SearchConfig) -> faiss.Index:
     dim = descriptors.shape[1]
     if kind == "flat":
         index: faiss.Index = faiss.IndexFlatL2(dim)

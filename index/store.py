@@ -40,6 +40,7 @@ import numpy as np
 from index import model_cache, search_index
 from index.durable import fsync_dir, fsync_files
 from index.durable import write_json_atomic as _write_json_atomic
+from index.layered import Layered
 from index.model_cache import FolderArrays, StoredArrays
 
 FORMAT = 1
@@ -192,6 +193,7 @@ class _Rows:
         return cls(search_index.build(descriptors, kind, config), cad_ids, config)
 
     def append(self, model: CadModel) -> int:
+        search_index.one_thread()
         with self.lock:
             row = self.faiss.ntotal
             self.faiss.add(model.global_.reshape(1, -1).astype(np.float32))
@@ -213,10 +215,11 @@ class CategoryIndex:
         self.symmetry_classes = data.symmetry_classes
         self.extractor = data.extractor
         self.scale = data.scale
-        self._models = {m.cad_id: m for m in data.models}
+        # Layered: a delta's snapshot copies these in O(sqrt(n)), not O(n) (index/layered.py).
+        self._models: Layered[str, CadModel] = Layered({m.cad_id: m for m in data.models})
         flat = _Rows.of(data.models).faiss if faiss_index is None else faiss_index
         self._rows = _Rows.for_search(flat, [m.cad_id for m in data.models])
-        self._row = {m.cad_id: r for r, m in enumerate(data.models)}  # cad_id -> its row
+        self._row: Layered[str, int] = Layered({m.cad_id: r for r, m in enumerate(data.models)})
         self._live: np.ndarray | None = None  # None: rows 0..len-1, all of them live
 
     def __len__(self) -> int:
@@ -228,6 +231,12 @@ class CategoryIndex:
     @property
     def cad_ids(self) -> list[str]:
         return list(self._models)
+
+    @property
+    def lineage(self) -> object:
+        """An object this snapshot shares with those derived from it by deltas (with_model,
+        without) until a rebuild: what may be cached across them, and dropped with them."""
+        return self._rows
 
     @property
     def data(self) -> CategoryData:
@@ -244,6 +253,7 @@ class CategoryIndex:
         k = min(k, len(self._models))
         query = descriptor.reshape(1, -1).astype(np.float32)
         rows = self._rows
+        search_index.one_thread()
         with rows.lock:
             if self._live is None and rows.faiss.ntotal == len(self._models):
                 live, sel = None, None  # every row is this snapshot's
@@ -265,8 +275,8 @@ class CategoryIndex:
 
     def with_model(self, model: CadModel) -> "CategoryIndex":
         """A new snapshot with `model` added, or replacing the model of its cad_id (which keeps
-        its place); this one is unchanged. O(1) in FAISS (one row appended) and a copy of the
-        model table; rebuilt from the live models when most rows are dead."""
+        its place); this one is unchanged. O(1) in FAISS (one row appended), O(sqrt(n)) amortised
+        in the model table; rebuilt from the live models when most rows are dead."""
         if model.category != self.category:
             raise ValueError(f"model {model.cad_id!r} is not of category {self.category!r}")
         ref = next(iter(self._models.values()))
@@ -298,7 +308,7 @@ class CategoryIndex:
     def _copy(self) -> "CategoryIndex":
         new = object.__new__(CategoryIndex)
         new.__dict__.update(self.__dict__)
-        new._models, new._row = dict(self._models), dict(self._row)
+        new._models, new._row = self._models.copy(), self._row.copy()
         return new
 
     def _bitmap(self) -> np.ndarray:

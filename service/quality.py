@@ -4,19 +4,37 @@ import weakref
 
 import numpy as np
 
+from index import model_cache
 from index.store import CategoryIndex
 from service.features.base import bbox_diagonal
 from service.registration.results import RegistrationResult
 from service.settings import Settings
 
-# Median bounding-box diagonal of each category's models, computed once per loaded category.
-_diagonals: "weakref.WeakKeyDictionary[CategoryIndex, float]" = weakref.WeakKeyDictionary()
+# The median bounding-box diagonal of a category is taken over at most this many of its models,
+# evenly spaced in its order: a warning needs the category's typical size, not every model's
+# arrays (a catalog of 100,000 models would read them all).
+DIAGONAL_SAMPLE = 200
+# Computed again when the category's size has moved by this fraction since: a delta's snapshot
+# shares its category's rows (`lineage`), and one model more does not move a median.
+DIAGONAL_DRIFT = 0.1
+_diagonals: "weakref.WeakKeyDictionary[object, tuple[int, float]]" = weakref.WeakKeyDictionary()
 
 
 def catalog_diagonal(cat: CategoryIndex) -> float:
-    if cat not in _diagonals:
-        _diagonals[cat] = float(np.median([bbox_diagonal(cat.get(i).xyz) for i in cat.cad_ids]))
-    return _diagonals[cat]
+    """The median bounding-box diagonal of the category's models (of DIAGONAL_SAMPLE of them,
+    evenly spaced, in a larger category), in its canonical units."""
+    held = _diagonals.get(cat.lineage)
+    if held is not None and abs(len(cat) - held[0]) <= DIAGONAL_DRIFT * held[0]:
+        return held[1]
+    ids = cat.cad_ids
+    if len(ids) > DIAGONAL_SAMPLE:
+        step = len(ids) / DIAGONAL_SAMPLE
+        ids = [ids[int(i * step)] for i in range(DIAGONAL_SAMPLE)]
+    models = [cat.get(i) for i in ids]
+    model_cache.prefetch(models)  # one query for the sample from a database
+    value = float(np.median([bbox_diagonal(m.xyz) for m in models]))
+    _diagonals[cat.lineage] = (len(cat), value)
+    return value
 
 
 def assess(result: RegistrationResult, settings: Settings, voxel: float) -> tuple[str, str]:

@@ -45,7 +45,7 @@ class Layered(Generic[K, V]):
         return self._len
 
     def __contains__(self, key: object) -> bool:
-        held = self._over.get(key)  # type: ignore[call-overload]
+        held = self._over.get(key)  # type: ignore[arg-type]
         if held is not None:
             return held[0] is not _GONE
         return key in self._base
@@ -95,9 +95,9 @@ class Layered(Generic[K, V]):
                 yield key, value
             elif held[0] is not _GONE and not held[1]:
                 yield key, held[0]  # type: ignore[misc]
-        for key, (value, after) in over.items():
-            if value is not _GONE and (after or key not in self._base):
-                yield key, value  # type: ignore[misc]
+        for key, (held_value, after) in over.items():
+            if held_value is not _GONE and (after or key not in self._base):
+                yield key, held_value  # type: ignore[misc]
 
     def __iter__(self) -> Iterator[K]:
         return (key for key, _ in self.items())

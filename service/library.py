@@ -14,6 +14,7 @@ that this one has not loaded yet still fails the check.
 
 import contextlib
 import re
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -85,11 +86,25 @@ class CadLibrary:
         if self._owns_store:
             self.store.close()
 
-    def models(self, category: str | None = None) -> list[CadModel]:
-        """Every model (of `category`, when given), ordered by category then cad_id."""
+    def models(
+        self, category: str | None = None, offset: int = 0, limit: int | None = None
+    ) -> tuple[int, list[CadModel]]:
+        """(how many models there are, of `category` when given; the page [offset, offset +
+        limit) of them), ordered by category then cad_id. Each snapshot of a category is sorted
+        once, on its first listing, not on every page."""
         index = self.pipeline.index  # one snapshot for the whole answer
-        cats = [self.pipeline.category(category)] if category else index.categories.values()
-        return sorted((c.get(i) for c in cats for i in c.cad_ids), key=_order)
+        if category:
+            cats = [self.pipeline.category(category, index)]
+        else:
+            cats = [cat for _, cat in sorted(index.categories.items())]
+        total = sum(len(cat) for cat in cats)
+        want = max(0, total - offset) if limit is None else limit
+        page: list[CadModel] = []
+        for cat in cats:  # `offset` within this category; whole categories before it skipped
+            if offset < len(cat) and len(page) < want:
+                page.extend(_sorted(cat)[offset : offset + want - len(page)])
+            offset = max(0, offset - len(cat))
+        return total, page
 
     def get(self, cad_id: str, category: str | None = None) -> CadModel:
         return self._find(self.pipeline.index, cad_id, category).get(cad_id)
@@ -278,5 +293,12 @@ def _precondition_failed(exc: VersionMismatch) -> PreconditionFailed:
     )
 
 
-def _order(m: CadModel) -> tuple[str, str]:
-    return m.category, m.cad_id
+# Each category snapshot's models by cad_id, made on its first listing.
+_listings: "weakref.WeakKeyDictionary[CategoryIndex, list[CadModel]]" = weakref.WeakKeyDictionary()
+
+
+def _sorted(cat: CategoryIndex) -> list[CadModel]:
+    ordered = _listings.get(cat)
+    if ordered is None:
+        ordered = _listings[cat] = [cat.get(i) for i in sorted(cat.cad_ids)]
+    return ordered

@@ -106,3 +106,14 @@ def test_a_model_is_encoded_and_recorded_with_its_categorys_extractor(
     # The new category is served: a query is encoded by its extractor and retrieves the model.
     hits = pipeline.retrieve(_points("chair", seed=101), "sofa", k=1).hits
     assert hits[0].cad_id == "my-sofa"
+
+
+def test_pages_of_the_listing_are_slices_of_the_whole_ordered_listing(library):
+    total, everything = library.models()
+    assert total == len(everything) == 16
+    assert everything == sorted(everything, key=lambda m: (m.category, m.cad_id))
+    for offset in range(0, 18):
+        for limit in (1, 3, 7, 8, 9, 100):
+            assert library.models(None, offset, limit) == (16, everything[offset : offset + limit])
+    chairs = [m for m in everything if m.category == "chair"]
+    assert library.models("chair", 2, 3) == (8, chairs[2:5])

@@ -92,9 +92,8 @@ def list_models(
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> ModelList:
     """One page of the CAD library, ordered by category, then cad_id."""
-    models = library.models(category)
-    page = [_info(m) for m in models[offset : offset + limit]]
-    return ModelList(total=len(models), offset=offset, limit=limit, models=page)
+    total, models = library.models(category, offset, limit)
+    return ModelList(total=total, offset=offset, limit=limit, models=[_info(m) for m in models])
 
 
 @router.get(

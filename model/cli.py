@@ -4,10 +4,12 @@ encoder (the train extra: torch, onnx), and the demo catalog of generated shapes
 Examples:
     corsair index demo --out .cache/demo-index
     corsair train --category chair --out .cache/train/chair --steps 20000
+    corsair train --category sofa --source ~/cad/sofas --out .cache/train/sofa --minutes 30
     corsair export --random-init --out .cache/untrained.onnx
 """
 
 import logging
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -64,7 +66,9 @@ def export(
 @user_errors
 def train(
     out: Annotated[Path, typer.Option(help="run folder: checkpoints, metrics.jsonl, config")],
-    category: Annotated[str | None, typer.Option(help="chair or table (overrides config)")] = None,
+    category: Annotated[
+        str | None, typer.Option(help="chair or table (overrides config); with --source any name")
+    ] = None,
     config: Annotated[
         Path | None, typer.Option(help="TrainConfig as JSON or YAML (model/train/config.py)")
     ] = None,
@@ -73,24 +77,66 @@ def train(
     data: Annotated[
         str | None, typer.Option(help="PC15k folder of real shapes; 'none' for generated only")
     ] = None,
+    source: Annotated[
+        Path | None,
+        typer.Option(
+            help="a folder of one category's shape files (.obj .off .stl .ply .pcd .npy .xyz "
+            ".pts), in one canonical pose: train on them alone, the last 20% by name held out"
+        ),
+    ] = None,
+    minutes: Annotated[
+        float | None,
+        typer.Option(
+            min=0.1, help="wall-clock budget of the whole command, export included (--source: 30)"
+        ),
+    ] = None,
 ) -> None:
     """Train the CORSAIR encoder (needs the train extra); resumable, see model/README.md.
 
-    Example: corsair train --category chair --out .cache/train/chair --steps 20000
+    With --minutes or --source the run has a time budget: it trains until the budget's end
+    needs the rest, validates, checkpoints and exports OUT/CATEGORY.onnx (BatchNorm folded,
+    with its manifest), then prints how to index and serve the category with it.
+
+    Examples:
+        corsair train --category chair --out .cache/train/chair --steps 20000
+        corsair train --category sofa --source ~/cad/sofas --out .cache/train/sofa --minutes 30
     """
+    started = time.monotonic()  # the budget covers the whole command
     try:
         from model.train.config import load_config
         from model.train.loop import train as run_training
+        from model.train.new_category import budget_config, how_to_serve, train_budgeted
+        from model.train.plan import Budget
     except ImportError as exc:
         raise ValueError(f"train needs torch: pip install -e '.[train]' ({exc})") from None
 
     logging.basicConfig(level="INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    cfg = load_config(config, category=category)
-    if data is not None:
-        real = None if data == "none" else data
-        cfg = cfg.model_copy(update={"data": cfg.data.model_copy(update={"real_path": real})})
-    result = run_training(cfg, out, resume=resume, steps=steps)
-    typer.echo(f"{result.checkpoint}: step {result.step}")
+    if source is not None and data is not None:
+        raise ValueError("give one of --source DIR (any category) and --data PC15K")
+    if source is None and minutes is None:
+        cfg = _with_data(load_config(config, category=category), data)
+        result = run_training(cfg, out, resume=resume, steps=steps)
+        typer.echo(f"{result.checkpoint}: step {result.step}")
+        return
+    if resume:
+        raise ValueError("a budgeted run (--minutes, --source) starts afresh: no --resume")
+    budget = Budget(60 * (minutes or 30), start=started, max_steps=steps)
+    cfg = _with_data(budget_config(category, source, config, steps=steps), data)
+    made = train_budgeted(cfg, out, budget)
+    held = made.split["held_out"]
+    typer.echo(
+        f"{made.onnx}: {made.category}, step {made.step}, {made.wall_s / 60:.1f} of "
+        f"{budget.seconds / 60:g} minutes; {len(held)} held-out shapes ({held[0]} ... {held[-1]})"
+    )
+    typer.echo(how_to_serve(made.category, made.onnx, source))
+
+
+def _with_data(cfg, data: str | None):
+    """cfg with --data's PC15k folder ('none': generated shapes only), when given."""
+    if data is None:
+        return cfg
+    real = None if data == "none" else data
+    return cfg.model_copy(update={"data": cfg.data.model_copy(update={"real_path": real})})
 
 
 @user_errors

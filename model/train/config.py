@@ -19,7 +19,7 @@ import json
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 # ShapeNet PC15k beside the checkout (../shared/data/shapenet_pc15k), as service/eval uses it.
 SHARED_PC15K = Path(__file__).resolve().parents[3] / "shared" / "data" / "shapenet_pc15k"
@@ -31,12 +31,21 @@ class _Section(BaseModel):
 
 
 class DataConfig(_Section):
-    """Training shapes: generated ones plus, when real_path has the category, real ones."""
+    """Training shapes: generated ones plus, when real_path has the category, real ones; or,
+    with `source`, the shape files of one folder (any category, model/train/source.py)."""
 
     real_path: str | None = Field(
         "auto", description="PC15k folder (synset sub-folders); 'auto' = ../shared when present"
     )
     val_per_category: int = Field(20, ge=1, description="last N real shapes by file name")
+    source: str | None = Field(
+        None, description="a folder of one category's shape files; replaces real_path"
+    )
+    holdout: float = Field(
+        0.2, gt=0, lt=1, description="with source: the last fraction by file name is held out"
+    )
+    min_holdout: int = Field(3, ge=1, description="with source: at least this many held out")
+    mesh_points: int = Field(15_000, ge=100, description="with source: points per mesh (PC15k's)")
     generated: int = Field(1000, ge=0, description="generated shapes, seeds generated_seed...")
     generated_seed: int = 0
     val_generated_seed: int = Field(
@@ -116,7 +125,11 @@ class ValConfig(_Section):
 
 
 class TrainConfig(_Section):
-    category: Literal["chair", "table"] = "chair"
+    category: str = Field(
+        "chair",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$",  # a category name of the index
+        description="chair or table; any name with data.source and no generated shapes",
+    )
     init_from: str | None = Field(
         None, description="checkpoint whose weights start a fresh run (e.g. the local stage)"
     )
@@ -135,6 +148,12 @@ class TrainConfig(_Section):
     log_every: int = Field(10, ge=1)
     checkpoint_every: int = Field(250, ge=1)
     keep_checkpoints: int = Field(3, ge=1)
+    threads: int | None = Field(
+        None, ge=1, description="torch intra-op threads (None: torch's default, one per core)"
+    )
+    data_workers: int = Field(
+        0, ge=0, description="processes drawing the next steps' triplets while the network trains"
+    )
     data: DataConfig = DataConfig()
     augment: AugmentConfig = AugmentConfig()
     pairs: PairsConfig = PairsConfig()
@@ -142,10 +161,23 @@ class TrainConfig(_Section):
     optim: OptimConfig = OptimConfig()
     val: ValConfig = ValConfig()
 
+    @model_validator(mode="after")
+    def _known_category(self) -> TrainConfig:
+        """Only chairs and tables have PC15k folders and generated shapes (model/shapes)."""
+        if self.category in SYNSETS:
+            return self
+        if self.data.source is None:
+            raise ValueError(
+                f"category {self.category!r} has no PC15k folder: give data.source (--source DIR)"
+            )
+        if self.data.generated:
+            raise ValueError(f"no generated {self.category} shapes: set data.generated to 0")
+        return self
+
     def real_folder(self) -> Path | None:
-        """The category's folder of real shapes, or None (generated shapes only)."""
+        """The category's PC15k folder, or None (generated shapes only, or data.source's)."""
         root = self.data.real_path
-        if root is None:
+        if root is None or self.data.source is not None:
             return None
         base = SHARED_PC15K if root == "auto" else Path(root)
         folder = base / SYNSETS[self.category]
@@ -154,21 +186,25 @@ class TrainConfig(_Section):
         return folder if folder.is_dir() else None
 
 
+def read_config_file(path: str | Path) -> dict:
+    """The fields set by a JSON or YAML config file, unvalidated."""
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise ValueError("YAML configs need pyyaml (pip install pyyaml)") from None
+        values = yaml.safe_load(text) or {}
+    else:
+        values = json.loads(text)
+    if not isinstance(values, dict):
+        raise ValueError(f"{path}: a config is a mapping of fields, got {type(values)}")
+    return values
+
+
 def load_config(path: str | Path | None, **overrides) -> TrainConfig:
     """A TrainConfig from a JSON or YAML file (None: defaults), top-level fields overridden."""
-    values: dict = {}
-    if path is not None:
-        path = Path(path)
-        text = path.read_text()
-        if path.suffix in (".yaml", ".yml"):
-            try:
-                import yaml
-            except ImportError:
-                raise ValueError("YAML configs need pyyaml (pip install pyyaml)") from None
-            values = yaml.safe_load(text) or {}
-        else:
-            values = json.loads(text)
-        if not isinstance(values, dict):
-            raise ValueError(f"{path}: a config is a mapping of fields, got {type(values)}")
+    values = {} if path is None else read_config_file(path)
     values.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig.model_validate(values)

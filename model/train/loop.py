@@ -29,6 +29,9 @@ from model.train.config import TrainConfig
 from model.train.data import TrainShape, fixed_samples, generated, load_real
 from model.train.losses import local_loss, triplet_loss
 from model.train.pairs import GlobalSets, global_sets
+from model.train.plan import Budget, Steps
+from model.train.prefetch import Prefetch
+from model.train.source import SourceSplit, load_source
 from model.train.triplets import Triplet, TripletSampler
 from model.train.validate import (
     ValidationSet,
@@ -64,11 +67,8 @@ class TrainResult:
 
 def build_data(config: TrainConfig) -> TrainData:
     """Training shapes, their D and global sets, and the fixed validation set."""
-    dc, folder = config.data, config.real_folder()
-    real_train: list[TrainShape] = []
-    real_val: list[TrainShape] = []
-    if folder is not None:
-        real_train, real_val = load_real(folder, config.category, dc.val_per_category)
+    dc = config.data
+    real_train, real_val, source = _real_shapes(config)
     gen = generated(config.category, dc.generated, dc.generated_seed)
     shapes = real_train + gen
     if len(shapes) < 3:
@@ -92,6 +92,7 @@ def build_data(config: TrainConfig) -> TrainData:
         seed=config.val.seed,
         cache_dir=dc.cache_dir,
     )
+    folder = config.real_folder()
     summary = {
         "real_folder": str(folder) if folder else None,
         "real_train": len(real_train),
@@ -102,7 +103,28 @@ def build_data(config: TrainConfig) -> TrainData:
         "validation_queries": [s.shape_id for s in queries[: config.val.max_pairs]],
         "validation_database": len(database),
     }
+    if source is not None:
+        summary["source"] = source.summary()
     return TrainData(shapes, sets, vs, summary)
+
+
+def _real_shapes(config: TrainConfig) -> tuple[list, list, SourceSplit | None]:
+    """(training, held-out) real shapes: data.source's split, the PC15k folder's, or none."""
+    dc = config.data
+    if dc.source is not None:
+        split = load_source(
+            dc.source,
+            config.category,
+            holdout=dc.holdout,
+            min_holdout=dc.min_holdout,
+            mesh_points=dc.mesh_points,
+        )
+        return split.train, split.held_out, split
+    folder = config.real_folder()
+    if folder is None:
+        return [], [], None
+    train, val = load_real(folder, config.category, dc.val_per_category)
+    return train, val, None
 
 
 def sampler(config: TrainConfig, data: TrainData) -> TripletSampler:
@@ -241,15 +263,22 @@ def train(
     *,
     resume: bool = False,
     steps: int | None = None,
+    budget: Budget | None = None,
     progress: bool = True,
 ) -> TrainResult:
-    """Train (or resume) in OUT until config.steps (or `steps`); returns the last checkpoint."""
-    from tqdm import tqdm
-
+    """Train (or resume) in OUT until config.steps (or `steps`), or with a budget until its
+    time is spent; returns the last checkpoint."""
     out = Path(out)
+    if budget is not None and resume:
+        raise ValueError(
+            "a run with a time budget starts afresh: its learning rate follows its clock"
+        )
     if steps is not None:
         config = config.model_copy(update={"steps": steps})
     model, config, extra = _resume(out, config, resume, steps)
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
+    plan = budget or Steps(config)
     trained = model.embedding if config.train == "embedding" else model
     optimizer = torch.optim.AdamW(
         trained.parameters(), lr=config.optim.lr, weight_decay=config.optim.weight_decay
@@ -262,14 +291,18 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(config.model_dump_json(indent=2) + "\n")
     data = build_data(config)
-    draw = sampler(config, data)
+    if "source" in data.summary:
+        (out / "split.json").write_text(json.dumps(data.summary["source"], indent=2) + "\n")
     baseline = _baseline(out, config, data.validation)
     metric = config.val.best_metric
     best = max((h[metric] for h in history), default=-1.0)
-    if start == 0:
-        history.append({"step": 0, **validate(model, config, data.validation)})
+
+    def validation(step: int) -> None:
+        tic = time.perf_counter()
+        history.append({"step": step, **validate(model, config, data.validation)})
+        plan.validated(time.perf_counter() - tic)
         _append(out / "metrics.jsonl", {"val": history[-1]})
-        log.info("validation at step 0: %s", history[-1])
+        log.info("validation at step %d: %s", step, history[-1])
 
     def save(step: int) -> Path:
         recipe = {
@@ -280,42 +313,49 @@ def train(
             "validation": history[-1] if history else None,
             "baseline_fpfh": baseline,
         }
+        if budget is not None:
+            recipe["budget_s"] = budget.seconds
         state = {"step": step, "history": history}
         keep = config.keep_checkpoints
         return ckpt.save_state(out, model, optimizer, config, recipe, state, keep)
 
-    path = ckpt.latest_checkpoint(out)
-    window: list[dict] = []
-    bar = tqdm(range(start, config.steps), initial=start, total=config.steps, mininterval=5)
-    tic = time.perf_counter()
-    for step in bar:
-        lr = config.optim.lr * config.optim.lr_gamma_per_1000 ** (step / 1000)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        window.append(train_step(model, optimizer, draw.step(step, config.batch), config))
-        done = step + 1
-        if done % config.log_every == 0 or done == config.steps:
-            record = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
-            seconds = (time.perf_counter() - tic) / len(window)
-            record |= {"step": done, "lr": lr, "sec_per_step": seconds}
-            _append(out / "metrics.jsonl", record)
-            bar.set_postfix(loss=f"{record['loss']:.3f}")
-            log.info("step %d: %s", done, {k: round(v, 4) for k, v in record.items()})
-            window, tic = [], time.perf_counter()
-        validated = done % config.val.every == 0 or done == config.steps
-        if validated:
-            history.append({"step": done, **validate(model, config, data.validation)})
-            _append(out / "metrics.jsonl", {"val": history[-1]})
-            log.info("validation at step %d: %s", done, history[-1])
-        if validated or done % config.checkpoint_every == 0:
-            path = save(done)
-            if validated and history[-1][metric] > best:
-                best = history[-1][metric]
-                ckpt.mark_best(out, path)
+    with Prefetch(sampler(config, data), config.batch, config.data_workers, start) as draw:
+        if start == 0:
+            validation(0)
+        path = ckpt.latest_checkpoint(out)
+        if budget is None and plan.last(start):  # nothing to do: steps <= the checkpoint's
+            return TrainResult(out, start, path or save(start), history)
+        draw.wait(start)  # the workers have started: the clock of training starts now
+        bar = plan.begin(start, progress)
+        window: list[dict] = []
+        step, tic = start, time.perf_counter()
+        while True:
+            lr = config.optim.lr * plan.lr_factor(step)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            window.append(train_step(model, optimizer, draw.get(step), config))
+            step += 1
+            last = plan.last(step)
+            if step % config.log_every == 0 or last:
+                record = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
+                seconds = (time.perf_counter() - tic) / len(window)
+                record |= {"step": step, "lr": lr, "sec_per_step": seconds}
+                _append(out / "metrics.jsonl", record)
+                plan.show(bar, step, record["loss"])
+                log.info("step %d: %s", step, {k: round(v, 4) for k, v in record.items()})
+                window, tic = [], time.perf_counter()
+            validated = plan.validate(step) or last
+            if validated:
+                validation(step)
+            if validated or step % config.checkpoint_every == 0:
+                path = save(step)
+                if validated and history[-1][metric] > best:
+                    best = history[-1][metric]
+                    ckpt.mark_best(out, path)
+            if last:
+                break
     bar.close()
-    if path is None:  # nothing to do: steps <= the checkpoint's step, and no checkpoint yet
-        path = save(start)
-    return TrainResult(out, max(start, config.steps), path, history)
+    return TrainResult(out, step, path, history)
 
 
 def _baseline(out: Path, config: TrainConfig, vs: ValidationSet) -> dict | None:

@@ -67,13 +67,19 @@ def _steady(r: dict) -> str:
 
 
 def write_doc(doc: Path, results: dict, command: str) -> None:
+    fill_block(doc, results, command, table(results), DOC_BEGIN, DOC_END)
+
+
+def fill_block(doc: Path, results: dict, command: str, table_md: str, begin: str, end: str):
+    """Replace what lies between the markers `begin` and `end` of `doc` with the command, the
+    date, the machine and `table_md`."""
     text = doc.read_text()
-    if DOC_BEGIN not in text or DOC_END not in text:
-        raise SystemExit(f"{doc} has no {DOC_BEGIN} ... {DOC_END} block to fill")
+    if begin not in text or end not in text:
+        raise SystemExit(f"{doc} has no {begin} ... {end} block to fill")
     m = results["machine"]
     block = (
-        f"{DOC_BEGIN}\n`{command}`, {results['date']}, on {m['cpus']} CPUs ({m['platform']}, "
-        f"Python {m['python']}):\n\n{table(results)}\n{DOC_END}"
+        f"{begin}\n`{command}`, {results['date']}, on {m['cpus']} CPUs ({m['platform']}, "
+        f"Python {m['python']}):\n\n{table_md}\n{end}"
     )
-    head, rest = text.split(DOC_BEGIN, 1)
-    doc.write_text(head + block + rest.split(DOC_END, 1)[1])
+    head, rest = text.split(begin, 1)
+    doc.write_text(head + block + rest.split(end, 1)[1])

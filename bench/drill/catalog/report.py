@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from bench.drill.catalog.common import DOC_BEGIN, DOC_END
+from bench.drill.report import fill_block
 
 
 def table(results: dict) -> str:
@@ -66,13 +67,4 @@ def _counts(m: dict, path: str) -> str:
 
 def write_doc(doc: Path, results: dict, command: str) -> None:
     """The table between DOC_BEGIN and DOC_END of `doc`, as report.write_doc fills its own."""
-    text = doc.read_text()
-    if DOC_BEGIN not in text or DOC_END not in text:
-        raise SystemExit(f"{doc} has no {DOC_BEGIN} ... {DOC_END} block to fill")
-    m = results["machine"]
-    block = (
-        f"{DOC_BEGIN}\n`{command}`, {results['date']}, on {m['cpus']} CPUs ({m['platform']}, "
-        f"Python {m['python']}):\n\n{table(results)}\n{DOC_END}"
-    )
-    head, rest = text.split(DOC_BEGIN, 1)
-    doc.write_text(head + block + rest.split(DOC_END, 1)[1])
+    fill_block(doc, results, command, table(results), DOC_BEGIN, DOC_END)

@@ -74,7 +74,7 @@ def study(
     with tempfile.TemporaryDirectory(prefix="corsair-loo-") as tmp:
         index = build_index(splits, extractors, settings, Path(tmp))
     shapes = {s.category: [x.xyz for x in s.database] for s in splits}
-    cds = {c: metrics.chamfer_matrix(xyz, xyz) for c, xyz in shapes.items()}
+    cds = {c: metrics.chamfer_matrix(xyz, xyz, centred=True) for c, xyz in shapes.items()}
     queries = {
         s.category: views(s, seed, cat_no, draws, n_points, noise)
         for cat_no, s in enumerate(splits)

@@ -183,11 +183,18 @@ def scd_after_icp(
 
 
 def chamfer_matrix(
-    rows: Sequence[np.ndarray], cols: Sequence[np.ndarray], n_points: int = CHAMFER_POINTS
+    rows: Sequence[np.ndarray],
+    cols: Sequence[np.ndarray],
+    n_points: int = CHAMFER_POINTS,
+    centred: bool = False,
 ) -> np.ndarray:
     """(len(rows), len(cols)) Chamfer distances d_CD = SCD(X, Y) + SCD(Y, X), each SCD a mean
-    nearest-neighbour distance, between canonical-pose shapes (n_points of each, seeded)."""
+    nearest-neighbour distance, between canonical-pose shapes (n_points of each, seeded).
+    centred: each shape moved to its centroid first (the retrieval relevance: the shape files'
+    origin is where the dataset placed them, which no query under a random pose shows)."""
     rng = np.random.default_rng(0)
+    if centred:
+        rows, cols = [x - x.mean(0) for x in rows], [y - y.mean(0) for y in cols]
     pick = [_sample(x, n_points, rng) for x in rows], [_sample(y, n_points, rng) for y in cols]
     trees = [cKDTree(y) for y in pick[1]]
     out = np.empty((len(rows), len(cols)))

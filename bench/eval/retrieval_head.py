@@ -69,16 +69,20 @@ def category_data(
     return encoder, views, cd_db, cd_q
 
 
-def chamfer_matrices(split, cache: Path = CACHE) -> tuple[np.ndarray, np.ndarray]:
-    """(database x database) and (queries x database) Chamfer distances, cached by the ids."""
+def chamfer_matrices(
+    split, cache: Path = CACHE, centred: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """(database x database) and (queries x database) Chamfer distances, cached by the ids;
+    centred (retrieval's relevance, metrics.chamfer_matrix) or as placed (the eval's cases)."""
     ids = [x.shape_id for x in split.database + split.queries]
-    path = cache / f"chamfer-{split.category}-{len(split.database)}-{len(split.queries)}.npz"
+    tag = "centred" if centred else "placed"
+    path = cache / f"chamfer-{tag}-{split.category}-{len(split.database)}-{len(split.queries)}.npz"
     if path.is_file() and np.load(path)["ids"].tolist() == ids:
         stored = np.load(path)
         return stored["cd_db"], stored["cd_q"]
     db = [x.xyz for x in split.database]
-    cd_db = metrics.chamfer_matrix(db, db)
-    cd_q = metrics.chamfer_matrix([q.xyz for q in split.queries], db)
+    cd_db = metrics.chamfer_matrix(db, db, centred=centred)
+    cd_q = metrics.chamfer_matrix([q.xyz for q in split.queries], db, centred=centred)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, ids=np.array(ids), cd_db=cd_db, cd_q=cd_q)
     return cd_db, cd_q
@@ -118,8 +122,9 @@ def score_queries(split, cat_no, seeds, draws, head, encoder, catalog, cd_q, pip
     m, pool = metrics.m_of(len(ids)), pipeline.retriever.reranker.params.pool
     sd_catalog = np.stack([cat.get(i).global_ for i in ids])  # the served descriptors
     out: dict = {}
+    placed_q = chamfer_matrices(split, centred=False)[1]  # the eval's cases, as it draws them
     for seed in seeds:
-        cases = make_cases(split, cd_q, seed, cat_no, 5_000, 0.005, draws)
+        cases = make_cases(split, placed_q, seed, cat_no, 5_000, 0.005, draws)
         for case in (c for c in cases if c.table == "I" or c.cad_role == TOP1):
             kind = "partial" if case.table == "II" else "full"
             row = cd_q[[x.shape_id for x in split.queries].index(case.query_id)]
@@ -158,13 +163,14 @@ def foreign_catalog(split, cat_no, seeds, draws, head, encoder, scale, cd_q) -> 
     the voxel means, L2), the two fused as in score_queries, and D2 (its bins on these shapes).
     Returns {f"{seed}|{kind}|{method}": P@M %}."""
     shapes = [q.xyz for q in split.queries]
-    cd = metrics.chamfer_matrix(shapes, shapes)
+    cd = metrics.chamfer_matrix(shapes, shapes, centred=True)
+    placed_q = chamfer_matrices(split, centred=False)[1]
     feats = np.stack([encoder.features(x / scale) for x in shapes])
     catalog = {"new": head.embed(feats), "served-desc": feats[:, encoder.served_slice]}
     d2 = D2Retrieval.build([replace(split, database=split.queries)]).categories[split.category]
     m, ids, out = metrics.m_of(len(shapes) - 1), [q.shape_id for q in split.queries], {}
     for seed in seeds:
-        for case in make_cases(split, cd_q, seed, cat_no, 5_000, 0.005, draws):
+        for case in make_cases(split, placed_q, seed, cat_no, 5_000, 0.005, draws):
             if case.table == "II" and case.cad_role != TOP1:
                 continue
             kind, q = ("partial" if case.table == "II" else "full"), ids.index(case.query_id)

@@ -102,7 +102,10 @@ def run(
     ]
     log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
     d2 = D2Retrieval.build(splits)
-    retrievals = retrieve_all(with_sym, d2, splits, cases, cds)
+    # The cases' partners come from the Chamfer of the shapes as placed; retrieval is scored
+    # against the shapes' Chamfer at their centroids (docs/evaluation.md, Metrics).
+    relevance = {s.category: chamfer_matrices(s, centred=True) for s in splits}
+    retrievals = retrieve_all(with_sym, d2, splits, cases, relevance)
     symmetries = shape_symmetries(splits)
     # The ICP reach in data units, per category: the truth's fit gets the answers' polish.
     icp_reach = {
@@ -122,7 +125,7 @@ def run(
         "machine": {**info, "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
         "table1": summarise_registration(records, "I"),
         "table2": summarise_registration(records, "II"),
-        "table3": summarise_retrieval(retrievals, cds),
+        "table3": summarise_retrieval(retrievals, relevance),
         "records": records,
         "retrievals": retrievals,
         "wall_s": round(time.perf_counter() - started, 1),
@@ -160,11 +163,13 @@ def describe(
     }
 
 
-def chamfer_matrices(split: CategorySplit) -> tuple[np.ndarray, np.ndarray]:
-    """(queries x database) and (database x database) Chamfer distances, canonical poses."""
-    db = [d.xyz for d in split.database]
-    return metrics.chamfer_matrix([q.xyz for q in split.queries], db), metrics.chamfer_matrix(
-        db, db
+def chamfer_matrices(split: CategorySplit, centred: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(queries x database) and (database x database) Chamfer distances, canonical poses;
+    centred: each shape at its centroid (retrieval's relevance, metrics.chamfer_matrix)."""
+    db, queries = [d.xyz for d in split.database], [q.xyz for q in split.queries]
+    return (
+        metrics.chamfer_matrix(queries, db, centred=centred),
+        metrics.chamfer_matrix(db, db, centred=centred),
     )
 
 

@@ -104,6 +104,17 @@ def test_chamfer_matrix_is_zero_on_the_diagonal_and_symmetric():
     assert cd[0, 1] > 0
 
 
+def test_the_centred_chamfer_ignores_where_a_shape_file_placed_the_shape():
+    rng = np.random.default_rng(6)
+    shape, other = rng.uniform(-0.5, 0.5, size=(400, 3)), rng.uniform(-0.4, 0.4, size=(400, 3))
+    moved = shape + np.array([0.0, -0.15, 0.05])  # the same shape, placed lower in its file
+    placed = metrics.chamfer_matrix([shape], [moved, other])
+    centred = metrics.chamfer_matrix([shape], [moved, other], centred=True)
+    assert placed[0, 0] > 0.1  # as placed, the copy looks farther than it is
+    assert centred[0, 0] == pytest.approx(0.0, abs=1e-12)
+    assert centred[0, 1] > 0.02  # a different shape stays different
+
+
 def test_percent_below_counts_failures_as_above_every_threshold():
     assert metrics.percent_below([1.0, 10.0, np.inf, 50.0], [5.0, 15.0, 45.0]) == [25.0, 50.0, 50.0]
 

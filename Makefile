@@ -66,8 +66,9 @@ bench: $(DEMO_INDEX)/manifest.json
 	$(BIN)/corsair bench --index $(DEMO_INDEX)
 
 # Tables I-III of the paper on held-out shapes (ShapeNet when ../shared has it): .cache/eval/report.md
+# The split's encoders (model/artifacts/split): the shipped final fit has trained on these queries.
 eval: $(STAMP)
-	$(BIN)/corsair eval --draws 3 --out .cache/eval
+	$(BIN)/corsair eval --draws 3 --encoders model/artifacts/split --out .cache/eval
 
 # Reliability drills on loopback (load, soak, reload, SIGKILL, SIGTERM): docs/reliability.md
 drill: $(STAMP)

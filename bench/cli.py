@@ -49,6 +49,20 @@ def drill(ctx: typer.Context) -> None:
     sys.exit(main(ctx.args))
 
 
+def _with_encoders(folder: Path | None):
+    """The settings of the environment, with folder's encoders serving their categories."""
+    from service.settings import Settings, shipped_models
+
+    settings = Settings()
+    if folder is None:
+        return settings
+    models = shipped_models(folder)
+    if not models:
+        raise ValueError(f"{folder} holds no CATEGORY.onnx with its CATEGORY.manifest.json")
+    features = settings.features.model_copy(update={"models": models})
+    return settings.model_copy(update={"features": features})
+
+
 @user_errors
 def evaluate(
     data: Annotated[
@@ -81,6 +95,14 @@ def evaluate(
             "or 'assumed' per category (chairs none, tables a half turn)"
         ),
     ] = "detected",
+    encoders: Annotated[
+        Path | None,
+        typer.Option(
+            help="a folder of CATEGORY.onnx encoders with their manifests to score instead of "
+            "the shipped ones; model/artifacts/split holds those trained without the PC15k "
+            "queries (the shipped final fit has seen them)"
+        ),
+    ] = None,
 ) -> None:
     """Reproduce the paper's Tables I-III and Fig. 5 on held-out shapes: report.md, results.json
     and PNGs in OUT (docs/evaluation.md defines every number).
@@ -97,6 +119,6 @@ def evaluate(
     keys = tuple(m.strip() for m in methods.split(",") if m.strip())
     run(
         folder, out, queries=queries, database=database, draws=draws, seed=seed, methods=keys,
-        cache=cache, gravity=gravity, symmetry=symmetry,
+        cache=cache, gravity=gravity, symmetry=symmetry, settings=_with_encoders(encoders),
     )  # fmt: skip
     typer.echo(f"{out / 'report.md'}: data {folder or 'generated'}, methods {', '.join(keys)}")

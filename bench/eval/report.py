@@ -237,6 +237,25 @@ def timing_md(result: dict) -> list[str]:
     return lines
 
 
+def _seen_queries(extractors: dict) -> list[str]:
+    """A warning for each encoder fit on every real shape of its category (a final fit): on
+    its own data these queries were trained on, so the numbers are not held-out ones."""
+    fitted = [
+        cat
+        for cat, e in extractors.items()
+        if (e.get("training") or {}).get("data", {}).get("final_fit")
+    ]
+    if not fitted:
+        return []
+    return [
+        "",
+        f"**Not held out:** the {', '.join(fitted)} encoder(s) were fit on every real shape of "
+        "their category (a final fit, `training.data.final_fit` in the manifest); if these "
+        "queries are among those shapes, training has seen them. `corsair eval --encoders "
+        "model/artifacts/split` scores the encoders trained without the PC15k queries.",
+    ]
+
+
 def markdown(result: dict, pictures: list[str]) -> str:
     c, m = result["config"], result["machine"]
     features = "; ".join(
@@ -265,6 +284,7 @@ def markdown(result: dict, pictures: list[str]) -> str:
         f"Machine: {m['cpu_count']} cores, {m['processor']}, Python {m['python']}, Open3D "
         f"{m['open3d']}; load average {m['load_average_at_start']} at start, "
         f"{m['load_average_at_end']} at end. Wall time {result['wall_s']:.0f} s.",
+        *_seen_queries(c["extractors"]),
         "",
         "Metric definitions: docs/evaluation.md. Rows in italics are the paper's published "
         "numbers, on its own data, for reference; they were not measured here.",

@@ -38,6 +38,11 @@ class DataConfig(_Section):
         "auto", description="PC15k folder (synset sub-folders); 'auto' = ../shared when present"
     )
     val_per_category: int = Field(20, ge=1, description="last N real shapes by file name")
+    final_fit: bool = Field(
+        False,
+        description="train on the held-out real shapes too (the last step once a recipe is "
+        "chosen): validation still runs on them, but they are no longer unseen",
+    )
     source: str | None = Field(
         None, description="a folder of one category's shape files; replaces real_path"
     )

@@ -70,7 +70,9 @@ def build_data(config: TrainConfig) -> TrainData:
     dc = config.data
     real_train, real_val, source = _real_shapes(config)
     gen = generated(config.category, dc.generated, dc.generated_seed)
-    shapes = real_train + gen
+    # A final fit trains on every real shape; validation keeps its queries (now seen in
+    # training, so its numbers only watch the run) against the same database as the split's.
+    shapes = real_train + (real_val if dc.final_fit else []) + gen
     if len(shapes) < 3:
         raise ValueError("training needs at least 3 shapes (real or generated)")
     clouds = fixed_samples(shapes, dc.chamfer_points, D_SEED)
@@ -95,7 +97,8 @@ def build_data(config: TrainConfig) -> TrainData:
     folder = config.real_folder()
     summary = {
         "real_folder": str(folder) if folder else None,
-        "real_train": len(real_train),
+        "real_train": len(real_train) + (len(real_val) if dc.final_fit else 0),
+        "final_fit": dc.final_fit,
         "generated": len(gen),
         "anchors": len(sets.anchors),
         "mean_positives": float(np.mean([len(p) for p in sets.positives])),

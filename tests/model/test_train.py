@@ -221,3 +221,26 @@ def test_embedding_stage_trains_only_the_head_of_a_local_stage_checkpoint(tmp_pa
     args = [*base, "--config", str(tmp_path / "c.json"), "--out", str(tmp_path / "c")]
     result = runner.invoke(app, args)
     assert result.exit_code == 1 and "init_from" in result.output
+
+
+def test_a_final_fit_trains_on_the_held_out_real_shapes_and_still_validates_on_them(tmp_path):
+    from model.shapes import generate
+    from model.train.loop import build_data
+
+    folder = tmp_path / "pc15k" / "03001627"
+    folder.mkdir(parents=True)
+    for i in range(7):
+        np.save(folder / f"s{i}.npy", generate("chair", i).sample(1500, seed=i))
+    data = {"real_path": str(tmp_path / "pc15k"), "val_per_category": 2, "generated": 0,
+            "points": 800, "chamfer_points": 128, "chamfer_queries": 32,
+            "cache_dir": str(tmp_path / "cache")}  # fmt: skip
+    split = build_data(TrainConfig(data=data))
+    final = build_data(TrainConfig(data={**data, "final_fit": True}))
+    assert [s.shape_id for s in split.shapes] == [f"s{i}" for i in range(5)]
+    assert [s.shape_id for s in final.shapes] == [f"s{i}" for i in range(7)]
+    assert split.summary["real_train"] == 5 and not split.summary["final_fit"]
+    assert final.summary["real_train"] == 7 and final.summary["final_fit"]
+    # the same watched queries against the same database: validations stay comparable
+    queries = final.summary["validation_queries"]
+    assert queries == split.summary["validation_queries"] == ["s5", "s6"]
+    assert len(final.validation.database) == len(split.validation.database) == 5

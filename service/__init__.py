@@ -1,3 +1,3 @@
 """corsair service: the runtime (registration engine, features, pipeline, HTTP API). No torch."""
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"

@@ -77,25 +77,46 @@ ORACLES: dict[str, tuple[Placement, Callable]] = {
 }
 
 
-def oracle_precision(
-    queries: list[np.ndarray], database: list[np.ndarray], relevance: np.ndarray, seed: int = 1
-) -> dict[str, float]:
-    """Precision@M (%) of each oracle ranking against relevance (queries x database)."""
+def oracle_rankings(
+    queries: list[np.ndarray], database: list[np.ndarray], seed: int = 1
+) -> dict[str, list[list[int]]]:
+    """{oracle: per query, the database ranked by that oracle's Chamfer distance}."""
     rng = np.random.default_rng(seed)
     pick = [x[rng.choice(len(x), min(POINTS, len(x)), replace=False)] for x in queries]
     db_pick = [y[rng.choice(len(y), min(POINTS, len(y)), replace=False)] for y in database]
-    m = metrics.m_of(len(database))
     out = {}
     for name, (place, distance) in ORACLES.items():
         db = [place(y) for y in db_pick]
         trees = [cKDTree(y) for y in db]
-        scores = []
-        for q, x in enumerate(pick):
-            d = [distance(place(x), y, t) for y, t in zip(db, trees, strict=True)]
-            ranked = list(np.argsort(d, kind="stable"))
-            scores.append(metrics.precision_at_m(ranked, relevance[q], m))
-        out[name] = round(100 * float(np.mean(scores)), 1)
+        out[name] = [
+            list(
+                np.argsort(
+                    [distance(place(x), y, t) for y, t in zip(db, trees, strict=True)],
+                    kind="stable",
+                )
+            )
+            for x in pick
+        ]
     return out
+
+
+def precision(rankings: dict[str, list[list[int]]], relevance: np.ndarray) -> dict[str, float]:
+    """Precision@M (%) of each oracle's rankings against relevance (queries x database)."""
+    m = metrics.m_of(relevance.shape[1])
+    return {
+        name: round(
+            100 * float(np.mean([metrics.precision_at_m(r, relevance[q], m)
+                                 for q, r in enumerate(ranked)])), 1
+        )
+        for name, ranked in rankings.items()
+    }  # fmt: skip
+
+
+def oracle_precision(
+    queries: list[np.ndarray], database: list[np.ndarray], relevance: np.ndarray, seed: int = 1
+) -> dict[str, float]:
+    """Precision@M (%) of each oracle ranking against relevance (queries x database)."""
+    return precision(oracle_rankings(queries, database, seed), relevance)
 
 
 def run(data: Path, database: int = 50, queries: int = 20) -> dict[str, dict[str, dict]]:
@@ -104,8 +125,9 @@ def run(data: Path, database: int = 50, queries: int = 20) -> dict[str, dict[str
     out: dict[str, dict[str, dict]] = {}
     for split in load_folder(data, database, queries, "assumed"):
         qs, db = [q.xyz for q in split.queries], [x.xyz for x in split.database]
+        rankings = oracle_rankings(qs, db)
         out[split.category] = {
-            name: oracle_precision(qs, db, metrics.chamfer_matrix(qs, db, centred=centred))
+            name: precision(rankings, metrics.chamfer_matrix(qs, db, centred=centred))
             for name, centred in (("as placed", False), ("centroids", True))
         }
     return out

@@ -24,7 +24,7 @@ from corsair_client._retry import DEFAULT_DEADLINE, retry_delay, should_retry
 
 log = logging.getLogger("corsair_client")
 
-VERSION = "0.4.0"
+VERSION = "0.5.0"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
 WAITED_HEADER = "X-Corsair-Waited"  # on a retry: seconds since the call's first try
 # add_model sends a fresh key per call, the same on each of its retries: a retry of an upload

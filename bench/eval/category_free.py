@@ -34,7 +34,7 @@ from bench.eval.database import (
     warm_cad_splits,
 )
 from bench.eval.methods import Pose
-from bench.eval.runner import chamfer_matrices
+from bench.eval.runner import placed_chamfer
 from bench.eval.tables import FULL, PARTIAL, RRE_DEG, TOP1, make_cases, score
 from service.factories import get_extractors
 from service.pipeline import Pipeline
@@ -47,7 +47,7 @@ def cases_of(splits, seed: int, n_points: int, noise: float, draws: int):
     left to retrieval (cad_id None)."""
     out = []
     for i, split in enumerate(splits):
-        cd = chamfer_matrices(split)[0]
+        cd = placed_chamfer(split)
         for case in make_cases(split, cd, seed, i, n_points, noise, draws):
             if case.table == "I":
                 out.append((FULL, replace(case, cad_id=None, cad_role=TOP1)))

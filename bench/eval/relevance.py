@@ -112,13 +112,6 @@ def precision(rankings: dict[str, list[list[int]]], relevance: np.ndarray) -> di
     }  # fmt: skip
 
 
-def oracle_precision(
-    queries: list[np.ndarray], database: list[np.ndarray], relevance: np.ndarray, seed: int = 1
-) -> dict[str, float]:
-    """Precision@M (%) of each oracle ranking against relevance (queries x database)."""
-    return precision(oracle_rankings(queries, database, seed), relevance)
-
-
 def run(data: Path, database: int = 50, queries: int = 20) -> dict[str, dict[str, dict]]:
     """{category: {"as placed" | "centroids": {oracle: P@M %}}}: each oracle scored against
     the Chamfer matrix as placed and at the centroids."""

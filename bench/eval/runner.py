@@ -94,17 +94,17 @@ def run(
         tuple(methods), with_sym, without_sym, cad_points, open3d_iterations, seed
     )
     log.info("Chamfer-distance matrices ...")
-    cds = {s.category: chamfer_matrices(s) for s in splits}
+    partners = {s.category: placed_chamfer(s) for s in splits}
     cases = [
         c
         for i, s in enumerate(splits)
-        for c in make_cases(s, cds[s.category][0], seed, i, n_points, noise, draws)
+        for c in make_cases(s, partners[s.category], seed, i, n_points, noise, draws)
     ]
     log.info("%d registration cases x %d methods ...", len(cases), len(chosen))
     d2 = D2Retrieval.build(splits)
     # The cases' partners come from the Chamfer of the shapes as placed; retrieval is scored
     # against the shapes' Chamfer at their centroids (docs/evaluation.md, Metrics).
-    relevance = {s.category: chamfer_matrices(s, centred=True) for s in splits}
+    relevance = {s.category: chamfer_matrices(s) for s in splits}
     retrievals = retrieve_all(with_sym, d2, splits, cases, relevance)
     symmetries = shape_symmetries(splits)
     # The ICP reach in data units, per category: the truth's fit gets the answers' polish.
@@ -163,13 +163,19 @@ def describe(
     }
 
 
-def chamfer_matrices(split: CategorySplit, centred: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """(queries x database) and (database x database) Chamfer distances, canonical poses;
-    centred: each shape at its centroid (retrieval's relevance, metrics.chamfer_matrix)."""
+def placed_chamfer(split: CategorySplit) -> np.ndarray:
+    """(queries x database) Chamfer distances of the shapes as their files place them: what
+    make_cases draws each case's partner by."""
+    return metrics.chamfer_matrix([q.xyz for q in split.queries], [d.xyz for d in split.database])
+
+
+def chamfer_matrices(split: CategorySplit) -> tuple[np.ndarray, np.ndarray]:
+    """(queries x database) and (database x database) Chamfer distances of the shapes at their
+    centroids: retrieval's relevance (metrics.chamfer_matrix)."""
     db, queries = [d.xyz for d in split.database], [q.xyz for q in split.queries]
     return (
-        metrics.chamfer_matrix(queries, db, centred=centred),
-        metrics.chamfer_matrix(db, db, centred=centred),
+        metrics.chamfer_matrix(queries, db, centred=True),
+        metrics.chamfer_matrix(db, db, centred=True),
     )
 
 

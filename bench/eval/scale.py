@@ -36,7 +36,7 @@ from bench.eval import metrics
 from bench.eval.category_free import split_and_pipeline
 from bench.eval.data import default_data
 from bench.eval.database import shape_symmetries
-from bench.eval.runner import chamfer_matrices, machine
+from bench.eval.runner import machine, placed_chamfer
 from bench.eval.tables import RRE_DEG, make_cases, score
 
 log = logging.getLogger("corsair.eval")
@@ -78,7 +78,7 @@ def run(data: Path | None, queries: int, database: int, draws: int, seed: int) -
     cases = [
         (i, c)
         for i, s in enumerate(splits)
-        for c in make_cases(s, chamfer_matrices(s)[0], seed, i, 5_000, 0.005, draws)
+        for c in make_cases(s, placed_chamfer(s), seed, i, 5_000, 0.005, draws)
     ]
     log.info("%d cases x %d conditions ...", len(cases), len(CONDITIONS))
     rows: dict[tuple, dict] = {}

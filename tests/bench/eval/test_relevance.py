@@ -3,7 +3,7 @@
 import numpy as np
 
 from bench.eval import metrics
-from bench.eval.relevance import oracle_precision
+from bench.eval.relevance import oracle_rankings, precision
 from model.shapes import generate
 
 
@@ -15,8 +15,8 @@ def test_an_oracle_of_the_same_placement_finds_the_relevant_set_and_another_plac
     queries, database = placed[:2], placed[2:]
     centred = metrics.chamfer_matrix(queries, database, centred=True)
     as_placed = metrics.chamfer_matrix(queries, database)
-    at_centroids = oracle_precision(queries, database, centred)
-    against_placed = oracle_precision(queries, database, as_placed)
+    rankings = oracle_rankings(queries, database)
+    at_centroids, against_placed = precision(rankings, centred), precision(rankings, as_placed)
     assert at_centroids["centroids"] == 100.0
     assert against_placed["as placed, resampled"] == 100.0
     assert against_placed["centroids"] < 100.0
